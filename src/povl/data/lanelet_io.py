@@ -1,0 +1,47 @@
+"""Loading lanelet2 maps of levelX recordings into the recordings' local metric frame."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import lanelet2
+from lanelet2.core import BasicPoint3d
+
+from povl.errors import RecordingError
+
+UTM_ZONE_REFERENCE = (50.78, 6.08)  # a lat/lon in UTM zone 32N (the German levelX locations)
+
+
+def utm_origin_to_gps(x_utm: float, y_utm: float) -> tuple[float, float]:
+    """Latitude, longitude [deg] of the UTM (zone 32N) point ``(x_utm, y_utm)`` [m]."""
+    absolute = lanelet2.projection.UtmProjector(lanelet2.io.Origin(*UTM_ZONE_REFERENCE), False, False)
+    gps = absolute.reverse(BasicPoint3d(x_utm, y_utm, 0.0))
+    return gps.lat, gps.lon
+
+
+def local_projector(x_utm_origin: float, y_utm_origin: float) -> Any:
+    """A projector whose local coordinates are UTM minus ``(xUtmOrigin, yUtmOrigin)``.
+
+    levelX ``latLocation``/``lonLocation`` is only the location's approximate position; centring
+    a projector there would not line the map up with the tracks.
+    """
+    return lanelet2.projection.UtmProjector(lanelet2.io.Origin(*utm_origin_to_gps(x_utm_origin, y_utm_origin)))
+
+
+def load_lanelet_map(path: Path, utm_origin: tuple[float, float]) -> Any:
+    """Read a lanelet2 ``.osm`` map into the local frame of ``utm_origin``.
+
+    Uses ``lanelet2.io.loadRobust``, which tolerates what real maps contain (for instance a node
+    and a way sharing one id); a file that does not parse, or holds no lanelet, is an error.
+    """
+    if not path.is_file():
+        raise RecordingError(f"{path}: map file not found")
+    try:
+        lanelet_map, _errors = lanelet2.io.loadRobust(str(path), local_projector(*utm_origin))
+    except RuntimeError as exc:
+        message = str(exc).strip().splitlines()[0] if str(exc).strip() else "unreadable"
+        raise RecordingError(f"{path}: not a readable lanelet2 map ({message})") from None
+    if len(lanelet_map.laneletLayer) == 0:
+        raise RecordingError(f"{path}: the map holds no lanelets")
+    return lanelet_map

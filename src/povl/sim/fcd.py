@@ -1,0 +1,63 @@
+"""Running SUMO for one recording and reading its floating-car data (FCD)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+
+from povl.errors import SimulationError
+from povl.sim.sumo_tools import run_sumo_tool
+from povl.sim.traffic import STEP_LENGTH_S, WARMUP_S
+
+FCD_ATTRIBUTES = ("angle", "speed", "pos", "lane", "posLat", "type")
+# simulated beyond both ends of the recording so that smoothing windows never shrink there
+EDGE_MARGIN_S = 4.0
+
+
+def run_simulation(net_file: Path, route_file: Path, duration_s: float, seed: int, workdir: Path) -> Path:
+    """Simulate warm-up plus ``duration_s`` at 25 Hz with the sublane model; return the FCD parquet."""
+    fcd = workdir / "fcd.parquet"
+    run_sumo_tool(
+        "sumo",
+        [
+            "--net-file", net_file.name, "--route-files", route_file.name,
+            "--step-length", f"{STEP_LENGTH_S}", "--lateral-resolution", "0.8",
+            "--seed", str(seed), "--begin", "0", "--end", f"{WARMUP_S + duration_s + EDGE_MARGIN_S:.2f}",
+            "--fcd-output", fcd.name, "--fcd-output.attributes", ",".join(FCD_ATTRIBUTES),
+            "--device.fcd.begin", f"{WARMUP_S - EDGE_MARGIN_S:.2f}",
+            "--time-to-teleport", "-1", "--collision.action", "warn",
+            "--no-step-log", "true", "--no-warnings", "true",
+        ],
+        cwd=workdir,
+    )
+    return fcd
+
+
+def read_fcd(fcd: Path) -> pd.DataFrame:
+    """FCD rows from ``EDGE_MARGIN_S`` before the end of warm-up, sorted by vehicle and time.
+
+    Returns columns ``vehicle`` (str), ``frame`` (int, 0 at the end of warm-up, negative in the
+    margin before it), ``lane`` (str),
+    ``pos`` [m], ``pos_lat`` [m, left positive], ``speed`` [m/s], ``vtype`` (str).
+    """
+    table = pq.read_table(fcd)
+    df = table.to_pandas()
+    df = df[df["vehicle_id"].notna()]  # SUMO writes a null id for steps without vehicles
+    if df.empty:
+        raise SimulationError("SUMO produced no vehicles (demand too low or duration too short)")
+    frame = np.rint((df["timestep_time"].to_numpy() - WARMUP_S) / STEP_LENGTH_S).astype(np.int64)
+    out = pd.DataFrame(
+        {
+            "vehicle": df["vehicle_id"].astype(str).to_numpy(),
+            "frame": frame,
+            "lane": df["vehicle_lane"].astype(str).to_numpy(),
+            "pos": df["vehicle_pos"].to_numpy(np.float64),
+            "pos_lat": df["vehicle_posLat"].to_numpy(np.float64),
+            "speed": df["vehicle_speed"].to_numpy(np.float64),
+            "vtype": df["vehicle_type"].astype(str).to_numpy(),
+        }
+    )
+    return out.sort_values(["vehicle", "frame"], kind="stable").reset_index(drop=True)

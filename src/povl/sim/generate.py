@@ -1,0 +1,87 @@
+"""Generating one exiD-format recording of a merge site with SUMO."""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from povl.sim.exid_writer import write_map, write_recording
+from povl.sim.fcd import read_fcd, run_simulation
+from povl.sim.lanelet_location import locate_lanelets
+from povl.sim.map_builder import ROLE_MAIN, ROLE_SLIP, SiteMap, build_site_map
+from povl.sim.network import read_network, write_network
+from povl.sim.sites import SITES, Site
+from povl.sim.traffic import FRAME_RATE, TrafficSpec, write_routes
+from povl.sim.trajectories import build_tracks
+
+
+@dataclass(frozen=True)
+class RecordingSpec:
+    """What to simulate for one recording.
+
+    Attributes:
+        recording_id: levelX ``recordingId`` (also the file prefix ``NN_``).
+        site: name of a site in :data:`povl.sim.sites.SITES`.
+        traffic: demand and driver mix.
+        duration_s: recorded duration [s] (after a warm-up that is not recorded).
+        seed: SUMO's random seed.
+        split: ``train``, ``val`` or ``test``.
+    """
+
+    recording_id: int
+    site: str
+    traffic: TrafficSpec
+    duration_s: float
+    seed: int
+    split: str = "train"
+
+    def to_json(self) -> dict[str, object]:
+        """Plain-JSON form."""
+        return {
+            "recording_id": self.recording_id, "site": self.site, "traffic": self.traffic.to_json(),
+            "duration_s": self.duration_s, "seed": self.seed, "split": self.split,
+        }
+
+
+def count_merges(tracks: pd.DataFrame, lanelet_ids: np.ndarray, site_map: SiteMap) -> int:
+    """Tracks that start on the slip road and end on a main-carriageway lane."""
+    role = {fp.lanelet_id: fp.role for fp in site_map.footprints}
+    codes = tracks["track_id"].to_numpy()
+    starts = np.flatnonzero(np.concatenate([[True], codes[1:] != codes[:-1]]))
+    ends = np.concatenate([starts[1:], [len(codes)]]) - 1
+    start_role = np.array([role.get(int(i), "") for i in lanelet_ids[starts]])
+    end_role = np.array([role.get(int(i), "") for i in lanelet_ids[ends]])
+    return int(np.sum((start_role == ROLE_SLIP) & (end_role == ROLE_MAIN)))
+
+
+def simulate_recording(spec: RecordingSpec, dataset_dir: Path) -> dict[str, object]:
+    """Simulate ``spec`` and write it (CSVs, map, site file) under ``dataset_dir``; return a summary."""
+    site: Site = SITES[spec.site]
+    with tempfile.TemporaryDirectory(prefix="povl_sumo_") as tmp:
+        work = Path(tmp)
+        network = read_network(write_network(site, work), site.main_path())
+        routes = write_routes(site, spec.traffic, spec.duration_s, work)
+        fcd = read_fcd(run_simulation(network.net_file, routes, spec.duration_s, spec.seed, work))
+    duration_frames = round(spec.duration_s * FRAME_RATE)
+    tracks = build_tracks(fcd, network, site, duration_frames)
+    site_map = build_site_map(site, network)
+    lanelets = locate_lanelets(
+        tracks["x"].to_numpy(), tracks["y"].to_numpy(), tracks["s"].to_numpy(), tracks["d"].to_numpy(),
+        tracks["width"].to_numpy(), site_map,
+    )
+    map_path = write_map(site, site_map, dataset_dir)
+    files = write_recording(tracks, lanelets, site, spec.recording_id, duration_frames, dataset_dir)
+    n_tracks = int(tracks["track_id"].nunique())
+    return {
+        **spec.to_json(),
+        "location_id": site.location_id,
+        "tracks": n_tracks,
+        "rows": len(tracks),
+        "merges": count_merges(tracks, lanelets.lanelet_id, site_map),
+        "driving_hours": len(tracks) / FRAME_RATE / 3600.0,
+        "files": [str(p.relative_to(dataset_dir)) for p in [*files, map_path]],
+    }

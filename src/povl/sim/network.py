@@ -1,0 +1,152 @@
+"""The SUMO network of a merge site, built with netconvert, and its lanes in the main Frenet frame.
+
+Edges: ``main_in`` (upstream, ``n`` lanes), ``main_acc`` (``n + 1`` lanes, lane 0 is the
+acceleration lane), ``main_out`` (``n`` lanes) and the single-lane ``ramp``. The acceleration lane
+has no successor, so SUMO makes every merging vehicle change lanes before its end.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import sumolib
+
+from povl.road import ReferencePath
+from povl.sim.sites import Site
+from povl.sim.sumo_tools import run_sumo_tool
+
+MAIN_EDGES = ("main_in", "main_acc", "main_out")
+RAMP_EDGE = "ramp"
+
+
+def _shape(points_x: np.ndarray, points_y: np.ndarray) -> str:
+    return " ".join(f"{x:.4f},{y:.4f}" for x, y in zip(points_x, points_y, strict=True))
+
+
+def write_network(site: Site, workdir: Path) -> Path:
+    """Write node/edge/connection files for ``site`` and run netconvert; return the net file."""
+    main = site.main_path()
+    s_nodes = {
+        "A": -site.upstream,
+        "B": 0.0,
+        "C": site.acceleration_length,
+        "D": site.acceleration_length + site.downstream,
+    }
+    ramp_s, ramp_d = site.ramp_centre_frenet()
+    ramp_x, ramp_y = main.to_cartesian(ramp_s, ramp_d)
+    node_xy = {name: main.to_cartesian(s, 0.0) for name, s in s_nodes.items()}
+    node_xy["R"] = (ramp_x[0], ramp_y[0])
+    nodes = "\n".join(
+        f'  <node id="{name}" x="{float(x):.4f}" y="{float(y):.4f}"/>' for name, (x, y) in node_xy.items()
+    )
+    (workdir / "site.nod.xml").write_text(f"<nodes>\n{nodes}\n</nodes>\n")
+
+    def main_edge(edge_id: str, start: str, end: str, lanes: int) -> str:
+        s = main.s_vertices
+        inner = s[(s > s_nodes[start]) & (s < s_nodes[end])]
+        x, y = main.to_cartesian(np.concatenate([[s_nodes[start]], inner, [s_nodes[end]]]), 0.0)
+        return (
+            f'  <edge id="{edge_id}" from="{start}" to="{end}" numLanes="{lanes}" '
+            f'speed="{site.speed_limit:.3f}" width="{site.lane_width}" spreadType="right" '
+            f'shape="{_shape(x, y)}"/>'
+        )
+
+    n = site.n_main_lanes
+    edges = [
+        main_edge("main_in", "A", "B", n),
+        main_edge("main_acc", "B", "C", n + 1),
+        main_edge("main_out", "C", "D", n),
+        f'  <edge id="ramp" from="R" to="B" numLanes="1" speed="{site.ramp_speed:.3f}" '
+        f'width="{site.lane_width}" spreadType="center" shape="{_shape(ramp_x, ramp_y)}"/>',
+    ]
+    (workdir / "site.edg.xml").write_text("<edges>\n" + "\n".join(edges) + "\n</edges>\n")
+    connections = ['  <connection from="ramp" to="main_acc" fromLane="0" toLane="0"/>']
+    for lane in range(n):
+        connections.append(f'  <connection from="main_in" to="main_acc" fromLane="{lane}" toLane="{lane + 1}"/>')
+        connections.append(f'  <connection from="main_acc" to="main_out" fromLane="{lane + 1}" toLane="{lane}"/>')
+    (workdir / "site.con.xml").write_text("<connections>\n" + "\n".join(connections) + "\n</connections>\n")
+    net = workdir / "site.net.xml"
+    run_sumo_tool(
+        "netconvert",
+        [
+            "--node-files", "site.nod.xml", "--edge-files", "site.edg.xml",
+            "--connection-files", "site.con.xml", "--output-file", net.name,
+            "--offset.disable-normalization", "true", "--no-turnarounds", "true",
+            "--geometry.remove", "false", "--precision", "4", "--no-warnings", "true",
+        ],
+        cwd=workdir,
+    )
+    return net
+
+
+@dataclass(frozen=True)
+class LaneGeometry:
+    """One SUMO lane (normal or junction-internal) expressed in the main carriageway's Frenet frame.
+
+    Attributes:
+        lane_id: SUMO lane id.
+        sumo_length: SUMO's length [m] of the lane (the range of ``pos``; equal for all lanes of a
+            curved edge, so it is not the lane's true length there).
+        arc: ``(K,)`` true arc length [m] of the lane shape at its vertices.
+        s: ``(K,)`` main-frame ``s`` [m] of the vertices.
+        d: ``(K,)`` main-frame ``d`` [m] of the vertices.
+        x: ``(K,)`` vertex ``x`` [m].
+        y: ``(K,)`` vertex ``y`` [m].
+        width: lane width [m].
+    """
+
+    lane_id: str
+    sumo_length: float
+    arc: np.ndarray
+    s: np.ndarray
+    d: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    width: float
+
+    def frenet(self, pos: np.ndarray, pos_lat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Main-frame ``(s, d)`` [m] of vehicles at SUMO ``pos`` [m] and ``posLat`` [m] on this lane."""
+        arc = np.clip(pos, 0.0, self.sumo_length) * (self.arc[-1] / self.sumo_length)
+        return np.interp(arc, self.arc, self.s), np.interp(arc, self.arc, self.d) + pos_lat
+
+
+@dataclass(frozen=True)
+class SiteNetwork:
+    """The netconvert output of a site: its file, every lane's geometry and the lane sequences."""
+
+    net_file: Path
+    lanes: dict[str, LaneGeometry]
+    main_tracks: list[list[str]]
+    ramp_track: list[str]
+
+
+def read_network(net_file: Path, main: ReferencePath) -> SiteNetwork:
+    """Read lanes (with junction-internal ones) of a netconvert output into the main frame."""
+    net = sumolib.net.readNet(str(net_file), withInternal=True)
+    lanes: dict[str, LaneGeometry] = {}
+    for edge in net.getEdges(withInternal=True):
+        for lane in edge.getLanes():
+            xy = np.asarray(lane.getShape(), dtype=np.float64)
+            arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+            s, d = main.to_frenet(xy[:, 0], xy[:, 1])
+            lanes[lane.getID()] = LaneGeometry(
+                lane.getID(), float(lane.getLength()), arc, s, d, xy[:, 0], xy[:, 1], float(lane.getWidth())
+            )
+
+    def follow(lane_id: str) -> list[str]:
+        sequence = [lane_id]
+        lane = net.getLane(lane_id)
+        while outgoing := lane.getOutgoing():
+            conn = outgoing[0]
+            via = conn.getViaLaneID()
+            if via:
+                sequence.append(via)
+            lane = conn.getToLane()
+            sequence.append(lane.getID())
+        return sequence
+
+    n_main = len(net.getEdge("main_in").getLanes())
+    main_tracks = [follow(f"main_in_{k}") for k in range(n_main)]
+    return SiteNetwork(net_file, lanes, main_tracks, follow(f"{RAMP_EDGE}_0"))

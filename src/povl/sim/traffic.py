@@ -1,0 +1,114 @@
+"""Traffic demand and driver population of a simulated recording, written as a SUMO route file."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from povl.sim.sites import Site
+
+FRAME_RATE = 25
+STEP_LENGTH_S = 1.0 / FRAME_RATE
+WARMUP_S = 90.0
+
+# (SUMO vClass, levelX class, length [m], width [m], share within its group)
+CAR_TYPES = (
+    ("passenger", "car", 4.3, 1.80, 0.35),
+    ("passenger", "car", 4.7, 1.85, 0.35),
+    ("passenger", "car", 5.0, 1.95, 0.20),
+    ("delivery", "van", 5.6, 2.05, 0.10),
+)
+TRUCK_TYPES = (
+    ("truck", "truck", 10.5, 2.50, 0.30),
+    ("truck", "truck", 16.5, 2.55, 0.70),
+)
+# (sigma: driver imperfection, share): a spread of careful and sloppy drivers
+SIGMAS = ((0.2, 0.4), (0.45, 0.4), (0.7, 0.2))
+
+
+@dataclass(frozen=True)
+class TrafficSpec:
+    """Demand of one recording.
+
+    Attributes:
+        main_flow: vehicles per hour and lane arriving on the main carriageway.
+        ramp_flow: vehicles per hour arriving on the slip road.
+        truck_share: fraction of trucks (cars and vans otherwise).
+        speed_spread: standard deviation of the drivers' desired-speed factor.
+    """
+
+    main_flow: float
+    ramp_flow: float
+    truck_share: float = 0.12
+    speed_spread: float = 0.10
+
+    def to_json(self) -> dict[str, float]:
+        """Plain-JSON form."""
+        return asdict(self)
+
+
+def vehicle_classes() -> dict[str, tuple[str, float, float]]:
+    """SUMO vType id -> (levelX class, length [m], width [m]) for every type the routes use."""
+    out: dict[str, tuple[str, float, float]] = {}
+    for group, types in (("car", CAR_TYPES), ("truck", TRUCK_TYPES)):
+        for i, (_, cls, length, width, _) in enumerate(types):
+            for j, _ in enumerate(SIGMAS):
+                out[f"{group}{i}_s{j}"] = (cls, length, width)
+    return out
+
+
+def _vtypes(traffic: TrafficSpec) -> list[str]:
+    lines = []
+    spread = traffic.speed_spread
+    for group, types, share in (
+        ("car", CAR_TYPES, 1.0 - traffic.truck_share),
+        ("truck", TRUCK_TYPES, traffic.truck_share),
+    ):
+        for i, (vclass, _, length, width, p_type) in enumerate(types):
+            for j, (sigma, p_sigma) in enumerate(SIGMAS):
+                truck = group == "truck"
+                params = (
+                    f'accel="{1.1 if truck else 2.6}" decel="{3.5 if truck else 4.5}" '
+                    f'emergencyDecel="{7.0 if truck else 9.0}" '
+                    f'maxSpeed="{25.0 if truck else 55.0}" tau="{1.3 if truck else 1.0}" '
+                    f'minGap="{3.0 if truck else 2.5}" '
+                    f'speedFactor="normc(1.0,{spread * (0.4 if truck else 1.0):.3f},0.7,1.3)" '
+                    f'maxSpeedLat="{0.8 if truck else 1.0}" lcSpeedGain="{0.6 if truck else 1.0}" '
+                    f'lcKeepRight="{2.0 if truck else 1.0}" lcCooperative="0.9" lcAssertive="1.3" '
+                    f'lcSublane="0.6" latAlignment="center"'
+                )
+                lines.append(
+                    f'    <vType id="{group}{i}_s{j}" vClass="{vclass}" length="{length}" width="{width}" '
+                    f'sigma="{sigma}" sigmaStep="1.0" carFollowModel="Krauss" laneChangeModel="SL2015" '
+                    f'probability="{share * p_type * p_sigma:.6f}" {params}/>'
+                )
+    return lines
+
+
+def write_routes(site: Site, traffic: TrafficSpec, duration_s: float, workdir: Path) -> Path:
+    """Write the route file: random arrivals on every main lane and on the slip road."""
+    end = WARMUP_S + duration_s
+    flows = []
+    for lane in range(site.n_main_lanes):
+        flows.append(
+            f'  <flow id="main{lane}" type="mix" route="through" begin="0" end="{end:.2f}" '
+            f'probability="{traffic.main_flow / 3600.0:.6f}" departLane="{lane}" departSpeed="desired" '
+            f'departPos="base"/>'
+        )
+    flows.append(
+        f'  <flow id="ramp" type="mix" route="merge" begin="0" end="{end:.2f}" '
+        f'probability="{traffic.ramp_flow / 3600.0:.6f}" departLane="0" departSpeed="desired" '
+        f'departPos="base"/>'
+    )
+    text = (
+        "<routes>\n  <vTypeDistribution id=\"mix\">\n"
+        + "\n".join(_vtypes(traffic))
+        + "\n  </vTypeDistribution>\n"
+        '  <route id="through" edges="main_in main_acc main_out"/>\n'
+        '  <route id="merge" edges="ramp main_acc main_out"/>\n'
+        + "\n".join(flows)
+        + "\n</routes>\n"
+    )
+    path = workdir / "site.rou.xml"
+    path.write_text(text)
+    return path

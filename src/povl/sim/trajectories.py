@@ -1,0 +1,103 @@
+"""From SUMO's lane positions to smooth, physical vehicle trajectories in the recorded area.
+
+SUMO's FCD ``x, y`` cannot be used as they are: on a curved edge every lane has the same length,
+so a lane change jumps by decimetres, and the sublane model changes lateral speed instantly and
+lets vehicles queued at the end of the acceleration lane slide sideways at standstill. Instead,
+``(lane, pos, posLat)`` is mapped onto the site's own road geometry (the main carriageway's
+Frenet frame), the longitudinal position is smoothed over time and the lateral offset over
+*distance travelled* (so lateral motion is bounded by the distance driven), and velocities,
+accelerations and headings are derived from the resulting positions by finite differences.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from povl.sim.network import SiteNetwork
+from povl.sim.sites import Site
+from povl.sim.smoothing import cumulative_max, distance_average, gradient, moving_average, track_bounds
+from povl.sim.traffic import STEP_LENGTH_S, vehicle_classes
+
+LONGITUDINAL_HALF_WINDOW = 3  # frames, three passes: a Gaussian of sigma ~0.11 s
+LATERAL_HALF_WIDTH_M = 10.0  # metres of travel, two passes
+HEADING_MIN_SPEED = 0.5  # m/s: below this the heading is held from the last motion
+
+
+def _fill_heading(heading: np.ndarray, valid: np.ndarray, first: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """Forward-fill, then back-fill, invalid headings within each track; NaN where a track has none."""
+    idx = np.arange(len(heading))
+    fwd = np.maximum.accumulate(np.where(valid, idx, -1))
+    out = np.where(fwd >= first, heading[np.maximum(fwd, 0)], np.nan)
+    rev_valid = np.where(valid, idx, len(heading))[::-1]
+    bwd = np.minimum.accumulate(rev_valid)[::-1]
+    back = np.where(bwd <= last, heading[np.minimum(bwd, len(heading) - 1)], np.nan)
+    return np.where(np.isnan(out), back, out)
+
+
+def build_tracks(fcd: pd.DataFrame, network: SiteNetwork, site: Site, duration_frames: int) -> pd.DataFrame:
+    """Trajectories of every vehicle while it is inside ``site.view`` during frames ``[0, duration_frames)``.
+
+    Args:
+        fcd: rows of :func:`povl.sim.fcd.read_fcd`, grouped by vehicle and sorted by frame.
+
+    Returns:
+        One row per vehicle and frame, grouped by ``track_id`` (0.. in order of appearance) and
+        sorted by frame, with ``s, d`` [m] (main frame), ``x, y`` [m], ``heading`` [rad],
+        ``vx, vy`` [m/s], ``ax, ay`` [m/s^2], ``v_lon, v_lat`` [m/s], ``a_lon, a_lat`` [m/s^2],
+        ``length, width`` [m], ``vehicle_class`` and the SUMO ``lane``.
+    """
+    main = site.main_path()
+    n = len(fcd)
+    s = np.empty(n)
+    d = np.empty(n)
+    lane_codes, lane_names = pd.factorize(fcd["lane"], sort=False)
+    pos = fcd["pos"].to_numpy()
+    pos_lat = fcd["pos_lat"].to_numpy()
+    for code, lane_id in enumerate(lane_names):
+        rows = lane_codes == code
+        s[rows], d[rows] = network.lanes[lane_id].frenet(pos[rows], pos_lat[rows])
+
+    vehicle_codes, _ = pd.factorize(fcd["vehicle"], sort=False)
+    first, last = track_bounds(vehicle_codes)
+    for _ in range(3):
+        s = moving_average(s, first, last, LONGITUDINAL_HALF_WINDOW)
+    s = cumulative_max(s, first)
+    for _ in range(2):
+        d = distance_average(d, s, first, last, LATERAL_HALF_WIDTH_M)
+
+    x, y = main.to_cartesian(s, d)
+    vx, vy = gradient(x, first, last, STEP_LENGTH_S), gradient(y, first, last, STEP_LENGTH_S)
+    ax, ay = gradient(vx, first, last, STEP_LENGTH_S), gradient(vy, first, last, STEP_LENGTH_S)
+    moving = np.hypot(vx, vy) >= HEADING_MIN_SPEED
+    heading = _fill_heading(np.arctan2(vy, vx), moving, first, last)
+    heading = np.where(np.isnan(heading), main.heading_at(s), heading)
+    cos_h, sin_h = np.cos(heading), np.sin(heading)
+
+    classes = vehicle_classes()
+    vtype = fcd["vtype"].to_numpy()
+    type_codes, type_names = pd.factorize(vtype)
+    cls = np.array([classes[t][0] for t in type_names], dtype=object)[type_codes]
+    length = np.array([classes[t][1] for t in type_names])[type_codes]
+    width = np.array([classes[t][2] for t in type_names])[type_codes]
+
+    tracks = pd.DataFrame(
+        {
+            "vehicle": fcd["vehicle"].to_numpy(),
+            "frame": fcd["frame"].to_numpy(),
+            "lane": fcd["lane"].to_numpy(),
+            "s": s, "d": d, "x": x, "y": y, "heading": heading,
+            "vx": vx, "vy": vy, "ax": ax, "ay": ay,
+            "v_lon": vx * cos_h + vy * sin_h, "v_lat": -vx * sin_h + vy * cos_h,
+            "a_lon": ax * cos_h + ay * sin_h, "a_lat": -ax * sin_h + ay * cos_h,
+            "length": length, "width": width, "vehicle_class": cls,
+        }
+    )
+    frame = fcd["frame"].to_numpy()
+    in_view = (s >= site.view[0]) & (s <= site.view[1]) & (frame >= 0) & (frame < duration_frames)
+    tracks = tracks[in_view]
+    order = tracks.groupby("vehicle", sort=False)["frame"].transform("min")
+    tracks = tracks.assign(_first=order).sort_values(["_first", "vehicle", "frame"], kind="stable")
+    track_codes, _ = pd.factorize(tracks["vehicle"], sort=False)
+    tracks.insert(0, "track_id", track_codes.astype(np.int64))
+    return tracks.drop(columns="_first").reset_index(drop=True)
