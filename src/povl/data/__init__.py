@@ -14,6 +14,8 @@ def detect_format(tracks_path: str | Path) -> str:
     path = Path(tracks_path)
     if not path.is_file():
         raise RecordingError(f"{path}: file not found")
+    if path.stat().st_size == 0:
+        raise RecordingError(f"{path}: file is empty")
     with open(path, encoding="utf-8", errors="replace") as handle:
         header = {name.strip().strip('"') for name in handle.readline().split(",")}
     if "xCenter" in header:

@@ -39,8 +39,8 @@ def map_file_name(site: Site) -> str:
     return f"{site.location_id}_{site.name}.osm"
 
 
-def write_map(site: Site, site_map: SiteMap, dataset_dir: Path) -> Path:
-    """Write the lanelet2 map (lat/lon) and the site description (YAML) of ``site``."""
+def write_map(site: Site, site_map: SiteMap, dataset_dir: Path) -> tuple[Path, Path]:
+    """Write the lanelet2 map (lat/lon) and the site description (YAML); return both paths."""
     path = dataset_dir / "maps" / "lanelet2" / map_file_name(site)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.{np.random.default_rng().integers(1 << 30)}.osm")
@@ -53,7 +53,7 @@ def write_map(site: Site, site_map: SiteMap, dataset_dir: Path) -> Path:
         tmp.unlink(missing_ok=True)
     site_file = dataset_dir / "maps" / "sites" / f"{site.location_id}_{site.name}.yaml"
     write_text_atomic(site_file, yaml.safe_dump(site_map.description(site), sort_keys=False))
-    return path
+    return path, site_file
 
 
 def _numbers(values: np.ndarray, decimals: int) -> pa.Array:

@@ -17,14 +17,19 @@ FCD_ATTRIBUTES = ("angle", "speed", "pos", "lane", "posLat", "type")
 EDGE_MARGIN_S = 4.0
 
 
-def run_simulation(net_file: Path, route_file: Path, duration_s: float, seed: int, workdir: Path) -> Path:
-    """Simulate warm-up plus ``duration_s`` at 25 Hz with the sublane model; return the FCD parquet."""
+def run_simulation(
+    net_file: Path, route_file: Path, duration_s: float, seed: int, lane_width: float, workdir: Path
+) -> Path:
+    """Simulate warm-up plus ``duration_s`` at 25 Hz with the sublane model; return the FCD parquet.
+
+    Each lane is split into four sublanes, so that sublane borders fall on the lane markings.
+    """
     fcd = workdir / "fcd.parquet"
     run_sumo_tool(
         "sumo",
         [
             "--net-file", net_file.name, "--route-files", route_file.name,
-            "--step-length", f"{STEP_LENGTH_S}", "--lateral-resolution", "0.8",
+            "--step-length", f"{STEP_LENGTH_S}", "--lateral-resolution", f"{lane_width / 4.0:.4f}",
             "--seed", str(seed), "--begin", "0", "--end", f"{WARMUP_S + duration_s + EDGE_MARGIN_S:.2f}",
             "--fcd-output", fcd.name, "--fcd-output.attributes", ",".join(FCD_ATTRIBUTES),
             "--device.fcd.begin", f"{WARMUP_S - EDGE_MARGIN_S:.2f}",

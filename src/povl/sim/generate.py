@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,20 +62,35 @@ def count_merges(tracks: pd.DataFrame, lanelet_ids: np.ndarray, site_map: SiteMa
 def simulate_recording(spec: RecordingSpec, dataset_dir: Path) -> dict[str, object]:
     """Simulate ``spec`` and write it (CSVs, map, site file) under ``dataset_dir``; return a summary."""
     site: Site = SITES[spec.site]
+    clock = time.perf_counter()
+    timing: dict[str, float] = {}
+
+    def lap(stage: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        timing[stage] = round(now - clock, 3)
+        clock = now
+
     with tempfile.TemporaryDirectory(prefix="povl_sumo_") as tmp:
         work = Path(tmp)
         network = read_network(write_network(site, work), site.main_path())
         routes = write_routes(site, spec.traffic, spec.duration_s, work)
-        fcd = read_fcd(run_simulation(network.net_file, routes, spec.duration_s, spec.seed, work))
+        lap("netconvert")
+        fcd_file = run_simulation(network.net_file, routes, spec.duration_s, spec.seed, site.lane_width, work)
+        lap("sumo")
+        fcd = read_fcd(fcd_file)
     duration_frames = round(spec.duration_s * FRAME_RATE)
     tracks = build_tracks(fcd, network, site, duration_frames)
+    lap("trajectories")
     site_map = build_site_map(site, network)
     lanelets = locate_lanelets(
         tracks["x"].to_numpy(), tracks["y"].to_numpy(), tracks["s"].to_numpy(), tracks["d"].to_numpy(),
         tracks["width"].to_numpy(), site_map,
     )
-    map_path = write_map(site, site_map, dataset_dir)
+    lap("lanelets")
+    map_path, site_file = write_map(site, site_map, dataset_dir)
     files = write_recording(tracks, lanelets, site, spec.recording_id, duration_frames, dataset_dir)
+    lap("write")
     n_tracks = int(tracks["track_id"].nunique())
     return {
         **spec.to_json(),
@@ -83,5 +99,6 @@ def simulate_recording(spec: RecordingSpec, dataset_dir: Path) -> dict[str, obje
         "rows": len(tracks),
         "merges": count_merges(tracks, lanelets.lanelet_id, site_map),
         "driving_hours": len(tracks) / FRAME_RATE / 3600.0,
-        "files": [str(p.relative_to(dataset_dir)) for p in [*files, map_path]],
+        "files": [str(p.relative_to(dataset_dir)) for p in [*files, map_path, site_file]],
+        "timing_s": timing,
     }

@@ -25,6 +25,7 @@ from povl.sim.sites import SAMPLE_SPACING_M, Site
 
 MAX_LANELET_LENGTH_M = 80.0
 MAP_MARGIN_M = 60.0
+TAPER_LENGTH_M = 40.0  # the acceleration lane narrows to nothing over this length after its SUMO end
 
 ROLE_MAIN = "main"
 ROLE_MERGE = "merge"
@@ -161,8 +162,9 @@ def build_site_map(site: Site, network: SiteNetwork) -> SiteMap:
     merge_lanes = [lane for lane in network.ramp_track if network.lanes[lane].s[0] >= -1e-6 - 2.0]
     merge_s, merge_d, merge_w = _track_centre(network, merge_lanes)
     merge_end = float(network.lanes[network.ramp_track[-1]].s[-1])
+    taper_end = merge_end + TAPER_LENGTH_M
 
-    cuts = _cuts(s_min, s_max, [0.0, merge_end])
+    cuts = _cuts(s_min, s_max, [0.0, merge_end, taper_end])
     grid = _grid(cuts)
     n = len(centres)
     lane_d = [np.interp(grid, cs, cd) for cs, cd, _ in centres]
@@ -170,8 +172,11 @@ def build_site_map(site: Site, network: SiteNetwork) -> SiteMap:
     bounds = [lane_d[0] - half[0]]
     bounds += [0.5 * (lane_d[j - 1] + half[j - 1] + lane_d[j] - half[j]) for j in range(1, n)]
     bounds.append(lane_d[-1] + half[-1])
-    in_merge = (grid >= 0.0) & (grid <= merge_end)
-    merge_right = np.where(in_merge, np.interp(grid, merge_s, merge_d) - merge_w / 2.0, np.nan)
+    in_merge = (grid >= 0.0) & (grid <= taper_end)
+    taper = np.clip((grid - merge_end) / TAPER_LENGTH_M, 0.0, 1.0)
+    merge_right = np.where(grid <= merge_end, np.interp(grid, merge_s, merge_d) - merge_w / 2.0,
+                           bounds[0] - (1.0 - taper) * merge_w)
+    merge_right = np.where(in_merge, merge_right, np.nan)
 
     def points_along(d_values: np.ndarray) -> list[Point3d]:
         x, y = main.to_cartesian(grid, d_values)
@@ -182,8 +187,9 @@ def build_site_map(site: Site, network: SiteNetwork) -> SiteMap:
     merge_x, merge_y = main.to_cartesian(grid[merge_grid], merge_right[merge_grid])
     merge_points = {
         int(i): Point3d(ids.next_point(), float(px), float(py), 0.0)
-        for i, px, py in zip(merge_grid, merge_x, merge_y, strict=True)
+        for i, px, py in zip(merge_grid[:-1], merge_x[:-1], merge_y[:-1], strict=True)
     }
+    merge_points[int(merge_grid[-1])] = bound_points[0][int(merge_grid[-1])]  # the taper closes on lane 0
     cut_index = np.searchsorted(grid, cuts)
     speed = site.speed_limit * 3.6
 
@@ -191,7 +197,7 @@ def build_site_map(site: Site, network: SiteNetwork) -> SiteMap:
     merge_lanelets: list[int] = []
     for i0, i1 in pairwise(cut_index):
         s_mid = 0.5 * (grid[i0] + grid[i1])
-        merging = 0.0 <= s_mid <= merge_end
+        merging = 0.0 <= s_mid <= taper_end
         lines = []
         for j in range(n + 1):
             dashed = 0 < j < n or (j == 0 and merging)

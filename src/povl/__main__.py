@@ -1,0 +1,5 @@
+"""``python -m povl`` runs the command line."""
+
+from povl.cli import main
+
+main()

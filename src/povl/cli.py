@@ -1,0 +1,120 @@
+"""The ``povl`` command line."""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import click
+
+from povl import __version__
+from povl.errors import PovlInputError, SimulationError
+from povl.sim.sites import SITES
+
+DEFAULT_DATA_DIR = Path("povl_data") / "benchmark"
+
+
+def _table(rows: Sequence[dict[str, Any]]) -> str:
+    """A plain-text table of ``rows`` (all with the same keys)."""
+    if not rows:
+        return "(empty)"
+    keys = list(rows[0])
+    cells = [[str(r[k]) for k in keys] for r in rows]
+    widths = [max(len(k), *(len(c[i]) for c in cells)) for i, k in enumerate(keys)]
+    line = "  ".join(k.ljust(w) for k, w in zip(keys, widths, strict=True))
+    body = ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in cells]
+    return "\n".join([line, "  ".join("-" * w for w in widths), *body])
+
+
+@click.group()
+@click.version_option(__version__, prog_name="povl")
+def cli() -> None:
+    """povl: trajectory prediction from variable-length observations and MPC highway merging."""
+
+
+@cli.command()
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=DEFAULT_DATA_DIR,
+              show_default=True, help="Dataset folder (exiD layout: data/, maps/).")
+@click.option("--site", type=click.Choice(sorted(SITES)),
+              default=None, help="Simulate one recording of this site instead of the default benchmark.")
+@click.option("--minutes", type=click.FloatRange(min=0.1, max=240), default=None,
+              help="Recorded minutes per recording (default: benchmark 6, single recording 10).")
+@click.option("--main-flow", type=click.FloatRange(min=50, max=3000), default=1400.0, show_default=True,
+              help="Single recording: main carriageway demand [veh/h/lane].")
+@click.option("--ramp-flow", type=click.FloatRange(min=10, max=2500), default=700.0, show_default=True,
+              help="Single recording: slip road demand [veh/h].")
+@click.option("--seed", type=int, default=1, show_default=True, help="Single recording: SUMO seed.")
+@click.option("--recording-id", type=click.IntRange(min=0, max=99), default=1, show_default=True,
+              help="Single recording: levelX recordingId.")
+@click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel SUMO runs (default: cores).")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def simulate(
+    out_dir: Path, site: str | None, minutes: float | None, main_flow: float, ramp_flow: float, seed: int,
+    recording_id: int, workers: int | None, as_json: bool,
+) -> None:
+    """Simulate merge recordings with SUMO and write them in exiD format.
+
+    With no options, generates the embedded default benchmark (three sites, five recordings each,
+    split by recording into train/val/test) and prints a summary; a second call is instant.
+    """
+    from povl.sim import RecordingSpec, TrafficSpec, default_recordings, generate_benchmark, summarise
+
+    if site is None:
+        specs = default_recordings() if minutes is None else default_recordings(minutes * 60.0)
+    else:
+        traffic = TrafficSpec(main_flow=main_flow, ramp_flow=ramp_flow)
+        specs = [RecordingSpec(recording_id, site, traffic, (minutes or 10.0) * 60.0, seed, split="test")]
+    manifest, cached = generate_benchmark(out_dir, specs, workers=workers, progress=not as_json)
+    summary = summarise(manifest)
+    if as_json:
+        click.echo(json.dumps({"out": str(out_dir), "cached": cached, "locations": summary}, indent=2))
+        return
+    state = "cached" if cached else "generated"
+    click.echo(f"{state}: {out_dir} ({len(manifest['recordings'])} recordings)")
+    click.echo(_table(summary))
+
+
+@cli.command()
+@click.argument("tracks", type=click.Path(path_type=Path))
+@click.option("--map", "map_path", type=click.Path(path_type=Path), default=None,
+              help="exiD: lanelet2 map (default: ../maps/lanelet2/<locationId>_*.osm).")
+@click.option("--json", "json_out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write the summary to this JSON file.")
+def inspect(tracks: Path, map_path: Path | None, json_out: Path | None) -> None:
+    """Read and validate a recording (exiD or highD NN_tracks.csv) and summarise it."""
+    from povl.atomic import write_json_atomic
+    from povl.data import read_recording
+
+    recording = read_recording(tracks, map_path)
+    summary = recording.summary()
+    if json_out is not None:
+        write_json_atomic(json_out, summary)
+    click.echo(json.dumps(summary, indent=2))
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Entry point: bad input exits with status 2 and one line on stderr, never a traceback."""
+    try:
+        cli.main(args=list(argv) if argv is not None else None, prog_name="povl", standalone_mode=False)
+    except click.exceptions.Abort:
+        click.echo("aborted", err=True)
+        sys.exit(130)
+    except click.ClickException as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except PovlInputError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    except SimulationError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        click.echo("interrupted", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,33 @@
+"""Shared fixtures: short real SUMO simulations of every site, written in exiD format."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from povl.sim import SITES, RecordingSpec, TrafficSpec, generate_benchmark
+
+REPO = Path(__file__).resolve().parents[1]
+SHORT_SPECS = [
+    RecordingSpec(i + 1, name, TrafficSpec(main_flow=1500.0, ramp_flow=900.0), duration_s=60.0, seed=11 + i)
+    for i, name in enumerate(SITES)
+]
+
+
+@pytest.fixture(scope="session")
+def short_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One 60-second recording per site (heavy slip-road demand), generated once per test session."""
+    out = tmp_path_factory.mktemp("short_dataset")
+    generate_benchmark(out, SHORT_SPECS, workers=min(2, os.cpu_count() or 1), progress=False)
+    return out
+
+
+def run_povl(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    """Run the ``povl`` command line in a subprocess."""
+    return subprocess.run(
+        [sys.executable, "-m", "povl", *args], capture_output=True, text=True, cwd=cwd, check=False
+    )
