@@ -10,11 +10,16 @@ floating-point precision.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 FloatArray = NDArray[np.float64]
+GRID_MIN_POINTS = 20_000
+CHUNK_POINTS = 32_768
 
 
 def _cross(ax: FloatArray, ay: FloatArray, bx: FloatArray, by: FloatArray) -> FloatArray:
@@ -54,6 +59,7 @@ class ReferencePath:
         normals[1:-1] = bisector / np.linalg.norm(bisector, axis=1, keepdims=True)
         self._normals = normals
         self._tree = cKDTree(pts)
+        self._grid: _VertexGrid | None = None
 
     @property
     def length(self) -> float:
@@ -95,55 +101,142 @@ class ReferencePath:
         normal = self._normal(seg, t)
         return np.arctan2(-normal[..., 0], normal[..., 1])
 
-    def to_frenet(self, x: ArrayLike, y: ArrayLike, candidates: int = 3) -> tuple[FloatArray, FloatArray]:
+    def _refine_nearest(
+        self, qx: FloatArray, qy: FloatArray, guess: NDArray[np.intp], window: int
+    ) -> NDArray[np.intp]:
+        """The nearest vertex among those within ``window`` vertices of ``guess``."""
+        best = guess.copy()
+        best_dist = (qx - self.points[guess, 0]) ** 2 + (qy - self.points[guess, 1]) ** 2
+        last = len(self.points) - 1
+        for offset in range(-window, window + 1):
+            if offset == 0:
+                continue
+            v = np.clip(guess + offset, 0, last)
+            dist = (qx - self.points[v, 0]) ** 2 + (qy - self.points[v, 1]) ** 2
+            closer = dist < best_dist
+            best[closer], best_dist[closer] = v[closer], dist[closer]
+        return best
+
+    def _solve_on_segment(
+        self, qx: FloatArray, qy: FloatArray, seg: NDArray[np.intp]
+    ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+        """Frenet coordinates of the points relative to segment ``seg`` (one per point), and feasibility.
+
+        Solves ``q = P + t e + d n(t)`` with ``n(t) = N0 + t dN``: the cross product of
+        ``q - P - t e`` with ``n(t)`` vanishes, a quadratic in ``t``.
+        """
+        px, py = self.points[seg, 0], self.points[seg, 1]
+        ex, ey = self._seg[seg, 0], self._seg[seg, 1]
+        n0x, n0y = self._normals[seg, 0], self._normals[seg, 1]
+        dnx, dny = self._normals[seg + 1, 0] - n0x, self._normals[seg + 1, 1] - n0y
+        rx, ry = qx - px, qy - py
+        a = -_cross(ex, ey, dnx, dny)
+        b = _cross(rx, ry, dnx, dny) - _cross(ex, ey, n0x, n0y)
+        c = _cross(rx, ry, n0x, n0y)
+        t = _solve_unit_root(a, b, c)
+        n_seg = len(self._seg)
+        lo = np.where(seg == 0, -np.inf, -1e-9)
+        hi = np.where(seg == n_seg - 1, np.inf, 1.0 + 1e-9)
+        feasible = (t >= lo) & (t <= hi)  # False for NaN
+        tc = np.clip(t, 0.0, 1.0)
+        nx = n0x + tc * dnx
+        ny = n0y + tc * dny
+        d = ((rx - t * ex) * nx + (ry - t * ey) * ny) / (nx * nx + ny * ny)
+        s = self.s_vertices[seg] + t * self._seg_len[seg]
+        return s, d, feasible
+
+    def to_frenet(self, x: ArrayLike, y: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Cartesian ``(x, y)`` [m] to Frenet ``(s, d)`` [m]; any matching shapes.
 
-        The foot point is searched on the segments around the ``candidates`` nearest vertices, which
-        is exact for points closer to the path than its radius of curvature.
+        The foot point is searched on the segments around the path vertex nearest to the point
+        (looked up in a precomputed grid, or a k-d tree far from the path), which is exact for
+        points closer to the path than its radius of curvature.
         """
         xa, ya = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
         shape = xa.shape
-        q = np.stack([xa.ravel(), ya.ravel()], axis=1)
-        if len(q) == 0:
+        qx_all, qy_all = np.ascontiguousarray(xa.ravel()), np.ascontiguousarray(ya.ravel())
+        n = len(qx_all)
+        if n == 0:
             return np.zeros(shape), np.zeros(shape)
-        k = min(candidates, len(self.points))
-        _, nearest = self._tree.query(q, k=k)
-        nearest = nearest.reshape(len(q), k)
+        if n >= GRID_MIN_POINTS and self._grid is None:
+            self._grid = _VertexGrid(self.points, self._seg_len, self._tree)
+        s_out, d_out = np.empty(n), np.empty(n)
+        # cache-sized chunks on a few threads: numpy releases the GIL inside its loops
+        bounds = [(i, min(i + CHUNK_POINTS, n)) for i in range(0, n, CHUNK_POINTS)]
+
+        def work(span: tuple[int, int]) -> None:
+            i0, i1 = span
+            s_out[i0:i1], d_out[i0:i1] = self._to_frenet_flat(qx_all[i0:i1], qy_all[i0:i1])
+
+        if len(bounds) == 1:
+            work(bounds[0])
+        else:
+            with ThreadPoolExecutor(max_workers=min(len(bounds), os.cpu_count() or 1)) as pool:
+                list(pool.map(work, bounds))
+        return s_out.reshape(shape), d_out.reshape(shape)
+
+    def _to_frenet_flat(self, qx: FloatArray, qy: FloatArray) -> tuple[FloatArray, FloatArray]:
+        q = np.stack([qx, qy], axis=1)
+        if self._grid is None:  # a k-d tree query beats building the lookup grid
+            vertex = self._tree.query(q, k=1)[1].astype(np.intp)
+        else:
+            vertex = self._refine_nearest(qx, qy, self._grid.nearest_vertex(q), self._grid.window)
         n_seg = len(self._seg)
-        segs = np.concatenate([nearest - 1, nearest], axis=1).clip(0, n_seg - 1)  # (N, 2k)
-
-        p0 = self.points[segs]
-        e = self._seg[segs]
-        n0 = self._normals[segs]
-        dn = self._normals[segs + 1] - n0
-        rx, ry = q[:, None, 0] - p0[..., 0], q[:, None, 1] - p0[..., 1]
-        a = -_cross(e[..., 0], e[..., 1], dn[..., 0], dn[..., 1])
-        b = _cross(rx, ry, dn[..., 0], dn[..., 1]) - _cross(e[..., 0], e[..., 1], n0[..., 0], n0[..., 1])
-        c = _cross(rx, ry, n0[..., 0], n0[..., 1])
-        t = _solve_unit_root(a, b, c)
-
-        lo = np.where(segs == 0, -np.inf, -1e-9)
-        hi = np.where(segs == n_seg - 1, np.inf, 1.0 + 1e-9)
-        feasible = np.isfinite(t) & (t >= lo) & (t <= hi)
-        tc = np.clip(t, 0.0, 1.0)
-        nx = n0[..., 0] + tc * dn[..., 0]
-        ny = n0[..., 1] + tc * dn[..., 1]
-        fx = rx - t * e[..., 0]
-        fy = ry - t * e[..., 1]
-        d = (fx * nx + fy * ny) / (nx * nx + ny * ny)
-        score = np.where(feasible, np.abs(d), np.inf)
-        best = np.argmin(score, axis=1)
-        rows = np.arange(len(q))
-        seg_best = segs[rows, best]
-        s = self.s_vertices[seg_best] + t[rows, best] * self._seg_len[seg_best]
-        d_best = d[rows, best]
-        lost = ~np.isfinite(score[rows, best])
+        best_s = np.empty(len(q))
+        best_d = np.empty(len(q))
+        best_score = np.full(len(q), np.inf)
+        for seg in (np.maximum(vertex - 1, 0), np.minimum(vertex, n_seg - 1)):
+            s, d, feasible = self._solve_on_segment(qx, qy, seg)
+            score = np.where(feasible, np.abs(d), np.inf)
+            better = score < best_score
+            best_s[better], best_d[better], best_score[better] = s[better], d[better], score[better]
+        lost = ~np.isfinite(best_score)
         if lost.any():  # only beyond a sharp corner: fall back to the nearest vertex
-            v = nearest[lost, 0]
-            s[lost] = self.s_vertices[v]
-            normal = self._normals[v]
-            d_best[lost] = np.einsum("ij,ij->i", q[lost] - self.points[v], normal)
-        return s.reshape(shape), d_best.reshape(shape)
+            v = vertex[lost]
+            best_s[lost] = self.s_vertices[v]
+            best_d[lost] = np.einsum("ij,ij->i", q[lost] - self.points[v], self._normals[v])
+        return best_s, best_d
+
+
+class _VertexGrid:
+    """Nearest path vertex by a lookup table on a square grid around the path.
+
+    Each cell stores the vertex nearest to its centre; the true nearest vertex of any point in the
+    cell is then within ``window`` vertices of it. Points off the grid use the k-d tree.
+    """
+
+    MARGIN_M = 150.0
+    MAX_CELLS = 400_000
+
+    def __init__(self, points: FloatArray, seg_len: FloatArray, tree: cKDTree) -> None:
+        self._tree = tree
+        lo = points.min(axis=0) - self.MARGIN_M
+        hi = points.max(axis=0) + self.MARGIN_M
+        area = float(np.prod(hi - lo))
+        cell = max(float(np.median(seg_len)), np.sqrt(area / self.MAX_CELLS), 0.25)
+        shape = np.ceil((hi - lo) / cell).astype(np.int64) + 1
+        gx = lo[0] + cell * (np.arange(shape[0]) + 0.5)
+        gy = lo[1] + cell * (np.arange(shape[1]) + 0.5)
+        centres = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)
+        _, nearest = tree.query(centres, k=1)
+        self._lo = lo
+        self._cell = cell
+        self._shape = shape
+        self._nearest = nearest.astype(np.int32).reshape(shape)
+        # a point is at most half a cell diagonal from its cell centre: look that far along the path
+        reach = cell * np.sqrt(0.5)
+        self.window = int(min(8, 1 + np.ceil(reach / max(float(seg_len.min()), 1e-3))))
+
+    def nearest_vertex(self, q: FloatArray) -> NDArray[np.intp]:
+        """Index of a vertex within ``window`` vertices of the nearest one, for each point of ``q`` ``(N, 2)``."""
+        ij = np.floor((q - self._lo) / self._cell).astype(np.int64)
+        inside = (ij >= 0).all(axis=1) & (ij[:, 0] < self._shape[0]) & (ij[:, 1] < self._shape[1])
+        out = np.empty(len(q), dtype=np.intp)
+        out[inside] = self._nearest[ij[inside, 0], ij[inside, 1]]
+        if not inside.all():
+            _, far = self._tree.query(q[~inside], k=1)
+            out[~inside] = far
+        return out
 
 
 def _solve_unit_root(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
