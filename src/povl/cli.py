@@ -15,6 +15,7 @@ from povl.errors import PovlInputError, SimulationError
 from povl.sim.sites import SITES
 
 DEFAULT_DATA_DIR = Path("povl_data") / "benchmark"
+DEFAULT_PREPARED_DIR = Path("povl_data") / "prepared"
 
 
 def _table(rows: Sequence[dict[str, Any]]) -> str:
@@ -75,6 +76,41 @@ def simulate(
     state = "cached" if cached else "generated"
     click.echo(f"{state}: {out_dir} ({len(manifest['recordings'])} recordings)")
     click.echo(_table(summary))
+
+
+@cli.command()
+@click.option("--data", "data_dir", type=click.Path(file_okay=False, path_type=Path), default=DEFAULT_DATA_DIR,
+              show_default=True, help="Dataset folder holding data/NN_tracks.csv (exiD or highD format).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=DEFAULT_PREPARED_DIR,
+              show_default=True, help="Folder of the prepared samples (cache).")
+@click.option("--splits", "splits_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="YAML {train: [ids], val: [ids], test: [ids]} (default: the benchmark's splits).")
+@click.option("--perception-range", type=click.FloatRange(min=10, max=390), default=150.0, show_default=True,
+              help="Surrounding vehicles beyond this [m] are ghosts.")
+@click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel recordings (default: cores).")
+@click.option("--json", "as_json", is_flag=True, help="Print the totals as JSON.")
+def prepare(
+    data_dir: Path, out_dir: Path, splits_file: Path | None, perception_range: float, workers: int | None,
+    as_json: bool,
+) -> None:
+    """Turn recordings into cached samples: 28 features per step, 5 Hz, observations 2..15 steps.
+
+    A second run with the same inputs and options is instant; a changed recording or option
+    rebuilds what it affects.
+    """
+    from povl.features import FeatureConfig
+    from povl.features import prepare as run_prepare
+
+    if not data_dir.is_dir():
+        raise PovlInputError(f"{data_dir}: no such dataset folder (run povl simulate first)")
+    config = FeatureConfig(perception_range_m=perception_range)
+    manifest, cached = run_prepare(data_dir, out_dir, config, splits_file, workers, progress=not as_json)
+    if as_json:
+        click.echo(json.dumps({"out": str(out_dir), "cached": cached, "totals": manifest["totals"]}, indent=2))
+        return
+    click.echo(f"{'cached' if cached else 'prepared'}: {out_dir}")
+    rows = [{"split": split, **counts} for split, counts in manifest["totals"].items()]
+    click.echo(_table(rows))
 
 
 @cli.command()

@@ -16,7 +16,7 @@ import pandas as pd
 
 from povl.sim.network import SiteNetwork
 from povl.sim.sites import Site
-from povl.sim.smoothing import cumulative_max, distance_average, gradient, moving_average, track_bounds
+from povl.trackops import cumulative_max, distance_average, gradient, moving_average, track_bounds
 from povl.sim.traffic import STEP_LENGTH_S, vehicle_classes
 
 LONGITUDINAL_HALF_WINDOW = 3  # frames, three passes: a Gaussian of sigma ~0.11 s

@@ -1,4 +1,4 @@
-"""Per-track smoothing of concatenated trajectories, vectorised over all tracks at once.
+"""Per-track operations on concatenated trajectories, vectorised over all tracks at once.
 
 Rows of all tracks lie in one array, each track a contiguous block; ``first``/``last`` give, for
 every row, the index of its track's first and last row. Windows shrink symmetrically near a

@@ -1,0 +1,260 @@
+"""``povl prepare``: recordings -> per-row arrays and sample indices on disk, cached by content hash.
+
+Layout of a prepared folder::
+
+    manifest.json                 config and its hash, per recording: split, source file hashes,
+                                  counts and folder; normalisation statistics of the training split
+    rec_NN_<key>/features.npy     (N, 28) float32
+                 frenet.npy       (N, 4) float64: s_main, d_main, s_slip, d_slip [m]
+                 xy.npy           (N, 2) float64: centre x, y [m]
+                 path.npy, segment.npy, track_id.npy, step.npy, direction.npy
+                 sample_row.npy   (S,) int64, sample_len.npy (S,) int8
+
+``key`` hashes the feature configuration with the source files' SHA-256, so a second run with the
+same inputs only re-hashes them, and a changed input or configuration rebuilds exactly what changed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from tqdm import tqdm
+
+from povl import __version__
+from povl.atomic import config_hash, file_sha256, write_json_atomic
+from povl.data import read_recording
+from povl.data.exid import sibling
+from povl.errors import PovlInputError
+from povl.features.config import FEATURE_NAMES, N_FEATURES, FeatureConfig
+from povl.features.features import compute_features
+from povl.features.samples import sample_index
+from povl.features.scene import build_scenes
+
+MANIFEST = "manifest.json"
+PIPELINE_VERSION = 1  # bump when the arrays change for the same inputs and configuration
+SPLITS = ("train", "val", "test")
+ARRAYS = ("features", "frenet", "xy", "path", "segment", "track_id", "step", "direction", "sample_row", "sample_len")
+
+
+def find_recordings(dataset_dir: Path) -> list[Path]:
+    """``NN_tracks.csv`` files of a dataset folder (``data/`` inside it, or the folder itself)."""
+    folder = dataset_dir / "data" if (dataset_dir / "data").is_dir() else dataset_dir
+    found = sorted(folder.glob("*_tracks.csv"))
+    if not found:
+        raise PovlInputError(f"{dataset_dir}: no NN_tracks.csv recordings found")
+    return found
+
+
+def _recording_id(tracks: Path) -> int:
+    prefix = tracks.name.removesuffix("_tracks.csv")
+    if not prefix.isdigit():
+        raise PovlInputError(f"{tracks}: expected a file named NN_tracks.csv")
+    return int(prefix)
+
+
+def assign_splits(dataset_dir: Path, ids: Sequence[int], splits_file: Path | None) -> dict[int, str]:
+    """Split by recording: a YAML file ``{train: [ids], val: [...], test: [...]}``, else the splits
+    of a generated benchmark (``benchmark.json``), else every 7th recording tests and the one
+    before it validates."""
+    if splits_file is not None:
+        try:
+            spec = yaml.safe_load(splits_file.read_text(encoding="utf-8"))
+            mapping = {int(i): name for name in SPLITS for i in (spec.get(name) or [])}
+        except (OSError, yaml.YAMLError, AttributeError, TypeError, ValueError) as exc:
+            raise PovlInputError(f"{splits_file}: not a splits file ({str(exc).splitlines()[0]})") from None
+    elif (dataset_dir / "benchmark.json").is_file():
+        bench = json.loads((dataset_dir / "benchmark.json").read_text(encoding="utf-8"))
+        mapping = {int(r["recording_id"]): r["split"] for r in bench["recordings"]}
+    else:
+        ordered = sorted(ids)
+        mapping = {rid: ("test" if i % 7 == 6 else "val" if i % 7 == 5 else "train") for i, rid in enumerate(ordered)}
+    missing = [i for i in ids if i not in mapping]
+    if missing:
+        raise PovlInputError(f"recordings {missing} have no split")
+    return {i: mapping[i] for i in ids}
+
+
+def source_files(tracks: Path) -> list[Path]:
+    """The files a recording is read from (CSVs, and for exiD the map and site description)."""
+    files = [tracks, sibling(tracks, "tracksMeta.csv"), sibling(tracks, "recordingMeta.csv")]
+    maps = tracks.resolve().parent.parent / "maps"
+    if maps.is_dir():
+        files += sorted(p for p in maps.rglob("*") if p.suffix in {".osm", ".yaml"})
+    return [f for f in files if f.is_file()]
+
+
+def _prepare_one(args: tuple[Path, FeatureConfig, Path]) -> dict[str, Any]:
+    tracks, config, target = args
+    recording = read_recording(tracks)
+    scenes = build_scenes(recording, config)
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in ARRAYS}
+    row_offset = segment_offset = 0
+    for scene in scenes:
+        rows, lengths = sample_index(scene.segment, config)
+        parts["features"].append(compute_features(scene, config))
+        parts["frenet"].append(np.stack([scene.s_main, scene.d_main, scene.s_slip, scene.d_slip], axis=1))
+        parts["xy"].append(np.stack([scene.x, scene.y], axis=1))
+        parts["path"].append(scene.path.astype(np.int8))
+        parts["segment"].append((scene.segment + segment_offset).astype(np.int32))
+        parts["track_id"].append(scene.track_id.astype(np.int64))
+        parts["step"].append(scene.step.astype(np.int64))
+        parts["direction"].append(np.full(len(scene), scene.direction, np.int8))
+        parts["sample_row"].append(rows + row_offset)
+        parts["sample_len"].append(lengths)
+        row_offset += len(scene)
+        segment_offset += int(scene.segment[-1]) + 1
+    arrays = {name: np.concatenate(chunks) for name, chunks in parts.items()}
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    try:
+        for name, values in arrays.items():
+            np.save(tmp / f"{name}.npy", values)
+        if target.exists():
+            shutil.rmtree(target)
+        os.replace(tmp, target)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    feats = arrays["features"].astype(np.float64)
+    return {
+        "rows": int(len(feats)),
+        "tracks": int(len(np.unique(arrays["track_id"]))),
+        "samples": int(len(arrays["sample_row"])),
+        "feature_sum": feats.sum(axis=0).tolist(),
+        "feature_sumsq": (feats * feats).sum(axis=0).tolist(),
+    }
+
+
+def _normalisation(records: list[dict[str, Any]]) -> dict[str, Any]:
+    train = [r for r in records if r["split"] == "train"]
+    if not train:
+        raise PovlInputError("no training recording: normalisation statistics need one")
+    count = sum(r["rows"] for r in train)
+    total = np.sum([r["feature_sum"] for r in train], axis=0)
+    total_sq = np.sum([r["feature_sumsq"] for r in train], axis=0)
+    mean = total / count
+    std = np.sqrt(np.maximum(total_sq / count - mean**2, 0.0))
+    std = np.where(std < 1e-6, 1.0, std)
+    return {"from": "train", "rows": int(count), "features": list(FEATURE_NAMES),
+            "mean": mean.tolist(), "std": std.tolist()}
+
+
+def prepare(
+    dataset_dir: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    config: FeatureConfig | None = None,
+    splits_file: Path | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+) -> tuple[dict[str, Any], bool]:
+    """Prepare (or reuse) the samples of every recording of ``dataset_dir``; return the manifest
+    and whether nothing had to be rebuilt."""
+    dataset = Path(dataset_dir)
+    out = Path(out_dir)
+    config = config or FeatureConfig()
+    config_digest = config_hash({"pipeline": PIPELINE_VERSION, "features": config.to_json()})
+    recordings = find_recordings(dataset)
+    ids = [_recording_id(t) for t in recordings]
+    splits = assign_splits(dataset, ids, splits_file)
+
+    previous = _load_manifest(out)
+    records, jobs = [], []
+    for tracks, rid in zip(recordings, ids, strict=True):
+        hashes = {str(f.relative_to(dataset) if f.is_relative_to(dataset) else f): file_sha256(f)
+                  for f in source_files(tracks)}
+        key = config_hash({"config": config_digest, "files": hashes})
+        folder = f"rec_{rid:02d}_{key}"
+        record = {"recording_id": rid, "split": splits[rid], "key": key, "dir": folder,
+                  "tracks_file": str(tracks), "files_sha256": hashes}
+        old = previous.get(key) if previous else None
+        if old is not None and all((out / folder / f"{a}.npy").is_file() for a in ARRAYS):
+            record.update({k: old[k] for k in ("rows", "tracks", "samples", "feature_sum", "feature_sumsq")})
+        else:
+            jobs.append((tracks, config, out / folder, record))
+        records.append(record)
+
+    if jobs:
+        workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+        bar = tqdm(total=len(jobs), desc="prepare", unit="rec", disable=not progress)
+        args = [(tracks, config, target) for tracks, config, target, _ in jobs]
+        if workers == 1:
+            results = []
+            for a in args:
+                results.append(_prepare_one(a))
+                bar.update()
+        else:
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                results = []
+                for result in pool.map(_prepare_one, args):
+                    results.append(result)
+                    bar.update()
+        bar.close()
+        for (_, _, _, record), result in zip(jobs, results, strict=True):
+            record.update(result)
+    keep = {r["dir"] for r in records}
+    for stale in out.glob("rec_*"):
+        if stale.is_dir() and stale.name not in keep:
+            shutil.rmtree(stale, ignore_errors=True)
+    manifest = {
+        "povl_version": __version__,
+        "config_hash": config_digest,
+        "config": config.to_json(),
+        "dataset": str(dataset),
+        "recordings": records,
+        "normalisation": _normalisation(records),
+        "totals": {split: {"recordings": sum(r["split"] == split for r in records),
+                           "tracks": sum(r["tracks"] for r in records if r["split"] == split),
+                           "samples": sum(r["samples"] for r in records if r["split"] == split)}
+                   for split in SPLITS},
+    }
+    write_json_atomic(out / MANIFEST, manifest)
+    return manifest, not jobs
+
+
+def _load_manifest(out: Path) -> dict[str, dict[str, Any]] | None:
+    path = out / MANIFEST
+    if not path.is_file():
+        return None
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+        return {r["key"]: r for r in manifest["recordings"]}
+    except (OSError, json.JSONDecodeError, KeyError, TypeError):
+        return None
+
+
+@dataclass
+class PreparedRecording:
+    """Memory-mapped arrays of one prepared recording (names as in :data:`ARRAYS`)."""
+
+    recording_id: int
+    split: str
+    arrays: dict[str, np.ndarray]
+
+
+def open_prepared(out_dir: str | os.PathLike[str]) -> tuple[dict[str, Any], list[PreparedRecording]]:
+    """The manifest and the memory-mapped recordings of a prepared folder."""
+    out = Path(out_dir)
+    path = out / MANIFEST
+    if not path.is_file():
+        raise PovlInputError(f"{out}: not a prepared folder (no {MANIFEST}; run povl prepare)")
+    manifest = json.loads(path.read_text(encoding="utf-8"))
+    recordings = []
+    for record in manifest["recordings"]:
+        folder = out / record["dir"]
+        try:
+            arrays = {name: np.load(folder / f"{name}.npy", mmap_mode="r", allow_pickle=False) for name in ARRAYS}
+        except (OSError, ValueError) as exc:
+            raise PovlInputError(f"{folder}: unreadable prepared arrays ({exc})") from None
+        if arrays["features"].shape[1:] != (N_FEATURES,):
+            raise PovlInputError(f"{folder}: features are not (N, {N_FEATURES})")
+        recordings.append(PreparedRecording(record["recording_id"], record["split"], arrays))
+    return manifest, recordings

@@ -1,0 +1,86 @@
+"""Configuration of the feature pipeline (validated once, hashed into the sample cache)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+from povl.errors import PovlInputError
+
+N_FEATURES = 28
+N_SURROUNDING = 10
+# names of the 28 input features, in order (units in FEATURE_UNITS)
+FEATURE_NAMES: tuple[str, ...] = (
+    "lateral_position_in_lane",
+    "lateral_velocity",
+    "longitudinal_velocity",
+    "lateral_acceleration",
+    "longitudinal_acceleration",
+    *(
+        f"{sv}_{axis}"
+        for sv in (
+            "preceding", "following",
+            "right_close_preceding", "right_close_following", "right_far_preceding", "right_far_following",
+            "left_close_preceding", "left_close_following", "left_far_preceding", "left_far_following",
+        )
+        for axis in ("ds", "dd")
+    ),
+    "lane_width",
+    "right_lane_type",
+    "left_lane_type",
+)
+FEATURE_UNITS: tuple[str, ...] = ("m", "m/s", "m/s", "m/s^2", "m/s^2", *(["m"] * 20), "m", "type", "type")
+# surrounding-vehicle slots: (lane offset from the target's lane, ahead?, rank in that direction)
+SURROUNDING_SLOTS: tuple[tuple[int, bool, int], ...] = (
+    (0, True, 0), (0, False, 0),
+    (-1, True, 0), (-1, False, 0), (-1, True, 1), (-1, False, 1),
+    (1, True, 0), (1, False, 0), (1, True, 1), (1, False, 1),
+)
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """Everything that decides the samples.
+
+    Attributes:
+        sample_rate_hz: rate of observations and predictions [Hz].
+        min_observation: shortest observation [steps] (2 = 0.4 s at 5 Hz).
+        max_observation: longest observation [steps]; shorter ones are zero-padded to this.
+        horizon: predicted future steps (25 = 5 s at 5 Hz).
+        perception_range_m: surrounding vehicles farther ahead/behind than this [m] are ghosts.
+        ghost_ds_m: longitudinal offset [m] of a ghost: +this ahead, -this behind.
+        ghost_dd_m: lateral offset [m] of a ghost: 0 in the own lane, -/+ this to the right/left.
+        vehicle_classes: classes that are target and surrounding vehicles.
+    """
+
+    sample_rate_hz: float = 5.0
+    min_observation: int = 2
+    max_observation: int = 15
+    horizon: int = 25
+    perception_range_m: float = 150.0
+    ghost_ds_m: float = 400.0
+    ghost_dd_m: float = 3.5
+    vehicle_classes: tuple[str, ...] = ("car", "van", "truck", "bus", "truck_bus")
+
+    def __post_init__(self) -> None:
+        if not 2 <= self.min_observation <= self.max_observation:
+            raise PovlInputError("need 2 <= min_observation <= max_observation")
+        if self.horizon < 1 or self.sample_rate_hz <= 0:
+            raise PovlInputError("horizon and sample rate must be positive")
+        if self.ghost_ds_m <= self.perception_range_m:
+            raise PovlInputError("ghost vehicles must sit beyond the perception range")
+
+    def frame_step(self, frame_rate: float) -> int:
+        """Source frames per sample step; the recording's rate must be a multiple of the sample rate."""
+        ratio = frame_rate / self.sample_rate_hz
+        step = round(ratio)
+        if step < 1 or abs(ratio - step) > 1e-6:
+            raise PovlInputError(
+                f"frame rate {frame_rate:g} Hz is not a multiple of the {self.sample_rate_hz:g} Hz sample rate"
+            )
+        return step
+
+    def to_json(self) -> dict[str, object]:
+        """Plain-JSON form."""
+        out = asdict(self)
+        out["vehicle_classes"] = list(self.vehicle_classes)
+        return out
