@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from povl.errors import RecordingError
 
@@ -53,11 +54,14 @@ def numeric(df: pd.DataFrame, columns: Iterable[str], path: Path, integer: bool 
     """Convert ``columns`` in place to finite numbers (integers if ``integer``) or fail at the first bad row."""
     for column in columns:
         raw = df[column]
-        values = pd.to_numeric(raw, errors="coerce")
-        bad_text = values.isna().to_numpy() & raw.notna().to_numpy()
-        if bad_text.any():
-            row = int(np.argmax(bad_text))
-            raise fail(path, f"not a number: {str(raw.iloc[row])[:40]!r}", row, column)
+        if pd.api.types.is_numeric_dtype(raw) and not pd.api.types.is_bool_dtype(raw):
+            values = raw
+        else:
+            values = pd.to_numeric(raw, errors="coerce")
+            bad_text = values.isna().to_numpy() & raw.notna().to_numpy()
+            if bad_text.any():
+                row = int(np.argmax(bad_text))
+                raise fail(path, f"not a number: {str(raw.iloc[row])[:40]!r}", row, column)
         arr = values.to_numpy(dtype=np.float64, na_value=np.nan)
         if not np.isfinite(arr).all():
             row = int(np.argmax(~np.isfinite(arr)))
@@ -78,7 +82,9 @@ def first_of_multi(df: pd.DataFrame, column: str, path: Path) -> np.ndarray:
     if pd.api.types.is_numeric_dtype(raw):
         tmp = pd.DataFrame({column: raw})
     else:
-        tmp = pd.DataFrame({column: raw.astype("string").str.split(";", n=1).str[0].str.strip()})
+        text = pa.array(raw.astype(object).to_numpy(), type=pa.string(), from_pandas=True)
+        first = pc.utf8_trim_whitespace(pc.list_element(pc.split_pattern(text, ";", max_splits=1), 0))
+        tmp = pd.DataFrame({column: first.to_pandas()})
     numeric(tmp, [column], path, integer=True)
     return tmp[column].to_numpy()
 

@@ -126,9 +126,9 @@ def _prepare_one(args: tuple[Path, FeatureConfig, Path]) -> dict[str, Any]:
         shutil.rmtree(tmp, ignore_errors=True)
     feats = arrays["features"].astype(np.float64)
     return {
-        "rows": int(len(feats)),
-        "tracks": int(len(np.unique(arrays["track_id"]))),
-        "samples": int(len(arrays["sample_row"])),
+        "rows": len(feats),
+        "tracks": len(np.unique(arrays["track_id"])),
+        "samples": len(arrays["sample_row"]),
         "feature_sum": feats.sum(axis=0).tolist(),
         "feature_sumsq": (feats * feats).sum(axis=0).tolist(),
     }

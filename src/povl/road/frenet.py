@@ -190,8 +190,28 @@ class ReferencePath:
             score = np.where(feasible, np.abs(d), np.inf)
             better = score < best_score
             best_s[better], best_d[better], best_score[better] = s[better], d[better], score[better]
-        lost = ~np.isfinite(best_score)
-        if lost.any():  # only beyond a sharp corner: fall back to the nearest vertex
+        lost = np.flatnonzero(~np.isfinite(best_score))
+        if len(lost):  # the foot is further along (sharp corner or far point): widen the search
+            qx_l, qy_l, v = qx[lost], qy[lost], vertex[lost]
+            for offset in (-3, -2, 1, 2):
+                s, d, feasible = self._solve_on_segment(qx_l, qy_l, np.clip(v + offset, 0, n_seg - 1))
+                score = np.where(feasible, np.abs(d), np.inf)
+                better = score < best_score[lost]
+                best_s[lost[better]], best_d[lost[better]] = s[better], d[better]
+                best_score[lost[better]] = score[better]
+        lost = np.flatnonzero(~np.isfinite(best_score))
+        if len(lost):  # the grid's guess was off (uneven vertex spacing): ask the k-d tree
+            qx_l, qy_l = qx[lost], qy[lost]
+            v = self._tree.query(q[lost], k=1)[1].astype(np.intp)
+            vertex[lost] = v
+            for seg in (np.maximum(v - 1, 0), np.minimum(v, n_seg - 1)):
+                s, d, feasible = self._solve_on_segment(qx_l, qy_l, seg)
+                score = np.where(feasible, np.abs(d), np.inf)
+                better = score < best_score[lost]
+                best_s[lost[better]], best_d[lost[better]] = s[better], d[better]
+                best_score[lost[better]] = score[better]
+        lost = np.flatnonzero(~np.isfinite(best_score))
+        if len(lost):  # beyond a corner sharper than the frame can represent: nearest vertex
             v = vertex[lost]
             best_s[lost] = self.s_vertices[v]
             best_d[lost] = np.einsum("ij,ij->i", q[lost] - self.points[v], self._normals[v])
@@ -206,26 +226,27 @@ class _VertexGrid:
     """
 
     MARGIN_M = 150.0
-    MAX_CELLS = 400_000
+    MAX_CELLS = 150_000
 
     def __init__(self, points: FloatArray, seg_len: FloatArray, tree: cKDTree) -> None:
         self._tree = tree
         lo = points.min(axis=0) - self.MARGIN_M
         hi = points.max(axis=0) + self.MARGIN_M
         area = float(np.prod(hi - lo))
-        cell = max(float(np.median(seg_len)), np.sqrt(area / self.MAX_CELLS), 0.25)
+        typical = float(np.median(seg_len))
+        cell = max(typical, np.sqrt(area / self.MAX_CELLS), 0.25)
         shape = np.ceil((hi - lo) / cell).astype(np.int64) + 1
         gx = lo[0] + cell * (np.arange(shape[0]) + 0.5)
         gy = lo[1] + cell * (np.arange(shape[1]) + 0.5)
         centres = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)
-        _, nearest = tree.query(centres, k=1)
+        _, nearest = tree.query(centres, k=1, workers=-1)
         self._lo = lo
         self._cell = cell
         self._shape = shape
         self._nearest = nearest.astype(np.int32).reshape(shape)
         # a point is at most half a cell diagonal from its cell centre: look that far along the path
         reach = cell * np.sqrt(0.5)
-        self.window = int(min(8, 1 + np.ceil(reach / max(float(seg_len.min()), 1e-3))))
+        self.window = int(min(8, 1 + np.ceil(reach / max(typical, 1e-3))))
 
     def nearest_vertex(self, q: FloatArray) -> NDArray[np.intp]:
         """Index of a vertex within ``window`` vertices of the nearest one, for each point of ``q`` ``(N, 2)``."""

@@ -16,8 +16,8 @@ import pandas as pd
 
 from povl.sim.network import SiteNetwork
 from povl.sim.sites import Site
-from povl.trackops import cumulative_max, distance_average, gradient, moving_average, track_bounds
 from povl.sim.traffic import STEP_LENGTH_S, vehicle_classes
+from povl.trackops import cumulative_max, distance_average, gradient, moving_average, track_bounds
 
 LONGITUDINAL_HALF_WINDOW = 3  # frames, three passes: a Gaussian of sigma ~0.11 s
 LATERAL_HALF_WIDTH_M = 10.0  # metres of travel, two passes

@@ -1,0 +1,114 @@
+"""Sample index, batches, splits by recording, normalisation and the on-disk cache of ``povl prepare``."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from povl.features import FeatureConfig, make_batch, open_prepared, prepare, sample_index
+from tests.conftest import run_povl
+
+
+def test_sample_index_counts_every_track_step_and_length() -> None:
+    config = FeatureConfig()  # 2..15 observed steps, 25 predicted
+    segment = np.array([0] * 30 + [1] * 10 + [2] * 45)
+    rows, lengths = sample_index(segment, config)
+    # segment 0: current positions 1..4 (4 + 25 <= 29), lengths 2..p+1 -> 1+2+3+4 samples
+    first = rows < 30
+    assert sorted(zip(rows[first].tolist(), lengths[first].tolist(), strict=True)) == [
+        (p, n) for p in range(1, 5) for n in range(2, p + 2)
+    ]
+    assert not ((rows >= 30) & (rows < 40)).any(), "a 10-step track has no 25-step future"
+    # segment 2 (rows 40..84): positions 1..19, capped at 15 observed steps
+    third = rows >= 40
+    expected = sum(min(15, p + 1) - 1 for p in range(1, 20))
+    assert third.sum() == expected and lengths[third].max() == 15
+
+
+def test_batch_pads_in_front_and_slices_the_future() -> None:
+    config = FeatureConfig()
+    n = 60
+    features = np.arange(n * 28, dtype=np.float32).reshape(n, 28)
+    frenet = np.zeros((n, 4))
+    frenet[:, 0] = np.arange(n) * 2.0  # s_main grows 2 m a step
+    frenet[:, 1] = 1.0
+    frenet[:, 2] = np.arange(n) * 2.0 + 100.0  # s_slip
+    frenet[:, 3] = -0.5 * np.arange(n)
+    path = np.zeros(n, np.int8)
+    path[20] = 1
+    batch = make_batch(features, frenet, path, np.array([10, 20]), np.array([3, 15]), config)
+    assert batch.observation.shape == (2, 15, 28) and batch.future.shape == (2, 25, 2)
+    np.testing.assert_array_equal(batch.padding_mask[0], [True] * 12 + [False] * 3)
+    np.testing.assert_array_equal(batch.observation[0, -1], features[10])  # most recent step last
+    np.testing.assert_array_equal(batch.observation[0, -3], features[8])
+    assert not batch.observation[0, :12].any()
+    np.testing.assert_array_equal(batch.observation[1, 0], features[6])
+    np.testing.assert_allclose(batch.future[0, :, 0], 2.0 * np.arange(1, 26))
+    np.testing.assert_allclose(batch.future[0, :, 1], 0.0)
+    # a slip-road sample's future is in the slip frame
+    np.testing.assert_allclose(batch.future[1, :, 1], -0.5 * np.arange(1, 26))
+    np.testing.assert_allclose(batch.origin[1], [140.0, -10.0])
+
+
+@pytest.fixture()
+def split_file(tmp_path: Path) -> Path:
+    path = tmp_path / "splits.yaml"
+    path.write_text("train: [1]\nval: [2]\ntest: [3]\n")
+    return path
+
+
+def test_splits_are_by_recording_and_normalisation_uses_training_only(
+    short_dataset: Path, tmp_path: Path, split_file: Path
+) -> None:
+    manifest, cached = prepare(short_dataset, tmp_path / "prep", splits_file=split_file, workers=2, progress=False)
+    assert not cached
+    _, recordings = open_prepared(tmp_path / "prep")
+    by_split = {r.split: r for r in recordings}
+    assert set(by_split) == {"train", "val", "test"}
+
+    def sampled_tracks(rec) -> set[tuple[int, int]]:
+        rows = np.asarray(rec.arrays["sample_row"])
+        return {(rec.recording_id, int(t)) for t in np.unique(np.asarray(rec.arrays["track_id"])[rows])}
+
+    train, test = sampled_tracks(by_split["train"]), sampled_tracks(by_split["test"])
+    assert train and test and not train & test
+    assert {rid for rid, _ in train} == {1} and {rid for rid, _ in test} == {3}
+    feats = np.asarray(by_split["train"].arrays["features"], dtype=np.float64)
+    np.testing.assert_allclose(manifest["normalisation"]["mean"], feats.mean(axis=0), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(manifest["normalisation"]["std"], np.where(feats.std(0) < 1e-6, 1, feats.std(0)),
+                               rtol=1e-5, atol=1e-6)
+
+
+def test_cache_is_reused_and_rebuilds_what_changed(short_dataset: Path, tmp_path: Path, split_file: Path) -> None:
+    data = tmp_path / "data_copy"
+    shutil.copytree(short_dataset, data)
+    out = tmp_path / "prep"
+    first, _ = prepare(data, out, splits_file=split_file, progress=False)
+    again, cached = prepare(data, out, splits_file=split_file, progress=False)
+    assert cached and again["recordings"] == first["recordings"]
+
+    meta = data / "data" / "02_tracksMeta.csv"
+    meta.write_text(meta.read_text().replace(",car", ",Car", 1))  # a changed input file
+    changed, cached = prepare(data, out, splits_file=split_file, progress=False)
+    assert not cached
+    keys = {r["recording_id"]: r["key"] for r in first["recordings"]}
+    new_keys = {r["recording_id"]: r["key"] for r in changed["recordings"]}
+    assert new_keys[1] == keys[1] and new_keys[3] == keys[3] and new_keys[2] != keys[2]
+    assert sorted(p.name for p in out.glob("rec_*")) == sorted(r["dir"] for r in changed["recordings"])
+
+    other, cached = prepare(data, out, FeatureConfig(perception_range_m=100.0), split_file, progress=False)
+    assert not cached and other["config_hash"] != first["config_hash"]
+    assert all(r["key"] not in keys.values() for r in other["recordings"])
+
+
+def test_prepare_cli_and_bad_input(short_dataset: Path, tmp_path: Path) -> None:
+    missing = run_povl("prepare", "--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "p"))
+    assert missing.returncode == 2 and "Traceback" not in missing.stderr
+    bad_splits = tmp_path / "bad.yaml"
+    bad_splits.write_text("train: [1]\n")
+    proc = run_povl("prepare", "--data", str(short_dataset), "--out", str(tmp_path / "p"), "--splits", str(bad_splits))
+    assert proc.returncode == 2 and "have no split" in proc.stderr
+    assert not (tmp_path / "p" / "manifest.json").exists()
