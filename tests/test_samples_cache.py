@@ -77,6 +77,9 @@ def test_splits_are_by_recording_and_normalisation_uses_training_only(
     assert train and test and not train & test
     assert {rid for rid, _ in train} == {1} and {rid for rid, _ in test} == {3}
     feats = np.asarray(by_split["train"].arrays["features"], dtype=np.float64)
+    for rec in recordings:  # every feature of every row is a finite number, ghosts included
+        assert np.isfinite(np.asarray(rec.arrays["features"])).all()
+        assert np.isin(np.asarray(rec.arrays["features"])[:, 26:28], [0, 1, 2, 3]).all()
     np.testing.assert_allclose(manifest["normalisation"]["mean"], feats.mean(axis=0), rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(manifest["normalisation"]["std"], np.where(feats.std(0) < 1e-6, 1, feats.std(0)),
                                rtol=1e-5, atol=1e-6)
