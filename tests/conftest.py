@@ -31,3 +31,15 @@ def run_povl(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess
     return subprocess.run(
         [sys.executable, "-m", "povl", *args], capture_output=True, text=True, cwd=cwd, check=False
     )
+
+
+@pytest.fixture(scope="session")
+def short_prepared(short_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The short dataset prepared with recordings 1-2 for training and 3 for validation and testing."""
+    from povl.features import prepare
+
+    out = tmp_path_factory.mktemp("short_prepared")
+    splits = out / "splits.yaml"
+    splits.write_text("train: [1]\nval: [2]\ntest: [3]\n")
+    prepare(short_dataset, out / "prepared", splits_file=splits, workers=1, progress=False)
+    return out / "prepared"

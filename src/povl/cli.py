@@ -114,6 +114,67 @@ def prepare(
 
 
 @cli.command()
+@click.option("--data", "prepared_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=DEFAULT_PREPARED_DIR, show_default=True, help="Prepared samples (povl prepare).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Run folder (default: runs/<preset>[-fixed15][-ar]).")
+@click.option("--preset", type=click.Choice(["paper", "small", "tiny"]), default="small", show_default=True)
+@click.option("--decoder", type=click.Choice(["one_pass", "autoregressive"]), default="one_pass", show_default=True)
+@click.option("--fixed-length", is_flag=True, help="Train on 15-step observations only (the baseline).")
+@click.option("--iterations", type=click.IntRange(min=1), default=None, help="Override the preset's budget.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
+def train(
+    prepared_dir: Path, out_dir: Path | None, preset: str, decoder: str, fixed_length: bool,
+    iterations: int | None, seed: int, resume: bool,
+) -> None:
+    """Train POVL (NLL, Adam) with validation, best/last checkpoints and early stopping.
+
+    Under torchrun it trains data-parallel (gloo on CPU, nccl on GPU).
+    """
+    from dataclasses import replace
+
+    from povl.models import MODEL_PRESETS, TRAIN_PRESETS
+    from povl.train import train as run_train
+
+    model_config = replace(MODEL_PRESETS[preset], decoder=decoder)
+    train_config = replace(TRAIN_PRESETS[preset], fixed_length=fixed_length, seed=seed)
+    if iterations is not None:
+        train_config = replace(train_config, max_iterations=iterations)
+    if out_dir is None:
+        suffix = ("-fixed15" if fixed_length else "") + ("-ar" if decoder == "autoregressive" else "")
+        out_dir = Path("runs") / f"{preset}{suffix}"
+    result = run_train(prepared_dir, out_dir, model_config, train_config, resume=resume)
+    click.echo(json.dumps({"out": str(result.out_dir), "iterations": result.iterations,
+                           "best_val_rmse_m": round(result.best_val_rmse, 4),
+                           "stopped_early": result.stopped_early}, indent=2))
+
+
+@cli.command()
+@click.option("--data", "prepared_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=DEFAULT_PREPARED_DIR, show_default=True, help="Prepared samples (povl prepare).")
+@click.option("--model", "models", multiple=True, metavar="NAME=CHECKPOINT",
+              help="A trained model to evaluate (repeatable), e.g. POVL=runs/small/best.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("runs") / "evaluation",
+              show_default=True)
+@click.option("--max-samples", type=click.IntRange(min=100), default=200_000, show_default=True,
+              help="A seeded subset of the test samples of at most this size.")
+@click.option("--seed", type=int, default=0, show_default=True)
+def evaluate(prepared_dir: Path, models: tuple[str, ...], out_dir: Path, max_samples: int, seed: int) -> None:
+    """Evaluate CV, CA and trained models on the test recordings: tables (MD/CSV/JSON) and figures."""
+    from povl.eval import evaluate as run_evaluate
+
+    checkpoints: dict[str, Path] = {}
+    for item in models:
+        name, sep, folder = item.partition("=")
+        if not sep or not name or not folder:
+            raise PovlInputError(f"--model expects NAME=CHECKPOINT, got {item!r}")
+        checkpoints[name] = Path(folder)
+    run_evaluate(prepared_dir, out_dir, checkpoints, max_samples=max_samples, seed=seed)
+    click.echo((out_dir / "table.md").read_text(encoding="utf-8"))
+
+
+@cli.command()
 @click.argument("tracks", type=click.Path(path_type=Path))
 @click.option("--map", "map_path", type=click.Path(path_type=Path), default=None,
               help="exiD: lanelet2 map (default: ../maps/lanelet2/<locationId>_*.osm).")

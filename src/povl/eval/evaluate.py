@@ -1,0 +1,199 @@
+"""``povl evaluate``: every model on the test recordings, tables and figures.
+
+Predictions (Frenet displacements in the frame of each target's path) are turned into Cartesian
+positions with the recording's road model and compared with the recorded centres.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from povl.atomic import write_json_atomic, write_text_atomic
+from povl.data import read_recording
+from povl.errors import PovlInputError
+from povl.eval.metrics import ade_fde, gaussian_nll, rmse_at_step, rmse_cumulative
+from povl.features import Batch, FeatureConfig, make_batch, open_prepared, road_of
+from povl.models import KinematicPredictor, NeuralPredictor, Prediction, Predictor, load_checkpoint
+from povl.road import PATH_MAIN, PATH_SLIP, RoadModel
+from povl.train.data import SplitSamples
+
+CALIBRATION_SAMPLES = 20_000
+CHUNK = 8192
+PAPER_RMSE = {  # the paper's published RMSE [m] at 1..5 s
+    "highD CV": [0.10, 0.33, 0.69, 1.17, 1.76], "highD POVL": [0.12, 0.18, 0.22, 0.53, 1.15],
+    "exiD CV": [0.25, 0.63, 1.19, 1.92, 2.82], "exiD POVL": [0.17, 0.41, 0.76, 1.21, 1.75],
+}
+
+
+def feature_config_of(manifest: dict[str, Any]) -> FeatureConfig:
+    """The feature configuration a prepared folder was built with."""
+    cfg = manifest["config"]
+    return FeatureConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
+
+
+def to_cartesian(
+    prediction_mean: np.ndarray, batch: Batch, direction: np.ndarray, roads: dict[int, RoadModel]
+) -> np.ndarray:
+    """``(N, H, 2)`` Cartesian positions [m] of predicted displacements.
+
+    Sample ``i`` is on ``roads[direction[i]]``, in the frame of its path ``batch.path[i]``.
+    """
+    out = np.empty(prediction_mean.shape, dtype=np.float64)
+    s = batch.origin[:, None, 0] + prediction_mean[..., 0]
+    d = batch.origin[:, None, 1] + prediction_mean[..., 1]
+    for key, road in roads.items():
+        for path_id, path in ((PATH_MAIN, road.main_path), (PATH_SLIP, road.slip_path)):
+            rows = (direction == key) & (batch.path == path_id)
+            if rows.any() and path is not None:
+                out[rows, :, 0], out[rows, :, 1] = path.to_cartesian(s[rows], d[rows])
+    return out
+
+
+def _test_data(manifest: dict[str, Any], recordings, config: FeatureConfig, max_samples: int, seed: int):
+    tests = [(rec, r) for rec, r in zip(manifest["recordings"], recordings, strict=True) if r.split == "test"]
+    if not tests:
+        raise PovlInputError("no test recording in the prepared folder")
+    counts = np.array([len(r.arrays["sample_row"]) for _, r in tests])
+    total = int(counts.sum())
+    chosen = np.sort(np.random.default_rng([seed, 11]).choice(total, min(max_samples, total), replace=False))
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    for position, (record, rec) in enumerate(tests):
+        local = chosen[(chosen >= offsets[position]) & (chosen < offsets[position + 1])] - offsets[position]
+        if len(local) == 0:
+            continue
+        roads = road_of(read_recording(record["tracks_file"]))
+        yield record, rec, local, roads
+
+
+def evaluate(
+    prepared_dir: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    checkpoints: dict[str, Path],
+    max_samples: int = 200_000,
+    seed: int = 0,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Evaluate CV, CA and every checkpoint on (a seeded subset of) the test split; write all outputs."""
+    out = Path(out_dir)
+    manifest, recordings = open_prepared(prepared_dir)
+    config = feature_config_of(manifest)
+    dt = 1.0 / config.sample_rate_hz
+    train = SplitSamples([r for r in recordings if r.split == "train"], config)
+    calib, _ = train.batch(train.draw(np.random.default_rng([seed, 5]), min(CALIBRATION_SAMPLES, len(train))))
+    predictors: list[Predictor] = []
+    for kind in ("cv", "ca"):
+        baseline = KinematicPredictor(kind, config.horizon, dt)
+        baseline.calibrate(calib)
+        predictors.append(baseline)
+    for name, folder in checkpoints.items():
+        model, _ = load_checkpoint(folder)
+        predictors.append(NeuralPredictor(model, name=name))
+
+    names = [p.name for p in predictors]
+    squared: dict[str, list[np.ndarray]] = {n: [] for n in names}
+    nll_parts: dict[str, list[tuple[float, int]]] = {n: [] for n in names}
+    lengths_all: list[np.ndarray] = []
+    examples: list[dict[str, Any]] = []
+    jobs = list(_test_data(manifest, recordings, config, max_samples, seed))
+    bar = tqdm(total=sum(len(j[2]) for j in jobs), desc="evaluate", unit="sample", disable=not progress)
+    for record, rec, local, roads in jobs:
+        a = rec.arrays
+        direction = np.asarray(a["direction"])
+        for i in range(0, len(local), CHUNK):
+            rows = np.asarray(a["sample_row"][local[i : i + CHUNK]])
+            lengths = np.asarray(a["sample_len"][local[i : i + CHUNK]]).astype(np.int64)
+            batch = make_batch(a["features"], a["frenet"], a["path"], rows, lengths, config)
+            sample_direction = direction[rows]
+            truth = np.asarray(a["xy"])[rows[:, None] + np.arange(1, config.horizon + 1)[None, :]]
+            for predictor in predictors:
+                pred: Prediction = predictor.predict(batch)
+                xy = to_cartesian(pred.mean, batch, sample_direction, roads)
+                squared[predictor.name].append(((xy - truth) ** 2).sum(-1))
+                nll_parts[predictor.name].append(
+                    (gaussian_nll(pred.mean, pred.cov, batch.future.astype(np.float64)), len(rows))
+                )
+                if len(examples) < 6 * len(predictors) and i == 0:
+                    examples.append({"model": predictor.name, "recording": record["recording_id"],
+                                     "row": int(rows[0]), "xy": xy[0].tolist(), "truth": truth[0].tolist(),
+                                     "cov": pred.cov[0].tolist(), "origin": batch.origin[0].tolist(),
+                                     "path": int(batch.path[0]), "length": int(lengths[0])})
+            lengths_all.append(lengths)
+            bar.update(len(rows))
+    bar.close()
+    lengths = np.concatenate(lengths_all)
+    horizon_steps = [round(t * config.sample_rate_hz) for t in (1, 2, 3, 4, 5)]
+    results: dict[str, Any] = {
+        "samples": len(lengths),
+        "horizons_s": [1, 2, 3, 4, 5],
+        "definitions": {
+            "at_step": "sqrt(mean over samples of squared Cartesian error at the horizon step)",
+            "cumulative": "sqrt(mean over samples and all steps up to the horizon of squared error)",
+        },
+        "models": {},
+        "paper": PAPER_RMSE,
+    }
+    obs_lengths = list(range(config.min_observation, config.max_observation + 1))
+    for name in names:
+        se = np.concatenate(squared[name])
+        ade, fde = ade_fde(se)
+        nll = sum(v * n for v, n in nll_parts[name]) / sum(n for _, n in nll_parts[name])
+        by_length = {}
+        for length in obs_lengths:
+            sel = se[lengths == length]
+            if len(sel):
+                by_length[str(length)] = {"samples": len(sel),
+                                          "at_step": rmse_at_step(sel, horizon_steps),
+                                          "cumulative": rmse_cumulative(sel, horizon_steps)}
+        results["models"][name] = {
+            "rmse_at_step": rmse_at_step(se, horizon_steps),
+            "rmse_cumulative": rmse_cumulative(se, horizon_steps),
+            "ade": ade, "fde": fde, "nll": nll, "by_observation_length": by_length,
+        }
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "metrics.json", results)
+    write_text_atomic(out / "table.md", markdown_table(results))
+    _write_csvs(results, out)
+    from povl.eval.figures import plot_examples, plot_rmse_vs_horizon, plot_rmse_vs_observation_length
+
+    plot_rmse_vs_horizon(results, out / "rmse_vs_horizon.png")
+    plot_rmse_vs_observation_length(results, out / "rmse_vs_observation_length.png")
+    plot_examples(examples, jobs, out / "examples.png")
+    return results
+
+
+def markdown_table(results: dict[str, Any]) -> str:
+    """The paper's layout: one row per model, RMSE at 1..5 s, for both definitions."""
+    lines = []
+    for key, title in (("rmse_cumulative", "cumulative RMSE to the horizon [m] (the paper's CV/POVL shape)"),
+                       ("rmse_at_step", "at-step RMSE at the horizon [m]")):
+        lines += [f"**{title}**, {results['samples']:,} test samples", "",
+                  "| model | 1 s | 2 s | 3 s | 4 s | 5 s | ADE | FDE | NLL |", "|---|---|---|---|---|---|---|---|---|"]
+        for name, m in results["models"].items():
+            cells = " | ".join(f"{v:.2f}" for v in m[key])
+            lines.append(f"| {name} | {cells} | {m['ade']:.2f} | {m['fde']:.2f} | {m['nll']:.2f} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _write_csvs(results: dict[str, Any], out: Path) -> None:
+    with open(out / "metrics_horizon.csv", "w", newline="") as handle:
+        w = csv.writer(handle)
+        w.writerow(["model", "definition", "horizon_s", "rmse_m"])
+        for name, m in results["models"].items():
+            for key in ("rmse_at_step", "rmse_cumulative"):
+                for t, v in zip(results["horizons_s"], m[key], strict=True):
+                    w.writerow([name, key.removeprefix("rmse_"), t, f"{v:.5f}"])
+    with open(out / "metrics_observation_length.csv", "w", newline="") as handle:
+        w = csv.writer(handle)
+        w.writerow(["model", "observation_steps", "samples", "definition", "horizon_s", "rmse_m"])
+        for name, m in results["models"].items():
+            for length, v in m["by_observation_length"].items():
+                for key in ("at_step", "cumulative"):
+                    for t, r in zip(results["horizons_s"], v[key], strict=True):
+                        w.writerow([name, length, v["samples"], key, t, f"{r:.5f}"])

@@ -1,0 +1,24 @@
+"""Prediction models: POVL, kinematic baselines, one Predictor interface, checkpoints."""
+
+from povl.models.baselines import constant_acceleration, constant_velocity
+from povl.models.checkpoint import load_checkpoint, save_checkpoint
+from povl.models.config import MODEL_PRESETS, TRAIN_PRESETS, ModelConfig, TrainConfig
+from povl.models.povl import POVL, bivariate_nll
+from povl.models.predictor import KinematicPredictor, NeuralPredictor, Prediction, Predictor
+
+__all__ = [
+    "MODEL_PRESETS",
+    "POVL",
+    "TRAIN_PRESETS",
+    "KinematicPredictor",
+    "ModelConfig",
+    "NeuralPredictor",
+    "Prediction",
+    "Predictor",
+    "TrainConfig",
+    "bivariate_nll",
+    "constant_acceleration",
+    "constant_velocity",
+    "load_checkpoint",
+    "save_checkpoint",
+]

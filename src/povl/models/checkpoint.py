@@ -1,0 +1,93 @@
+"""Checkpoints: weights in safetensors, everything else in JSON; nothing is ever unpickled."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from povl.errors import PovlInputError
+from povl.models.config import ModelConfig
+from povl.models.povl import POVL
+
+WEIGHTS = "model.safetensors"
+META = "config.json"
+OPTIMIZER = "optimizer.safetensors"
+
+
+def save_checkpoint(
+    folder: Path, model: POVL, meta: dict[str, Any], optimizer: torch.optim.Optimizer | None = None
+) -> None:
+    """Write ``folder`` (weights, JSON metadata and optionally Adam's state) atomically."""
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
+    try:
+        save_file({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, str(tmp / WEIGHTS))
+        payload = {**meta, "model": model.config.to_json()}
+        if optimizer is not None:
+            tensors, layout = _flatten_optimizer(optimizer)
+            save_file(tensors, str(tmp / OPTIMIZER))
+            payload["optimizer_layout"] = layout
+        (tmp / META).write_text(json.dumps(payload, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        if folder.exists():
+            shutil.rmtree(folder)
+        os.replace(tmp, folder)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _flatten_optimizer(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    state = optimizer.state_dict()
+    tensors: dict[str, torch.Tensor] = {}
+    scalars: dict[str, dict[str, Any]] = {}
+    for index, values in state["state"].items():
+        for key, value in values.items():
+            if torch.is_tensor(value):
+                tensors[f"{index}.{key}"] = value.detach().cpu().contiguous()
+            else:
+                scalars.setdefault(str(index), {})[key] = value
+    return tensors, {"param_groups": state["param_groups"], "scalars": scalars}
+
+
+def load_checkpoint(folder: str | os.PathLike[str]) -> tuple[POVL, dict[str, Any]]:
+    """The model and metadata of a checkpoint folder; a missing or corrupt one is a clear error."""
+    folder = Path(folder)
+    try:
+        meta = json.loads((folder / META).read_text(encoding="utf-8"))
+        config = ModelConfig.from_json(meta["model"])
+        weights = load_file(str(folder / WEIGHTS))
+    except FileNotFoundError as exc:
+        raise PovlInputError(f"{folder}: not a checkpoint ({Path(exc.filename).name} missing)") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise PovlInputError(f"{folder / META}: unreadable checkpoint metadata ({exc})") from None
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise PovlInputError(f"{folder / WEIGHTS}: corrupt weights ({str(exc).splitlines()[0]})") from None
+    model = POVL(config)
+    try:
+        model.load_state_dict(weights, strict=True)
+    except RuntimeError as exc:
+        raise PovlInputError(f"{folder / WEIGHTS}: weights do not fit the model ({str(exc).splitlines()[0]})") from None
+    return model, meta
+
+
+def load_optimizer(folder: Path, optimizer: torch.optim.Optimizer, meta: dict[str, Any]) -> None:
+    """Restore Adam's state saved by :func:`save_checkpoint`."""
+    try:
+        tensors = load_file(str(folder / OPTIMIZER))
+    except (SafetensorError, OSError) as exc:
+        raise PovlInputError(f"{folder / OPTIMIZER}: corrupt optimizer state ({exc})") from None
+    layout = meta["optimizer_layout"]
+    state: dict[int, dict[str, Any]] = {}
+    for name, tensor in tensors.items():
+        index, key = name.split(".", 1)
+        state.setdefault(int(index), {})[key] = tensor
+    for index, values in layout["scalars"].items():
+        state.setdefault(int(index), {}).update(values)
+    optimizer.load_state_dict({"state": state, "param_groups": layout["param_groups"]})

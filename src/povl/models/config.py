@@ -1,0 +1,106 @@
+"""Model and training presets (configuration is data: dataclasses, saved beside every checkpoint)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+from povl.errors import PovlInputError
+
+DECODERS = ("one_pass", "autoregressive")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """POVL's architecture.
+
+    Attributes:
+        d_model: width of the transformer.
+        n_heads: attention heads.
+        encoder_layers, decoder_layers: layer counts.
+        feed_forward: hidden width of the feed-forward blocks.
+        dropout: dropout probability.
+        decoder: ``one_pass`` (25 learned queries, one decoder pass) or ``autoregressive`` (the
+            authors' decoder: each step conditioned on the previous displacements; teacher forcing in training).
+        n_features: input features per step.
+        max_observation: observation window [steps].
+        horizon: predicted steps.
+    """
+
+    d_model: int = 512
+    n_heads: int = 8
+    encoder_layers: int = 2
+    decoder_layers: int = 2
+    feed_forward: int = 128
+    dropout: float = 0.1
+    decoder: str = "one_pass"
+    n_features: int = 28
+    max_observation: int = 15
+    horizon: int = 25
+
+    def __post_init__(self) -> None:
+        if self.decoder not in DECODERS:
+            raise PovlInputError(f"decoder must be one of {DECODERS}, got {self.decoder!r}")
+        if self.d_model % self.n_heads:
+            raise PovlInputError("d_model must be a multiple of n_heads")
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain-JSON form."""
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, payload: dict[str, Any]) -> ModelConfig:
+        """Inverse of :meth:`to_json` (unknown keys are an error)."""
+        known = {f.name for f in fields(cls)}
+        unknown = set(payload) - known
+        if unknown:
+            raise PovlInputError(f"unknown model settings {sorted(unknown)}")
+        return cls(**payload)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How a model is trained.
+
+    Attributes:
+        batch_size: samples per optimiser step (over all processes).
+        learning_rate: Adam's learning rate.
+        max_iterations: optimiser steps at most.
+        val_every: optimiser steps between validations (and checkpoints).
+        val_samples: validation samples (a fixed, seeded subset of the validation split).
+        patience: validations without improvement before stopping early.
+        fixed_length: train on 15-step observations only (the fixed-length baseline).
+        grad_clip: gradient-norm clipping.
+        seed: seed of sampling, initialisation and dropout.
+    """
+
+    batch_size: int = 2000
+    learning_rate: float = 1e-4
+    max_iterations: int = 100_000
+    val_every: int = 1000
+    val_samples: int = 20_000
+    patience: int = 10
+    fixed_length: bool = False
+    grad_clip: float = 1.0
+    seed: int = 0
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain-JSON form."""
+        return asdict(self)
+
+
+MODEL_PRESETS: dict[str, ModelConfig] = {
+    # the paper: 2 + 2 layers, 8 heads, d_model 512, feed-forward 128, dropout 0.1
+    "paper": ModelConfig(),
+    # sized for a useful model from CPU training in tens of minutes
+    "small": ModelConfig(d_model=64, n_heads=4, feed_forward=128, decoder_layers=1),
+    # for tests
+    "tiny": ModelConfig(d_model=16, n_heads=2, encoder_layers=1, decoder_layers=1, feed_forward=32),
+}
+TRAIN_PRESETS: dict[str, TrainConfig] = {
+    "paper": TrainConfig(),
+    "small": TrainConfig(batch_size=256, learning_rate=1e-3, max_iterations=9_000, val_every=500,
+                         val_samples=4_000, patience=6),
+    "tiny": TrainConfig(batch_size=64, learning_rate=1e-3, max_iterations=60, val_every=20, val_samples=256,
+                        patience=100),
+}

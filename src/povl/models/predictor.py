@@ -1,0 +1,93 @@
+"""One interface for every predictor: a batch of observations in, Gaussian futures out."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from povl.features.samples import Batch
+from povl.models.baselines import constant_acceleration, constant_velocity
+from povl.models.povl import POVL
+
+
+@dataclass
+class Prediction:
+    """Predicted futures of a batch, in the frame of each target's path at its current step.
+
+    Attributes:
+        mean: ``(B, H, 2)`` displacement ``(ds, dd)`` [m] from the current position.
+        cov: ``(B, H, 2, 2)`` covariance [m^2] of that displacement.
+    """
+
+    mean: NDArray[np.float64]
+    cov: NDArray[np.float64]
+
+
+class Predictor(Protocol):
+    """What evaluation and planning call."""
+
+    name: str
+
+    def predict(self, batch: Batch) -> Prediction:
+        """Predict the futures of every target vehicle in ``batch``."""
+        ...
+
+
+def _cov(sigma: NDArray[np.float64], rho: NDArray[np.float64]) -> NDArray[np.float64]:
+    cov = np.empty((*sigma.shape[:-1], 2, 2))
+    cov[..., 0, 0] = sigma[..., 0] ** 2
+    cov[..., 1, 1] = sigma[..., 1] ** 2
+    cov[..., 0, 1] = cov[..., 1, 0] = rho * sigma[..., 0] * sigma[..., 1]
+    return cov
+
+
+class KinematicPredictor:
+    """Constant velocity (``cv``) or constant acceleration (``ca``) with a per-step error scale.
+
+    ``sigma`` ``(H, 2)`` [m] is the root-mean-square error of the baseline per step and axis on
+    training data (see :func:`calibrate`), so that its NLL is a fair number.
+    """
+
+    def __init__(self, kind: str, horizon: int, dt: float, sigma: NDArray[np.float64] | None = None) -> None:
+        self.name = {"cv": "CV", "ca": "CA"}[kind]
+        self._fn = constant_velocity if kind == "cv" else constant_acceleration
+        self.horizon, self.dt = horizon, dt
+        self.sigma = np.ones((horizon, 2)) if sigma is None else np.asarray(sigma, np.float64)
+
+    def displacement(self, batch: Batch) -> NDArray[np.float64]:
+        """``(B, H, 2)`` predicted displacements [m]."""
+        return self._fn(batch.observation, self.horizon, self.dt)
+
+    def calibrate(self, batch: Batch) -> None:
+        """Set the per-step error scale from a batch with known futures."""
+        err = self.displacement(batch) - batch.future
+        self.sigma = np.maximum(np.sqrt(np.mean(err**2, axis=0)), 1e-3)
+
+    def predict(self, batch: Batch) -> Prediction:
+        mean = self.displacement(batch)
+        sigma = np.broadcast_to(self.sigma, mean.shape)
+        return Prediction(mean, _cov(sigma, np.zeros(mean.shape[:-1])))
+
+
+class NeuralPredictor:
+    """A trained :class:`POVL` network behind the :class:`Predictor` interface (inference mode)."""
+
+    def __init__(self, model: POVL, name: str = "POVL", device: str = "cpu", batch_size: int = 8192) -> None:
+        self.name = name
+        self.model = model.to(device).eval()
+        self.device = device
+        self.batch_size = batch_size
+
+    @torch.inference_mode()
+    def predict(self, batch: Batch) -> Prediction:
+        outs = []
+        for i in range(0, len(batch.observation), self.batch_size):
+            obs = torch.from_numpy(np.ascontiguousarray(batch.observation[i : i + self.batch_size])).to(self.device)
+            mask = torch.from_numpy(np.ascontiguousarray(batch.padding_mask[i : i + self.batch_size])).to(self.device)
+            outs.append(self.model(obs, mask).double().cpu().numpy())
+        params = np.concatenate(outs) if outs else np.zeros((0, self.model.config.horizon, 5))
+        return Prediction(params[..., :2], _cov(params[..., 2:4], params[..., 4]))

@@ -1,0 +1,114 @@
+"""POVL, its loss, the baselines and checkpoints."""
+
+from __future__ import annotations
+
+import dataclasses
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy.stats import multivariate_normal
+
+from povl.data import HighdRoad
+from povl.errors import PovlInputError
+from povl.features import FeatureConfig, build_scenes, compute_features, make_batch, sample_index
+from povl.models import (
+    MODEL_PRESETS,
+    POVL,
+    KinematicPredictor,
+    ModelConfig,
+    bivariate_nll,
+    load_checkpoint,
+    save_checkpoint,
+)
+from tests.scenes import recording_from_vehicles
+
+
+def test_paper_preset_has_the_specified_architecture() -> None:
+    model = POVL(MODEL_PRESETS["paper"])
+    assert len(model.encoder.layers) == 2 and len(model.decoder.layers) == 2
+    for layer in [*model.encoder.layers, *model.decoder.layers]:
+        assert layer.self_attn.embed_dim == 512 and layer.self_attn.num_heads == 8
+        assert layer.linear1.out_features == 128 and layer.linear2.in_features == 128
+        assert layer.dropout.p == 0.1
+    assert model.input_projection.in_features == 28 and model.input_projection.out_features == 512
+    assert model.head.out_features == 5 and model.queries.shape == (25, 512)
+
+
+@pytest.mark.parametrize("decoder", ["one_pass", "autoregressive"])
+def test_padded_steps_change_nothing(decoder: str) -> None:
+    torch.manual_seed(0)
+    model = POVL(ModelConfig(d_model=32, n_heads=4, feed_forward=64, decoder=decoder)).eval()
+    obs = torch.randn(6, 15, 28)
+    lengths = torch.tensor([2, 3, 7, 10, 14, 15])
+    mask = torch.arange(15)[None, :] < (15 - lengths)[:, None]
+    garbage = obs.clone()
+    garbage[mask] = torch.randn(int(mask.sum()), 28) * 1e3
+    with torch.inference_mode():
+        a, b = model(obs.masked_fill(mask[..., None], 0.0), mask), model(garbage, mask)
+    torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    assert a.shape == (6, 25, 5) and (a[..., 2:4] > 0).all() and (a[..., 4].abs() < 1).all()
+
+
+def test_nll_equals_the_bivariate_gaussian_log_density() -> None:
+    mu, sigma, rho = np.array([1.0, 2.0]), np.array([2.0, 0.5]), 0.3
+    cov = np.array([[sigma[0] ** 2, rho * sigma[0] * sigma[1]], [rho * sigma[0] * sigma[1], sigma[1] ** 2]])
+    target = np.array([2.0, 1.5])
+    expected = -multivariate_normal(mu, cov).logpdf(target)
+    params = torch.tensor([[[1.0, 2.0, 2.0, 0.5, 0.3]]], dtype=torch.float64)
+    nll = bivariate_nll(params, torch.tensor(target[None, None], dtype=torch.float64))
+    assert float(nll) == pytest.approx(expected, rel=1e-12)
+    # by hand: log(2 pi) + log(1) + 0.5 log(0.91) + 0.5 * (0.25 + 1 + 0.3) / 0.91
+    assert float(nll) == pytest.approx(np.log(2 * np.pi) + 0.5 * np.log(0.91) + 0.5 * 1.55 / 0.91, rel=1e-12)
+
+
+def test_constant_velocity_predicts_a_straight_constant_speed_vehicle_exactly() -> None:
+    road = HighdRoad({2: np.array([0.0, 3.5, 7.0])})
+    frames = np.arange(0, 250)
+    vehicles = [dict(x=10.0 + 22.0 * f / 25.0, y=1.75, vx=22.0, vy=0.0) for f in frames]
+    recording = recording_from_vehicles(vehicles, road)
+    recording.tracks["track_id"] = 1  # one vehicle, 250 frames
+    recording.tracks["frame"] = frames
+    recording = dataclasses.replace(recording, track_meta=recording.track_meta.iloc[:1])
+    config = FeatureConfig()
+    scene = build_scenes(recording, config)[0]
+    rows, lengths = sample_index(scene.segment, config)
+    assert len(rows) > 0
+    frenet = np.stack([scene.s_main, scene.d_main, scene.s_slip, scene.d_slip], axis=1)
+    batch = make_batch(compute_features(scene, config), frenet, scene.path, rows, lengths.astype(np.int64), config)
+    prediction = KinematicPredictor("cv", 25, 0.2).predict(batch)
+    np.testing.assert_allclose(prediction.mean, batch.future, atol=1e-4)
+    np.testing.assert_allclose(batch.future[0, -1], [22.0 * 5.0, 0.0], atol=1e-4)
+
+
+def test_checkpoint_round_trip_without_pickle(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    model = POVL(MODEL_PRESETS["tiny"])
+    save_checkpoint(tmp_path / "ckpt", model, {"note": "test"})
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a checkpoint must never be unpickled")
+
+    monkeypatch.setattr(pickle, "load", refuse)
+    monkeypatch.setattr(pickle, "loads", refuse)
+    monkeypatch.setattr(pickle, "Unpickler", refuse)
+    loaded, meta = load_checkpoint(tmp_path / "ckpt")
+    assert meta["note"] == "test" and meta["model"] == MODEL_PRESETS["tiny"].to_json()
+    for (name, a), (_, b) in zip(model.state_dict().items(), loaded.state_dict().items(), strict=True):
+        torch.testing.assert_close(a, b, msg=name)
+
+
+@pytest.mark.parametrize("damage", ["garbage", "truncate", "meta"])
+def test_corrupt_checkpoint_is_a_clear_error(tmp_path: Path, damage: str) -> None:
+    save_checkpoint(tmp_path / "ckpt", POVL(MODEL_PRESETS["tiny"]), {})
+    weights = tmp_path / "ckpt" / "model.safetensors"
+    if damage == "garbage":
+        weights.write_bytes(b"\x00not a safetensors file" * 10)
+    elif damage == "truncate":
+        weights.write_bytes(weights.read_bytes()[:100])
+    else:
+        (tmp_path / "ckpt" / "config.json").write_text("{not json")
+    with pytest.raises(PovlInputError) as info:
+        load_checkpoint(tmp_path / "ckpt")
+    assert "\n" not in str(info.value) and "ckpt" in str(info.value)
