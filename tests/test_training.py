@@ -1,0 +1,91 @@
+"""Real (tiny) training runs: the loss falls, resume is exact, torchrun trains, evaluation writes everything."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from safetensors.numpy import load_file
+
+from povl.errors import PovlInputError
+from povl.models import MODEL_PRESETS, TRAIN_PRESETS
+from povl.train import train
+from tests.conftest import run_povl
+
+TINY_MODEL = MODEL_PRESETS["tiny"]
+TINY_TRAIN = TRAIN_PRESETS["tiny"]  # batch 64, lr 1e-3, 60 steps, validation every 20
+
+
+def test_a_short_training_run_lowers_the_validation_loss(short_prepared: Path, tmp_path: Path) -> None:
+    result = train(short_prepared, tmp_path / "run", TINY_MODEL, TINY_TRAIN, progress=False)
+    log = pd.read_csv(tmp_path / "run" / "log.csv")
+    assert list(log["iteration"]) == [20, 40, 60]
+    assert log["val_nll"].iloc[-1] < log["val_nll"].iloc[0]
+    assert log["val_rmse"].min() == pytest.approx(result.best_val_rmse)
+    meta = json.loads((tmp_path / "run" / "best" / "config.json").read_text())
+    assert meta["data_config_hash"] and len(meta["normalisation"]["mean"]) == 28
+    assert any((tmp_path / "run" / "tensorboard").iterdir())
+
+
+def test_resuming_an_interrupted_run_gives_the_same_weights(short_prepared: Path, tmp_path: Path) -> None:
+    config = dataclasses.replace(TINY_TRAIN, max_iterations=40)
+    train(short_prepared, tmp_path / "straight", TINY_MODEL, config, progress=False)
+    train(short_prepared, tmp_path / "resumed", TINY_MODEL, config, max_iterations=20, progress=False)  # stop
+    interrupted = json.loads((tmp_path / "resumed" / "last" / "config.json").read_text())
+    assert interrupted["train_state"]["iteration"] == 20
+    train(short_prepared, tmp_path / "resumed", TINY_MODEL, config, resume=True, progress=False)
+    a = load_file(str(tmp_path / "straight" / "last" / "model.safetensors"))
+    b = load_file(str(tmp_path / "resumed" / "last" / "model.safetensors"))
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    with pytest.raises(PovlInputError, match="already holds a run"):
+        train(short_prepared, tmp_path / "straight", TINY_MODEL, config, progress=False)
+
+
+def test_torchrun_trains_data_parallel_on_cpu(short_prepared: Path, tmp_path: Path) -> None:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "povl",
+         "train", "--preset", "tiny", "--iterations", "20", "--data", str(short_prepared),
+         "--out", str(tmp_path / "ddp")],
+        capture_output=True, text=True, env=env, check=False, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (tmp_path / "ddp" / "last" / "model.safetensors").exists()
+    assert list(pd.read_csv(tmp_path / "ddp" / "log.csv")["iteration"]) == [20]
+
+
+def test_evaluate_writes_tables_and_figures(short_prepared: Path, tmp_path: Path) -> None:
+    train(short_prepared, tmp_path / "run", TINY_MODEL, TINY_TRAIN, progress=False)
+    out = tmp_path / "eval"
+    proc = run_povl("evaluate", "--data", str(short_prepared), "--model", f"POVL={tmp_path / 'run' / 'best'}",
+                    "--out", str(out), "--max-samples", "600")
+    assert proc.returncode == 0, proc.stderr
+    for name in ("metrics.json", "table.md", "metrics_horizon.csv", "metrics_observation_length.csv",
+                 "rmse_vs_horizon.png", "rmse_vs_observation_length.png", "examples.png"):
+        assert (out / name).stat().st_size > 0, name
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["models"]) == {"CV", "CA", "POVL"} and metrics["samples"] == 600
+    for name in ("CV", "CA"):  # kinematic errors grow with the horizon, so cumulative <= at-step
+        at_step, cumulative = np.array(metrics["models"][name]["rmse_at_step"]), np.array(
+            metrics["models"][name]["rmse_cumulative"])
+        assert np.all(np.diff(cumulative) > 0) and np.all(cumulative <= at_step + 1e-9)
+    assert "| CV |" in proc.stdout and "cumulative" in proc.stdout
+
+
+def test_evaluate_with_a_corrupt_checkpoint_exits_cleanly(short_prepared: Path, tmp_path: Path) -> None:
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "config.json").write_text(json.dumps({"model": MODEL_PRESETS["tiny"].to_json()}))
+    (bad / "model.safetensors").write_bytes(b"definitely not tensors")
+    proc = run_povl("evaluate", "--data", str(short_prepared), "--model", f"POVL={bad}", "--out", str(tmp_path / "e"))
+    assert proc.returncode == 2 and "corrupt weights" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "e" / "metrics.json").exists()
