@@ -112,3 +112,15 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path: Path, damage: str) -> Non
     with pytest.raises(PovlInputError) as info:
         load_checkpoint(tmp_path / "ckpt")
     assert "\n" not in str(info.value) and "ckpt" in str(info.value)
+
+
+def test_cached_autoregressive_decoding_equals_teacher_forcing_on_its_own_output() -> None:
+    torch.manual_seed(1)
+    model = POVL(ModelConfig(d_model=32, n_heads=4, feed_forward=64, decoder="autoregressive")).eval()
+    model.target_scale.copy_(torch.rand(25, 2) + 0.5)
+    obs = torch.randn(5, 15, 28)
+    mask = torch.arange(15)[None, :] < torch.tensor([13, 10, 5, 0, 12])[:, None]
+    with torch.inference_mode():
+        generated = model(obs, mask)  # key/value-cached, one token per step
+        forced = model(obs, mask, future=generated[..., :2])  # all steps at once, fed its own means
+    torch.testing.assert_close(generated, forced, rtol=1e-4, atol=1e-5)

@@ -100,20 +100,70 @@ class POVL(nn.Module):
         return self._generate(memory, padding_mask)
 
     def _generate(self, memory: Tensor, padding_mask: Tensor) -> Tensor:
-        # nn.TransformerDecoder keeps no key/value state between calls, so each step re-decodes the
-        # prefix (25 passes of growing length); see README for the measured cost
+        """Autoregressive decoding with a key/value cache.
+
+        Under the causal mask a token's hidden states never change once computed, so each step runs
+        only the newest token through the decoder layers: its self-attention reads the cached keys
+        and values of the earlier tokens, its cross-attention the memory projected once.
+        """
         horizon = self.config.horizon
-        previous = torch.zeros(memory.shape[0], 1, 2, device=memory.device)
+        layers = list(self.decoder.layers)
+        heads = self.config.n_heads
+        cross = [_project_memory(layer.multihead_attn, memory, heads) for layer in layers]
+        keys: list[list[Tensor]] = [[] for _ in layers]
+        values: list[list[Tensor]] = [[] for _ in layers]
+        key_mask = padding_mask[:, None, None, :]  # (B, 1, 1, T): True = ignore
+        previous = torch.zeros(memory.shape[0], 1, 2, device=memory.device, dtype=memory.dtype)
         outputs = []
         for k in range(horizon):
-            tokens = self.target_projection(previous / self.target_scale[: k + 1]) + self.future_encoding[: k + 1]
-            mask = self.causal_mask[: k + 1, : k + 1]
-            hidden = self.decoder(tokens, memory, tgt_mask=mask, tgt_is_causal=True,
-                                  memory_key_padding_mask=padding_mask)
-            step = self._params(hidden[:, -1:], slice(k, k + 1))
+            x = self.target_projection(previous / self.target_scale[k]) + self.future_encoding[k]
+            for index, layer in enumerate(layers):
+                x = _cached_decoder_layer(layer, x, keys[index], values[index], cross[index], key_mask, heads)
+            if self.decoder.norm is not None:
+                x = self.decoder.norm(x)
+            step = self._params(x, slice(k, k + 1))
             outputs.append(step)
-            previous = torch.cat([previous, step[..., :2]], dim=1)
+            previous = step[..., :2]
         return torch.cat(outputs, dim=1)
+
+
+def _heads(x: Tensor, heads: int) -> Tensor:
+    batch, length, width = x.shape
+    return x.view(batch, length, heads, width // heads).transpose(1, 2)
+
+
+def _project_memory(attention: nn.MultiheadAttention, memory: Tensor, heads: int) -> tuple[Tensor, Tensor]:
+    d = attention.embed_dim
+    w, b = attention.in_proj_weight, attention.in_proj_bias
+    k = nn.functional.linear(memory, w[d : 2 * d], b[d : 2 * d])
+    v = nn.functional.linear(memory, w[2 * d :], b[2 * d :])
+    return _heads(k, heads), _heads(v, heads)
+
+
+def _attend(attention: nn.MultiheadAttention, query: Tensor, k: Tensor, v: Tensor, heads: int,
+            mask: Tensor | None) -> Tensor:
+    d = attention.embed_dim
+    q = _heads(nn.functional.linear(query, attention.in_proj_weight[:d], attention.in_proj_bias[:d]), heads)
+    allowed = None if mask is None else ~mask
+    out = nn.functional.scaled_dot_product_attention(q, k, v, attn_mask=allowed)
+    batch, _, length, head_dim = out.shape
+    out = out.transpose(1, 2).reshape(batch, length, heads * head_dim)
+    return attention.out_proj(out)
+
+
+def _cached_decoder_layer(
+    layer: nn.TransformerDecoderLayer, x: Tensor, keys: list[Tensor], values: list[Tensor],
+    cross: tuple[Tensor, Tensor], key_mask: Tensor, heads: int,
+) -> Tensor:
+    """One post-norm ``nn.TransformerDecoderLayer`` step for the newest token ``x`` ``(B, 1, d)`` (eval mode)."""
+    sa = layer.self_attn
+    d = sa.embed_dim
+    keys.append(_heads(nn.functional.linear(x, sa.in_proj_weight[d : 2 * d], sa.in_proj_bias[d : 2 * d]), heads))
+    values.append(_heads(nn.functional.linear(x, sa.in_proj_weight[2 * d :], sa.in_proj_bias[2 * d :]), heads))
+    k, v = torch.cat(keys, dim=2), torch.cat(values, dim=2)
+    x = layer.norm1(x + _attend(sa, x, k, v, heads, None))
+    x = layer.norm2(x + _attend(layer.multihead_attn, x, cross[0], cross[1], heads, key_mask))
+    return layer.norm3(x + layer.linear2(layer.activation(layer.linear1(x))))
 
 
 def bivariate_nll(params: Tensor, target: Tensor) -> Tensor:
