@@ -85,11 +85,18 @@ def assign_splits(dataset_dir: Path, ids: Sequence[int], splits_file: Path | Non
 
 
 def source_files(tracks: Path) -> list[Path]:
-    """The files a recording is read from (CSVs, and for exiD the map and site description)."""
+    """The files a recording is read from: its CSVs and, for exiD, its location's map and site file."""
     files = [tracks, sibling(tracks, "tracksMeta.csv"), sibling(tracks, "recordingMeta.csv")]
     maps = tracks.resolve().parent.parent / "maps"
     if maps.is_dir():
-        files += sorted(p for p in maps.rglob("*") if p.suffix in {".osm", ".yaml"})
+        pattern = "*"
+        try:
+            with open(files[2], encoding="utf-8") as handle:
+                header, first = handle.readline().strip().split(","), handle.readline().strip().split(",")
+            pattern = f"{int(first[header.index('locationId')])}_*"
+        except (OSError, ValueError, IndexError):
+            pass  # the reader reports a broken meta file; hash every map meanwhile
+        files += sorted(p for p in maps.rglob(pattern) if p.suffix in {".osm", ".yaml"})
     return [f for f in files if f.is_file()]
 
 

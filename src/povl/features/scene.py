@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 from numpy.typing import NDArray
 
 from povl.data import ExidRoad, HighdRoad, Recording
@@ -107,7 +108,7 @@ def build_scenes(recording: Recording, config: FeatureConfig) -> list[Scene]:
     return scenes
 
 
-def _scene(rows, road: RoadModel, direction: int, step_frames: int) -> Scene:
+def _scene(rows: pd.DataFrame, road: RoadModel, direction: int, step_frames: int) -> Scene:
     track_id = rows["track_id"].to_numpy()
     step = rows["frame"].to_numpy() // step_frames
     new_segment = np.concatenate([[True], (track_id[1:] != track_id[:-1]) | (np.diff(step) != 1)])
