@@ -1,9 +1,11 @@
 """POVL inference time for the 64 target vehicles of one scene (prints JSON).
 
-For each preset (paper, small) and decoder (one-pass, autoregressive): plain eager forward,
-``torch.inference_mode``, and int8 dynamic quantisation of the linear layers, each with its
-largest deviation from the float32 eager output (accuracy after each step). Untrained weights
-(timing does not depend on their values). Median of ``--repeats`` runs after a warm-up.
+For each preset (paper, small) and decoder (one-pass, autoregressive with its key/value cache):
+plain eager forward (autograd on) and ``torch.inference_mode`` (no autograd, PyTorch's fused
+transformer fast path), with the largest deviation of the predicted means from the eager output.
+(``torch.ao`` int8 dynamic quantisation is deprecated in torch 2.13 and its quantised linear layers
+break the transformer layers' fast path, so it is not offered.) Untrained weights: timing does not
+depend on their values. Median of ``--repeats`` runs after a warm-up.
 
 Usage: python benchmarks/inference.py [--vehicles 64] [--repeats 20]
 """
@@ -54,15 +56,7 @@ def main() -> None:
                     return m(obs, mask)
 
             inference_ms = _time(inference, repeats)
-            quantised = torch.ao.quantization.quantize_dynamic(model, {torch.nn.Linear}, dtype=torch.qint8)
-
-            def quantised_run(m=quantised):
-                with torch.inference_mode():
-                    return m(obs, mask)
-
-            quant_ms = _time(quantised_run, repeats)
             with torch.inference_mode():
-                deviation_q = float((quantised(obs, mask) - reference)[..., :2].abs().max())
                 deviation_i = float((inference() - reference)[..., :2].abs().max())
             results.append({
                 "preset": preset, "decoder": decoder,
@@ -70,8 +64,6 @@ def main() -> None:
                 "eager_ms": round(eager_ms, 1),
                 "inference_mode_ms": round(inference_ms, 1),
                 "inference_mode_max_mean_deviation_m": deviation_i,
-                "int8_dynamic_ms": round(quant_ms, 1),
-                "int8_dynamic_max_mean_deviation_m": round(deviation_q, 4),
             })
     print(json.dumps({"benchmark": "inference", "vehicles": args.vehicles, "threads": torch.get_num_threads(),
                       "results": results}, indent=2))
