@@ -1,0 +1,67 @@
+"""The potential field of the MPC cost: other vehicles, road boundaries and lane markings.
+
+All in the road-aligned planning frame (``x`` along the road [m], ``y`` to the left [m]). Every
+function works on CasADi symbols and on numpy arrays alike.
+
+* vehicle field ``V_o = a_o / (((x - x_o) / X_c)^c_x + ((y - y_o) / Y_c)^c_y + eps)`` at the
+  obstacle's predicted position for that horizon step; ``eps`` bounds the peak at ``a_o / eps``;
+* road boundary ``V_r = a_r (d_r - D_r)^2`` for a distance ``d_r <= D_r`` to the boundary, else 0;
+* lane marking ``V_l = a_l exp(-b_l d_l^2)`` with ``a_l`` below ``a_o`` and ``a_r``, so crossing a
+  marking is cheaper than approaching a vehicle or leaving the road.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+
+
+@dataclass(frozen=True)
+class FieldParams:
+    """Weights and shapes of the potential field.
+
+    Attributes:
+        a_obstacle: height of the vehicle field.
+        x_scale, y_scale: X_c, Y_c [m], the field's longitudinal and lateral reach.
+        x_power, y_power: c_x, c_y (even).
+        peak_guard: eps, keeps the field finite at the obstacle.
+        a_road: weight of the road-boundary field.
+        d_road: D_r [m], distance from a boundary at which its field starts.
+        a_lane: height of the lane-marking field.
+        b_lane: b_l [1/m^2], the marking field's sharpness.
+    """
+
+    a_obstacle: float = 100.0
+    x_scale: float = 5.0
+    y_scale: float = 1.5
+    x_power: int = 2
+    y_power: int = 2
+    peak_guard: float = 0.02
+    a_road: float = 30.0
+    d_road: float = 1.5
+    a_lane: float = 2.0
+    b_lane: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.a_lane >= min(self.a_obstacle, self.a_road):
+            raise ValueError("a lane marking must cost less than an obstacle and a road boundary")
+
+
+def vehicle_field(p: FieldParams, x: Any, y: Any, x_obs: Any, y_obs: Any) -> Any:
+    """``V_o`` of one obstacle at ``(x_obs, y_obs)`` evaluated at ``(x, y)``."""
+    return p.a_obstacle / (((x - x_obs) / p.x_scale) ** p.x_power + ((y - y_obs) / p.y_scale) ** p.y_power
+                           + p.peak_guard)
+
+
+def road_field(p: FieldParams, y: Any, y_right: Any, y_left: Any) -> Any:
+    """``V_r`` of both road boundaries (at lateral positions ``y_right < y_left``)."""
+    below_right = ca.fmin(y - y_right - p.d_road, 0.0)
+    below_left = ca.fmin(y_left - y - p.d_road, 0.0)
+    return p.a_road * (below_right**2 + below_left**2)
+
+
+def lane_field(p: FieldParams, y: Any, y_marking: Any) -> Any:
+    """``V_l`` of one lane marking at lateral position ``y_marking``."""
+    return p.a_lane * ca.exp(-p.b_lane * (y - y_marking) ** 2)
