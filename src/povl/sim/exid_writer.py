@@ -14,24 +14,16 @@ import yaml
 from lanelet2.core import BasicPoint3d
 
 from povl.atomic import atomic_path, write_text_atomic
+from povl.data.lanelet_io import local_projector
 from povl.sim.lanelet_location import LaneletColumns
 from povl.sim.map_builder import SiteMap
 from povl.sim.sites import Site
 from povl.sim.traffic import FRAME_RATE
 
-UTM_ZONE_REFERENCE = (50.78, 6.08)  # any lat/lon in UTM zone 32N, to select the zone
 
-
-def utm_origin_gps(site: Site) -> tuple[float, float]:
-    """Latitude and longitude [deg] of the site's UTM origin (zone 32N)."""
-    absolute = lanelet2.projection.UtmProjector(lanelet2.io.Origin(*UTM_ZONE_REFERENCE), False, False)
-    gps = absolute.reverse(BasicPoint3d(site.utm_origin[0], site.utm_origin[1], 0.0))
-    return gps.lat, gps.lon
-
-
-def local_projector(site: Site) -> lanelet2.projection.UtmProjector:
-    """Projector whose local coordinates are UTM minus the site's UTM origin."""
-    return lanelet2.projection.UtmProjector(lanelet2.io.Origin(*utm_origin_gps(site)))
+def site_projector(site: Site) -> lanelet2.projection.UtmProjector:
+    """Projector whose local coordinates are UTM minus the site's UTM origin (as the reader uses)."""
+    return local_projector(*site.utm_origin)
 
 
 def map_file_name(site: Site) -> str:
@@ -45,7 +37,7 @@ def write_map(site: Site, site_map: SiteMap, dataset_dir: Path) -> tuple[Path, P
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.{np.random.default_rng().integers(1 << 30)}.osm")
     try:
-        errors = lanelet2.io.writeRobust(str(tmp), site_map.lanelet_map, local_projector(site))
+        errors = lanelet2.io.writeRobust(str(tmp), site_map.lanelet_map, site_projector(site))
         if errors:
             raise RuntimeError(f"lanelet2 could not write {path.name}: {errors[0]}")
         tmp.replace(path)
@@ -135,7 +127,7 @@ def write_recording(
     meta_path = data_dir / f"{nn}_tracksMeta.csv"
     _write_csv(meta, meta_path)
 
-    location = local_projector(site).reverse(BasicPoint3d(*site.location_offset, 0.0))
+    location = site_projector(site).reverse(BasicPoint3d(*site.location_offset, 0.0))
     recording_meta = pa.table(
         {
             "recordingId": [recording_id],
