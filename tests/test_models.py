@@ -124,3 +124,22 @@ def test_cached_autoregressive_decoding_equals_teacher_forcing_on_its_own_output
         generated = model(obs, mask)  # key/value-cached, one token per step
         forced = model(obs, mask, future=generated[..., :2])  # all steps at once, fed its own means
     torch.testing.assert_close(generated, forced, rtol=1e-4, atol=1e-5)
+
+
+def test_prediction_maps_onto_the_road_in_cartesian_coordinates() -> None:
+    from povl.features import Batch
+    from povl.models import Prediction
+    from povl.road import ReferencePath, RoadModel
+
+    # a road heading north (+y): Frenet s along +y, d towards -x
+    path = ReferencePath([[0.0, -100.0], [0.0, 100.0]], s_origin=100.0)
+    road = RoadModel(path, None, np.array([-100.0, 100.0]), np.zeros((2, 2)), None)
+    mean = np.zeros((1, 25, 2))
+    mean[0, :, 0] = np.arange(1, 26)  # 1 m a step along the road
+    cov = np.zeros((1, 25, 2, 2))
+    cov[..., 0, 0], cov[..., 1, 1] = 4.0, 0.25  # long along the road, narrow across
+    batch = Batch(np.zeros((1, 15, 28), np.float32), np.zeros((1, 15), bool), np.array([2]),
+                  np.zeros((1, 25, 2), np.float32), np.array([[10.0, 1.0]]), np.zeros(1, np.int8))
+    xy, cov_xy = Prediction(mean, cov).cartesian(batch, np.zeros(1, np.int64), {0: road})
+    np.testing.assert_allclose(xy[0, -1], [-1.0, 35.0], atol=1e-9)
+    np.testing.assert_allclose(cov_xy[0, 0], [[0.25, 0.0], [0.0, 4.0]], atol=1e-9)

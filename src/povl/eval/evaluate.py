@@ -18,9 +18,8 @@ from povl.atomic import write_json_atomic, write_text_atomic
 from povl.data import read_recording
 from povl.errors import PovlInputError
 from povl.eval.metrics import ade_fde, gaussian_nll, rmse_at_step, rmse_cumulative
-from povl.features import Batch, FeatureConfig, make_batch, open_prepared, road_of
+from povl.features import FeatureConfig, make_batch, open_prepared, road_of
 from povl.models import KinematicPredictor, NeuralPredictor, Prediction, Predictor, load_checkpoint
-from povl.road import PATH_MAIN, PATH_SLIP, RoadModel
 from povl.train.data import SplitSamples
 
 CALIBRATION_SAMPLES = 20_000
@@ -35,24 +34,6 @@ def feature_config_of(manifest: dict[str, Any]) -> FeatureConfig:
     """The feature configuration a prepared folder was built with."""
     cfg = manifest["config"]
     return FeatureConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
-
-
-def to_cartesian(
-    prediction_mean: np.ndarray, batch: Batch, direction: np.ndarray, roads: dict[int, RoadModel]
-) -> np.ndarray:
-    """``(N, H, 2)`` Cartesian positions [m] of predicted displacements.
-
-    Sample ``i`` is on ``roads[direction[i]]``, in the frame of its path ``batch.path[i]``.
-    """
-    out = np.empty(prediction_mean.shape, dtype=np.float64)
-    s = batch.origin[:, None, 0] + prediction_mean[..., 0]
-    d = batch.origin[:, None, 1] + prediction_mean[..., 1]
-    for key, road in roads.items():
-        for path_id, path in ((PATH_MAIN, road.main_path), (PATH_SLIP, road.slip_path)):
-            rows = (direction == key) & (batch.path == path_id)
-            if rows.any() and path is not None:
-                out[rows, :, 0], out[rows, :, 1] = path.to_cartesian(s[rows], d[rows])
-    return out
 
 
 def _test_data(manifest: dict[str, Any], recordings, config: FeatureConfig, max_samples: int, seed: int):
@@ -113,7 +94,7 @@ def evaluate(
             truth = np.asarray(a["xy"])[rows[:, None] + np.arange(1, config.horizon + 1)[None, :]]
             for predictor in predictors:
                 pred: Prediction = predictor.predict(batch)
-                xy = to_cartesian(pred.mean, batch, sample_direction, roads)
+                xy, cov_xy = pred.cartesian(batch, sample_direction, roads)
                 squared[predictor.name].append(((xy - truth) ** 2).sum(-1))
                 nll_parts[predictor.name].append(
                     (gaussian_nll(pred.mean, pred.cov, batch.future.astype(np.float64)), len(rows))
@@ -121,7 +102,7 @@ def evaluate(
                 if len(examples) < 6 * len(predictors) and i == 0:
                     examples.append({"model": predictor.name, "recording": record["recording_id"],
                                      "row": int(rows[0]), "xy": xy[0].tolist(), "truth": truth[0].tolist(),
-                                     "cov": pred.cov[0].tolist(), "origin": batch.origin[0].tolist(),
+                                     "cov": cov_xy[0].tolist(), "origin": batch.origin[0].tolist(),
                                      "path": int(batch.path[0]), "length": int(lengths[0])})
             lengths_all.append(lengths)
             bar.update(len(rows))

@@ -13,7 +13,6 @@ import numpy as np
 from matplotlib.patches import Ellipse
 
 from povl.atomic import atomic_path
-from povl.road import PATH_SLIP
 
 
 def _save(fig: plt.Figure, path: Path) -> None:
@@ -73,11 +72,8 @@ def plot_examples(examples: list[dict[str, Any]], jobs: list[Any], path: Path) -
         for ex in preds:
             xy = np.array(ex["xy"])
             line, = ax.plot(xy[:, 0], xy[:, 1], ".-", lw=1, ms=3, label=ex["model"])
-            heading = _heading(road, ex)
-            for k in range(4, len(xy), 5):
-                cov = np.array(ex["cov"][k])
-                rot = np.array([[np.cos(heading[k]), -np.sin(heading[k])], [np.sin(heading[k]), np.cos(heading[k])]])
-                vals, vecs = np.linalg.eigh(rot @ cov @ rot.T)
+            for k in range(4, len(xy), 5):  # 1-sigma ellipse of the Cartesian covariance at each second
+                vals, vecs = np.linalg.eigh(np.array(ex["cov"][k]))
                 angle = np.degrees(np.arctan2(vecs[1, 1], vecs[0, 1]))
                 ax.add_patch(Ellipse(xy[k], 2 * np.sqrt(max(vals[1], 0)), 2 * np.sqrt(max(vals[0], 0)),
                                      angle=angle, fill=False, color=line.get_color(), lw=0.8))
@@ -88,9 +84,3 @@ def plot_examples(examples: list[dict[str, Any]], jobs: list[Any], path: Path) -
     axes[0, 0].legend(fontsize=8, loc="upper left")
     _save(fig, path)
 
-
-def _heading(road: Any, example: dict[str, Any]) -> np.ndarray:
-    path = road.slip_path if example["path"] == PATH_SLIP and road.slip_path is not None else road.main_path
-    xy = np.array(example["xy"])
-    s, _ = path.to_frenet(xy[:, 0], xy[:, 1])
-    return path.heading_at(s)

@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 from povl.features.samples import Batch
 from povl.models.baselines import constant_acceleration, constant_velocity
 from povl.models.povl import POVL
+from povl.road import PATH_MAIN, PATH_SLIP, RoadModel
 
 
 @dataclass
@@ -25,6 +26,28 @@ class Prediction:
 
     mean: NDArray[np.float64]
     cov: NDArray[np.float64]
+
+    def cartesian(
+        self, batch: Batch, direction: NDArray[np.int64], roads: dict[int, RoadModel]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Cartesian positions ``(B, H, 2)`` [m] and covariances ``(B, H, 2, 2)`` [m^2].
+
+        Sample ``i`` is on ``roads[direction[i]]`` in the frame of its path ``batch.path[i]``; the
+        covariance is rotated by the path's heading at the predicted position.
+        """
+        xy = np.empty(self.mean.shape, dtype=np.float64)
+        heading = np.zeros(self.mean.shape[:-1])
+        s = batch.origin[:, None, 0] + self.mean[..., 0]
+        d = batch.origin[:, None, 1] + self.mean[..., 1]
+        for key, road in roads.items():
+            for path_id, path in ((PATH_MAIN, road.main_path), (PATH_SLIP, road.slip_path)):
+                rows = (np.asarray(direction) == key) & (batch.path == path_id)
+                if rows.any() and path is not None:
+                    xy[rows, :, 0], xy[rows, :, 1] = path.to_cartesian(s[rows], d[rows])
+                    heading[rows] = path.heading_at(s[rows])
+        c, sn = np.cos(heading), np.sin(heading)
+        rot = np.stack([np.stack([c, -sn], -1), np.stack([sn, c], -1)], -2)
+        return xy, rot @ self.cov @ np.swapaxes(rot, -1, -2)
 
 
 class Predictor(Protocol):
