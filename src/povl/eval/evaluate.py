@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from povl.atomic import write_json_atomic, write_text_atomic
+from povl.atomic import atomic_path, write_json_atomic, write_text_atomic
 from povl.data import read_recording
 from povl.errors import PovlInputError
 from povl.eval.metrics import ade_fde, gaussian_nll, rmse_at_step, rmse_cumulative
@@ -28,12 +28,6 @@ PAPER_RMSE = {  # the paper's published RMSE [m] at 1..5 s
     "highD CV": [0.10, 0.33, 0.69, 1.17, 1.76], "highD POVL": [0.12, 0.18, 0.22, 0.53, 1.15],
     "exiD CV": [0.25, 0.63, 1.19, 1.92, 2.82], "exiD POVL": [0.17, 0.41, 0.76, 1.21, 1.75],
 }
-
-
-def feature_config_of(manifest: dict[str, Any]) -> FeatureConfig:
-    """The feature configuration a prepared folder was built with."""
-    cfg = manifest["config"]
-    return FeatureConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
 
 
 def _test_data(manifest: dict[str, Any], recordings, config: FeatureConfig, max_samples: int, seed: int):
@@ -63,7 +57,7 @@ def evaluate(
     """Evaluate CV, CA and every checkpoint on (a seeded subset of) the test split; write all outputs."""
     out = Path(out_dir)
     manifest, recordings = open_prepared(prepared_dir)
-    config = feature_config_of(manifest)
+    config = FeatureConfig.from_json(manifest["config"])
     dt = 1.0 / config.sample_rate_hz
     train = SplitSamples([r for r in recordings if r.split == "train"], config)
     calib, _ = train.batch(train.draw(np.random.default_rng([seed, 5]), min(CALIBRATION_SAMPLES, len(train))))
@@ -163,14 +157,14 @@ def markdown_table(results: dict[str, Any]) -> str:
 
 
 def _write_csvs(results: dict[str, Any], out: Path) -> None:
-    with open(out / "metrics_horizon.csv", "w", newline="") as handle:
+    with atomic_path(out / "metrics_horizon.csv") as tmp, open(tmp, "w", newline="") as handle:
         w = csv.writer(handle)
         w.writerow(["model", "definition", "horizon_s", "rmse_m"])
         for name, m in results["models"].items():
             for key in ("rmse_at_step", "rmse_cumulative"):
                 for t, v in zip(results["horizons_s"], m[key], strict=True):
                     w.writerow([name, key.removeprefix("rmse_"), t, f"{v:.5f}"])
-    with open(out / "metrics_observation_length.csv", "w", newline="") as handle:
+    with atomic_path(out / "metrics_observation_length.csv") as tmp, open(tmp, "w", newline="") as handle:
         w = csv.writer(handle)
         w.writerow(["model", "observation_steps", "samples", "definition", "horizon_s", "rmse_m"])
         for name, m in results["models"].items():

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 from povl.errors import PovlInputError
 
@@ -84,3 +84,13 @@ class FeatureConfig:
         out = asdict(self)
         out["vehicle_classes"] = list(self.vehicle_classes)
         return out
+
+    @classmethod
+    def from_json(cls, payload: dict[str, object]) -> FeatureConfig:
+        """Inverse of :meth:`to_json` (as stored in a prepared folder's manifest)."""
+        known = {f.name for f in fields(cls)}
+        unknown = set(payload) - known
+        if unknown:
+            raise PovlInputError(f"unknown feature settings {sorted(unknown)}")
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in payload.items()}
+        return cls(**values)  # type: ignore[arg-type]

@@ -94,7 +94,7 @@ def train(
         raise PovlInputError(f"batch size {train_config.batch_size} is not divisible by {world} processes")
     out = Path(out_dir)
     manifest, recordings = open_prepared(prepared_dir)
-    feature_config = FeatureConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in manifest["config"].items()})
+    feature_config = FeatureConfig.from_json(manifest["config"])
     if model_config.horizon != feature_config.horizon or model_config.max_observation != feature_config.max_observation:
         raise PovlInputError("the model's horizon/observation window differ from the prepared samples'")
     train_samples = SplitSamples([r for r in recordings if r.split == "train"], feature_config,
