@@ -43,3 +43,11 @@ def short_prepared(short_dataset: Path, tmp_path_factory: pytest.TempPathFactory
     splits.write_text("train: [1]\nval: [2]\ntest: [3]\n")
     prepare(short_dataset, out / "prepared", splits_file=splits, workers=1, progress=False)
     return out / "prepared"
+
+
+@pytest.fixture(scope="session")
+def small_checkpoint() -> Path:
+    """The committed ``small`` POVL checkpoint, trained on the default benchmark."""
+    folder = Path(__file__).resolve().parents[1] / "checkpoints" / "small"
+    assert (folder / "config.json").is_file(), "checkpoints/small is part of the repository"
+    return folder

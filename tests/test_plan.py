@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -39,12 +40,20 @@ def test_steady_state_cornering_matches_the_bicycle_yaw_rate() -> None:
     assert x[1] == pytest.approx(speed, abs=1e-3)
 
 
-def test_linearisation_is_exact_to_first_order() -> None:
+def test_linearisation_is_exact_to_first_order_and_stable_at_low_speed() -> None:
     lin = linearised(P, 0.05)
     x0, u0 = np.array([0.0, 25.0, 1.0, 0.3, 0.05, 0.02]), np.array([500.0, 0.01])
-    a, b, c = (np.asarray(m) for m in lin(x0, u0))
-    euler = x0 + 0.05 * np.asarray(dynamics(P)(x0, u0)).ravel()
-    np.testing.assert_allclose(a @ x0 + b @ u0 + c.ravel(), euler, atol=1e-9)
+    a, b, c = lin(x0, u0)
+    # at the operating point the discrete model is the exact flow of the affine model: close to RK4
+    exact = np.asarray(rk4_step(P, 0.05, substeps=50)(x0, u0)).ravel()
+    np.testing.assert_allclose(a @ x0 + b @ u0 + c, exact, atol=2e-4)
+    # the first-order term: A_d ~ I + A dt for a small step
+    a_small, _, _ = linearised(P, 1e-5)(x0, u0)
+    jac = np.asarray(ca.Function("j", [X := ca.SX.sym("x", 6)], [ca.jacobian(dynamics(P)(X, u0), X)])(x0))
+    np.testing.assert_allclose((a_small - np.eye(6)) / 1e-5, jac, rtol=1e-3, atol=1e-3)
+    # at 4 m/s the 0.2-s step stays stable (Euler would have an eigenvalue beyond the unit circle)
+    a_slow, _, _ = linearised(P, 0.2)(np.array([0.0, 4.0, 0.0, 0.0, 0.0, 0.0]), np.zeros(2))
+    assert np.abs(np.linalg.eigvals(a_slow)).max() <= 1.0 + 1e-9
 
 
 def test_field_peaks_at_the_obstacle_and_vanishes_beyond_the_boundary_reach() -> None:

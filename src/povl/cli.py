@@ -175,6 +175,35 @@ def evaluate(prepared_dir: Path, models: tuple[str, ...], out_dir: Path, max_sam
 
 
 @cli.command()
+@click.option("--data", "prepared_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=DEFAULT_PREPARED_DIR, show_default=True, help="Prepared samples (povl prepare).")
+@click.option("--model", "checkpoint", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("checkpoints") / "small", show_default=True,
+              help="POVL checkpoint whose predictions the planner uses (next to GT and CV).")
+@click.option("--no-model", is_flag=True, help="Plan with GT and CV predictions only.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("runs") / "planning",
+              show_default=True)
+@click.option("--start-offsets", default="0,5,10", show_default=True,
+              help="Start steps (5 Hz) after each merging vehicle's first step on the acceleration lane.")
+@click.option("--max-scenarios", type=click.IntRange(min=1), default=None,
+              help="Run at most this many scenarios, spread evenly over all of them (default: all).")
+@click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel processes (default: cores).")
+def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, start_offsets: str,
+         max_scenarios: int | None, workers: int | None) -> None:
+    """Closed-loop merging study on the test recordings with the MPC: Table II, outcomes and figures."""
+    from povl.plan.study import run_study
+
+    try:
+        offsets = tuple(int(v) for v in start_offsets.split(","))
+    except ValueError:
+        raise PovlInputError(f"--start-offsets expects comma-separated integers, got {start_offsets!r}") from None
+    if any(v < 0 for v in offsets):
+        raise PovlInputError("--start-offsets must not be negative")
+    run_study(prepared_dir, out_dir, None if no_model else checkpoint, offsets, max_scenarios, workers)
+    click.echo((out_dir / "table.md").read_text(encoding="utf-8"))
+
+
+@cli.command()
 @click.argument("tracks", type=click.Path(path_type=Path))
 @click.option("--map", "map_path", type=click.Path(path_type=Path), default=None,
               help="exiD: lanelet2 map (default: ../maps/lanelet2/<locationId>_*.osm).")

@@ -63,6 +63,22 @@ class Batch:
     path: NDArray[np.int8]
 
 
+def observation_window(
+    features: NDArray[np.float32], rows: NDArray[np.int64], lengths: NDArray[np.int64], t_max: int
+) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """The last ``lengths`` rows up to each of ``rows``, front-padded to ``t_max`` steps.
+
+    Returns ``(observation (B, t_max, F), padding_mask (B, t_max))``; padded steps are zero.
+    """
+    offsets = np.arange(-t_max + 1, 1)
+    window = rows[:, None] + offsets[None, :]
+    padded = offsets[None, :] <= -np.asarray(lengths)[:, None]
+    window = np.where(padded, rows[:, None], window)
+    observation = np.asarray(features[window.ravel()]).reshape(len(rows), t_max, -1).copy()
+    observation[padded] = 0.0
+    return observation, padded
+
+
 def make_batch(
     features: NDArray[np.float32],
     frenet: NDArray[np.float64],
@@ -78,13 +94,8 @@ def make_batch(
         frenet: ``(N, 4)`` per-row ``s_main, d_main, s_slip, d_slip`` [m].
         path: ``(N,)`` per-row associated path.
     """
-    t_max, horizon = config.max_observation, config.horizon
-    offsets = np.arange(-t_max + 1, 1)
-    window = rows[:, None] + offsets[None, :]
-    padded = offsets[None, :] <= -np.asarray(lengths)[:, None]
-    window = np.where(padded, rows[:, None], window)
-    observation = np.asarray(features[window.ravel()]).reshape(len(rows), t_max, -1).copy()
-    observation[padded] = 0.0
+    horizon = config.horizon
+    observation, padded = observation_window(features, rows, lengths, config.max_observation)
     current_path = np.asarray(path[rows])
     column = np.where(current_path == PATH_SLIP, 2, 0)
     future_rows = rows[:, None] + np.arange(1, horizon + 1)[None, :]

@@ -34,8 +34,8 @@ class FieldParams:
     """
 
     a_obstacle: float = 100.0
-    x_scale: float = 5.0
-    y_scale: float = 1.5
+    x_scale: float = 4.0
+    y_scale: float = 1.0
     x_power: int = 2
     y_power: int = 2
     peak_guard: float = 0.02

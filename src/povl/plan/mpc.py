@@ -47,7 +47,7 @@ class MPCParams:
     q_steer: float = 20.0
     q_dforce: float = 0.5
     q_dsteer: float = 2000.0
-    q_lateral: float = 0.4
+    q_lateral: float = 1.5
     q_speed: float = 0.3
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     field: FieldParams = field(default_factory=FieldParams)
@@ -90,7 +90,7 @@ class MPCPlanner:
         self._obs_x = opti.parameter(p.max_obstacles, n)
         self._obs_y = opti.parameter(p.max_obstacles, n)
         self._markings = opti.parameter(p.max_markings)
-        self._bounds = opti.parameter(2)  # right and left road boundary y [m]
+        self._bounds = opti.parameter(2, n)  # right and left road boundary y [m] at each horizon step
         self._ref = opti.parameter(2)  # y_des [m], u_des [m/s]
         scale = ca.diag(ca.vertcat(1000.0, 1.0))
         cost = 0
@@ -107,7 +107,7 @@ class MPCPlanner:
             cost += p.q_force * uk[0] ** 2 + p.q_steer * uk[1] ** 2 + p.q_dforce * du[0] ** 2 + p.q_dsteer * du[1] ** 2
             xk = self._x[:, k + 1]
             px, speed, py = xk[0], xk[1], xk[2]
-            env = road_field(p.field, py, self._bounds[0], self._bounds[1])
+            env = road_field(p.field, py, self._bounds[0, k], self._bounds[1, k])
             for j in range(p.max_markings):
                 env += lane_field(p.field, py, self._markings[j])
             for j in range(p.max_obstacles):
@@ -122,13 +122,17 @@ class MPCPlanner:
         self._warm_u: NDArray[np.float64] | None = None
         self.failures = 0
 
+    def reset(self) -> None:
+        """Forget the previous solution (a new scenario starts); the failure count stays."""
+        self._warm_x = self._warm_u = None
+
     def plan(
         self,
         state: NDArray[np.float64],
         previous_input: NDArray[np.float64],
         obstacles: NDArray[np.float64],
         markings: NDArray[np.float64],
-        road_bounds: tuple[float, float],
+        road_bounds: tuple[float, float] | NDArray[np.float64],
         target_y: float,
         target_speed: float,
     ) -> PlanResult:
@@ -138,19 +142,20 @@ class MPCPlanner:
             previous_input: ``(2,)`` the input applied last [N, rad].
             obstacles: ``(M, horizon, 2)`` predicted obstacle positions [m] for each horizon step.
             markings: lateral positions [m] of the lane markings.
-            road_bounds: ``(y_right, y_left)`` [m].
+            road_bounds: ``(y_right, y_left)`` [m], or ``(horizon, 2)`` of them, one per horizon step
+                (a lane that ends within the horizon moves the right boundary there).
             target_y, target_speed: lane-centre position [m] and speed [m/s] to hold.
         """
         p = self.params
         n = p.horizon
         opti = self._opti
         u_prev_si = np.asarray(previous_input, dtype=np.float64)
-        a, b, c = (np.asarray(m) for m in self._lin(state, u_prev_si))
+        a, b, c = self._lin(state, u_prev_si)
         opti.set_value(self._x0, state)
         opti.set_value(self._u_prev, [u_prev_si[0] / 1000.0, u_prev_si[1]])
         opti.set_value(self._a, a)
         opti.set_value(self._b, b)
-        opti.set_value(self._c, c.ravel())
+        opti.set_value(self._c, c)
         ox = np.full((p.max_obstacles, n), FAR)
         oy = np.full((p.max_obstacles, n), FAR)
         obstacles = np.asarray(obstacles, dtype=np.float64).reshape(-1, n, 2)[: p.max_obstacles]
@@ -160,7 +165,8 @@ class MPCPlanner:
         marks = np.full(p.max_markings, FAR)
         marks[: min(len(markings), p.max_markings)] = np.asarray(markings, dtype=np.float64)[: p.max_markings]
         opti.set_value(self._markings, marks)
-        opti.set_value(self._bounds, road_bounds)
+        bounds = np.asarray(road_bounds, dtype=np.float64)
+        opti.set_value(self._bounds, np.broadcast_to(bounds.reshape(-1, 2), (n, 2)).T)
         opti.set_value(self._ref, [target_y, target_speed])
         if self._warm_x is not None and self._warm_u is not None:
             opti.set_initial(self._x, np.hstack([self._warm_x[:, 1:], self._warm_x[:, -1:]]))
@@ -184,6 +190,18 @@ class MPCPlanner:
         self._warm_x, self._warm_u = xs, us
         inputs = np.stack([us[0] * 1000.0, us[1]], axis=1)
         return PlanResult(inputs[0].copy(), xs.T.copy(), inputs, True, elapsed)
+
+    def expected_longitudinal(self, state: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``(horizon,)`` longitudinal positions [m] the next plan will likely reach at steps 1..horizon.
+
+        The previous plan shifted by one step, or constant speed from ``state`` before the first plan;
+        used to place boundaries that change along the road (a merge lane's end) in the horizon.
+        """
+        p = self.params
+        if self._warm_x is not None:
+            shifted = np.concatenate([self._warm_x[0, 2:], self._warm_x[0, -1:]])
+            return shifted + (state[0] - self._warm_x[0, 1])
+        return state[0] + state[1] * p.dt * np.arange(1, p.horizon + 1)
 
     def _fallback(self, state: NDArray[np.float64], u_prev: NDArray[np.float64], elapsed: float) -> PlanResult:
         """The next input of the previous plan if there is one, else brake gently and hold the wheel."""

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from scipy.linalg import expm
 
 U_MIN = 1.0  # m/s
 
@@ -71,39 +72,61 @@ def dynamics(params: VehicleParams) -> ca.Function:
     return ca.Function("bicycle", [x, uc], [dx], ["x", "u"], ["dx"])
 
 
-def rk4_step(params: VehicleParams, dt: float) -> ca.Function:
-    """One Runge-Kutta-4 step ``x_{k+1} = F(x_k, u_k)`` of length ``dt`` [s] (input held)."""
-    f = dynamics(params)
-    x = ca.SX.sym("x", 6)
-    uc = ca.SX.sym("u", 2)
-    k1 = f(x, uc)
-    k2 = f(x + dt / 2 * k1, uc)
-    k3 = f(x + dt / 2 * k2, uc)
-    k4 = f(x + dt * k3, uc)
-    return ca.Function("rk4", [x, uc], [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+def rk4_step(params: VehicleParams, dt: float, substeps: int = 1) -> ca.Function:
+    """``x_{k+1} = F(x_k, u_k)`` over ``dt`` [s] (input held) by ``substeps`` Runge-Kutta-4 steps.
 
-
-def linearised(params: VehicleParams, dt: float) -> ca.Function:
-    """``(x0, u0) -> (A_d, B_d, c_d)``: the model linearised at an operating point and discretised.
-
-    ``x_{k+1} ~= A_d x_k + B_d u_k + c_d`` with ``A_d = I + A dt``, ``B_d = B dt`` (Euler on the
-    Jacobians ``A = df/dx``, ``B = df/du``) and ``c_d = dt (f(x0, u0) - A x0 - B u0)``.
+    The lateral tyre dynamics are stiff at low speed (eigenvalues near ``-(C_f + C_r) / (m u)``,
+    about -107 1/s at 1 m/s), so a closed loop at 0.2 s uses sub-steps of 10 ms.
     """
     f = dynamics(params)
     x = ca.SX.sym("x", 6)
     uc = ca.SX.sym("u", 2)
-    fx = f(x, uc)
-    a = ca.jacobian(fx, x)
-    b = ca.jacobian(fx, uc)
-    ad = ca.SX.eye(6) + a * dt
-    bd = b * dt
-    cd = dt * (fx - a @ x - b @ uc)
-    return ca.Function("linearised", [x, uc], [ad, bd, cd], ["x0", "u0"], ["A", "B", "c"])
+    h = dt / substeps
+    state = x
+    for _ in range(substeps):
+        k1 = f(state, uc)
+        k2 = f(state + h / 2 * k1, uc)
+        k3 = f(state + h / 2 * k2, uc)
+        k4 = f(state + h * k3, uc)
+        state = state + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("rk4", [x, uc], [state])
 
 
-def simulate(params: VehicleParams, x0: np.ndarray, inputs: np.ndarray, dt: float) -> np.ndarray:
-    """``(K + 1, 6)`` states from ``x0`` under ``inputs`` ``(K, 2)``, RK4 with step ``dt`` [s]."""
-    step = rk4_step(params, dt)
+class Linearisation:
+    """``(x0, u0) -> (A_d, B_d, c_d)``: the model linearised at an operating point and discretised.
+
+    ``x_{k+1} ~= A_d x_k + B_d u_k + c_d`` is the exact zero-order-hold discretisation of the
+    affine model ``dx/dt = A x + B u + (f(x0, u0) - A x0 - B u0)`` with the Jacobians ``A = df/dx``,
+    ``B = df/du`` (one matrix exponential of the augmented system). Unlike Euler, it stays stable
+    at every speed: Euler at 0.2 s diverges below about 11 m/s, where ``dt |lambda| > 2``.
+    """
+
+    def __init__(self, params: VehicleParams, dt: float) -> None:
+        f = dynamics(params)
+        x = ca.SX.sym("x", 6)
+        uc = ca.SX.sym("u", 2)
+        fx = f(x, uc)
+        a = ca.jacobian(fx, x)
+        b = ca.jacobian(fx, uc)
+        self._jacobians = ca.Function("jacobians", [x, uc], [a, b, fx - a @ x - b @ uc])
+        self.dt = dt
+
+    def __call__(self, x0: np.ndarray, u0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        a, b, c = (np.asarray(m) for m in self._jacobians(x0, u0))
+        augmented = np.zeros((9, 9))
+        augmented[:6, :6], augmented[:6, 6:8], augmented[:6, 8] = a, b, c.ravel()
+        phi = expm(augmented * self.dt)
+        return phi[:6, :6], phi[:6, 6:8], phi[:6, 8]
+
+
+def linearised(params: VehicleParams, dt: float) -> Linearisation:
+    """The adaptive linearisation of the bicycle model with step ``dt`` [s], see :class:`Linearisation`."""
+    return Linearisation(params, dt)
+
+
+def simulate(params: VehicleParams, x0: np.ndarray, inputs: np.ndarray, dt: float, substeps: int = 1) -> np.ndarray:
+    """``(K + 1, 6)`` states from ``x0`` under ``inputs`` ``(K, 2)``, RK4, each input held ``dt`` [s]."""
+    step = rk4_step(params, dt, substeps)
     states = [np.asarray(x0, dtype=np.float64)]
     for uc in inputs:
         states.append(np.asarray(step(states[-1], uc)).ravel())

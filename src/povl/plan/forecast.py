@@ -1,0 +1,109 @@
+"""What the planner is told about the other vehicles: their predicted 5-s futures in the planning frame.
+
+Three sources, one interface: the recorded future (``GT``), and any :class:`~povl.models.Predictor`
+run on the frames the EV has observed of each vehicle (``CV``, ``POVL``). Predictions come out as
+main-frame positions ``(s, d)`` [m], converted from the frame of each vehicle's own path.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from povl.features.samples import Batch, observation_window
+from povl.models import KinematicPredictor, Predictor
+from povl.plan.scenarios import RecordingScene
+from povl.road import PATH_SLIP
+
+
+class Forecaster(Protocol):
+    """Predicted main-frame positions of vehicles at the next ``horizon`` steps."""
+
+    name: str
+
+    def forecast(self, scene: RecordingScene, rows: NDArray[np.int64], lengths: NDArray[np.int64]) -> NDArray:
+        """``(M, horizon, 2)`` positions ``(s, d)`` [m] of the vehicles at ``rows``.
+
+        Args:
+            rows: ``(M,)`` the vehicles' current rows.
+            lengths: ``(M,)`` frames the EV has observed of each (1..15), the current one included.
+        """
+        ...
+
+
+class GroundTruthForecaster:
+    """The recorded future; past the end of a track, its last recorded velocity continues."""
+
+    name = "GT"
+
+    def __init__(self, horizon: int) -> None:
+        self.horizon = horizon
+
+    def forecast(self, scene: RecordingScene, rows: NDArray[np.int64], lengths: NDArray[np.int64]) -> NDArray:
+        segment = np.asarray(scene.arrays["segment"])
+        n = len(segment)
+        ahead = rows[:, None] + np.arange(1, self.horizon + 1)[None, :]
+        inside = (ahead < n) & (segment[np.minimum(ahead, n - 1)] == segment[rows][:, None])
+        available = np.cumprod(inside, axis=1).sum(axis=1)  # recorded steps ahead, contiguous
+        k = np.arange(1, self.horizon + 1)[None, :]
+        known = np.minimum(k, available[:, None])
+        last = rows[:, None] + known
+        beyond = (k - known) * scene.dt
+        s = scene.s[last] + scene.vs[last] * beyond
+        d = scene.d[last] + scene.vd[last] * beyond
+        return np.stack([s, d], axis=2)
+
+
+class ModelForecaster:
+    """A :class:`Predictor` on the observed frames; vehicles observed once get constant velocity.
+
+    Constant velocity needs only the current frame (its velocity features); a learned model needs
+    at least ``min_length`` frames.
+    """
+
+    def __init__(self, predictor: Predictor, max_observation: int, min_length: int = 2) -> None:
+        self.name = predictor.name
+        self.predictor = predictor
+        self.max_observation = max_observation
+        self.min_length = 1 if isinstance(predictor, KinematicPredictor) else min_length
+        horizon = getattr(predictor, "horizon", None) or predictor.model.config.horizon  # type: ignore[attr-defined]
+        self.fallback = KinematicPredictor("cv", int(horizon), 0.0)
+
+    def forecast(self, scene: RecordingScene, rows: NDArray[np.int64], lengths: NDArray[np.int64]) -> NDArray:
+        self.fallback.dt = scene.dt
+        if isinstance(self.predictor, KinematicPredictor):
+            self.predictor.dt = scene.dt
+        horizon = self.fallback.horizon
+        out = np.empty((len(rows), horizon, 2))
+        if len(rows) == 0:
+            return out
+        short = lengths < self.min_length
+        for predictor, pick in ((self.predictor, ~short), (self.fallback, short)):
+            if pick.any():
+                batch = self._batch(scene, rows[pick], lengths[pick], horizon)
+                out[pick] = self._to_main(scene, batch, predictor.predict(batch).mean)
+        return out
+
+    def _batch(self, scene: RecordingScene, rows: NDArray[np.int64], lengths: NDArray[np.int64],
+               horizon: int) -> Batch:
+        a = scene.arrays
+        observation, padded = observation_window(a["features"], rows, lengths, self.max_observation)
+        path = np.asarray(a["path"])[rows]
+        frenet = np.asarray(a["frenet"])[rows]
+        column = np.where(path == PATH_SLIP, 2, 0)
+        origin = np.stack([frenet[np.arange(len(rows)), column], frenet[np.arange(len(rows)), column + 1]], axis=1)
+        future = np.zeros((len(rows), horizon, 2), np.float32)
+        return Batch(observation, padded, np.asarray(lengths, np.int64), future, origin, path)
+
+    @staticmethod
+    def _to_main(scene: RecordingScene, batch: Batch, mean: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Displacements in each vehicle's path frame -> main-frame positions ``(M, H, 2)`` [m]."""
+        s = batch.origin[:, None, 0] + mean[..., 0]
+        d = batch.origin[:, None, 1] + mean[..., 1]
+        slip = batch.path == PATH_SLIP
+        if slip.any() and scene.road.slip_path is not None:
+            x, y = scene.road.slip_path.to_cartesian(s[slip], d[slip])
+            s[slip], d[slip] = scene.road.main_path.to_frenet(x, y)
+        return np.stack([s, d], axis=2)

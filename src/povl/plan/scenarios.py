@@ -1,0 +1,149 @@
+"""Planning scenarios from a prepared recording: the merging vehicles the ego vehicle (EV) replaces.
+
+A recording is held at the prediction rate (5 Hz) in the main carriageway's Frenet frame, which is
+also the planning frame (``x = s_main`` along the road, ``y = d_main`` to the left). A scenario is a
+vehicle that drives on the acceleration lane and later enters the rightmost main lane, together with
+one start step; the EV takes that vehicle's place from the start step on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from povl.data import read_recording
+from povl.features.cache import PreparedRecording
+from povl.features.config import FEATURE_NAMES
+from povl.features.scene import road_of
+from povl.road import MERGE_SLOT, RoadModel
+
+V_D, V_S = FEATURE_NAMES.index("lateral_velocity"), FEATURE_NAMES.index("longitudinal_velocity")
+
+
+@dataclass
+class RecordingScene:
+    """One prepared recording, ready for closed-loop replay.
+
+    Attributes:
+        recording_id: the recording's id.
+        road: its road model (exiD: one carriageway).
+        dt: sample step [s].
+        arrays: the prepared per-row arrays (memory-mapped), see :mod:`povl.features.cache`.
+        s, d: ``(N,)`` main-frame position [m]; vs, vd: ``(N,)`` main-frame velocity [m/s].
+        length, width: ``(N,)`` vehicle size [m].
+        segment_position: ``(N,)`` steps since the start of the row's segment (0 at the first row).
+        by_step: row indices sorted by step; step_offsets: ``(n_steps + 1,)`` slices of ``by_step``
+            per step, from ``first_step``.
+    """
+
+    recording_id: int
+    road: RoadModel
+    dt: float
+    arrays: dict[str, np.ndarray]
+    s: NDArray[np.float64]
+    d: NDArray[np.float64]
+    vs: NDArray[np.float64]
+    vd: NDArray[np.float64]
+    length: NDArray[np.float64]
+    width: NDArray[np.float64]
+    segment_position: NDArray[np.int64]
+    by_step: NDArray[np.int64]
+    step_offsets: NDArray[np.int64]
+    first_step: int
+
+    def rows_at(self, step: int) -> NDArray[np.int64]:
+        """Rows of every vehicle present at ``step``."""
+        k = step - self.first_step
+        if k < 0 or k >= len(self.step_offsets) - 1:
+            return np.zeros(0, np.int64)
+        return self.by_step[self.step_offsets[k] : self.step_offsets[k + 1]]
+
+    @property
+    def last_step(self) -> int:
+        return self.first_step + len(self.step_offsets) - 2
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """The EV replaces ``track_id`` of recording ``recording_id`` from ``start_step`` (its row ``start_row``)."""
+
+    recording_id: int
+    track_id: int
+    start_step: int
+    start_row: int
+    start_offset: int
+
+
+def load_scene(prepared: PreparedRecording, record: dict[str, Any], dt: float) -> RecordingScene:
+    """A :class:`RecordingScene` of one prepared recording (its source is read for the road and sizes)."""
+    a = prepared.arrays
+    recording = read_recording(Path(record["tracks_file"]))
+    road = road_of(recording)[0]
+    frenet = np.asarray(a["frenet"])
+    s, d = frenet[:, 0].copy(), frenet[:, 1].copy()
+    segment = np.asarray(a["segment"]).astype(np.int64)
+    n = len(s)
+    starts = np.flatnonzero(np.concatenate([[True], segment[1:] != segment[:-1]])) if n else np.zeros(0, np.int64)
+    counts = np.diff(np.concatenate([starts, [n]]))
+    segment_position = np.arange(n) - np.repeat(starts, counts)
+    vs, vd = _segment_velocity(s, segment, dt), _segment_velocity(d, segment, dt)
+    meta = recording.track_meta.set_index("track_id")
+    track_id = np.asarray(a["track_id"])
+    length = meta["length"].reindex(track_id).to_numpy(np.float64)
+    width = meta["width"].reindex(track_id).to_numpy(np.float64)
+    step = np.asarray(a["step"]).astype(np.int64)
+    by_step = np.argsort(step, kind="stable")
+    first = int(step.min()) if n else 0
+    last = int(step.max()) if n else -1
+    step_offsets = np.searchsorted(step[by_step], np.arange(first, last + 2))
+    return RecordingScene(int(prepared.recording_id), road, dt, a, s, d, vs, vd, length, width,
+                          segment_position, by_step, step_offsets, first)
+
+
+def _segment_velocity(value: NDArray[np.float64], segment: NDArray[np.int64], dt: float) -> NDArray[np.float64]:
+    """Central differences within each segment, one-sided at its ends, zero for one-row segments [unit/s]."""
+    n = len(value)
+    out = np.zeros(n)
+    if n < 2:
+        return out
+    same_next = np.concatenate([segment[1:] == segment[:-1], [False]])
+    same_prev = np.concatenate([[False], segment[1:] == segment[:-1]])
+    nxt = np.where(same_next, np.roll(value, -1), value)
+    prv = np.where(same_prev, np.roll(value, 1), value)
+    span = (same_next.astype(float) + same_prev.astype(float)) * dt
+    return np.divide(nxt - prv, span, out=out, where=span > 0)
+
+
+def find_scenarios(scene: RecordingScene, start_offsets: tuple[int, ...] = (0, 5, 10),
+                   min_lane_left: float = 30.0) -> list[Scenario]:
+    """Every vehicle that drives on the acceleration lane and then enters main lane 1, at each start offset.
+
+    The first start is the vehicle's first step on the acceleration lane (``s >= merge_range[0]``,
+    slot 0); each offset (in steps) after it is a further scenario, provided the vehicle is then still on
+    the acceleration lane with at least ``min_lane_left`` [m] of it ahead.
+    """
+    road = scene.road
+    if road.merge_range is None or len(scene.s) == 0:
+        return []
+    start_s, end_s = road.merge_range
+    slot = road.slot_of(scene.s, scene.d)
+    on_lane = (slot == MERGE_SLOT) & (scene.s >= start_s) & (scene.s <= end_s - min_lane_left)
+    segment = np.asarray(scene.arrays["segment"]).astype(np.int64)
+    track_id = np.asarray(scene.arrays["track_id"])
+    step = np.asarray(scene.arrays["step"]).astype(np.int64)
+    merged_segments = np.unique(segment[slot >= 1])
+    out: list[Scenario] = []
+    candidate_segments = np.unique(segment[on_lane])
+    candidate_segments = candidate_segments[np.isin(candidate_segments, merged_segments)]
+    rows_of = np.flatnonzero(on_lane & np.isin(segment, candidate_segments))
+    firsts = rows_of[np.concatenate([[True], segment[rows_of][1:] != segment[rows_of][:-1]])] if len(rows_of) else []
+    for first in firsts:
+        for offset in start_offsets:
+            row = int(first) + int(offset)
+            if row < len(segment) and segment[row] == segment[first] and on_lane[row]:
+                out.append(Scenario(scene.recording_id, int(track_id[row]), int(step[row]), row, int(offset)))
+    return out

@@ -1,0 +1,265 @@
+"""``povl plan``: the planning study over the test recordings (the paper's Table II protocol).
+
+Every scenario (a merging vehicle replaced by the EV at one start step) is run once per forecaster
+(GT, CV, POVL) with the same planner; scenarios run in parallel in a process pool. Outputs::
+
+    steps.csv       one row per closed-loop step: clearance, iTTC, jerk, force, solve time, ...
+    scenarios.csv   one row per scenario and forecaster: merged, collided, left the road, failures
+    metrics.json    the tables below as numbers, with the settings
+    table.md        Table II (iTTC, jerk, |F_u| per distance bin) and the summary table
+    figures/        plan_scenario.png, plan_controls.png, potential_field.png
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from povl.atomic import atomic_path, write_json_atomic, write_text_atomic
+from povl.errors import PovlInputError
+from povl.features import FeatureConfig, open_prepared
+from povl.plan.closed_loop import ClosedLoop, ClosedLoopParams, ScenarioTrace
+from povl.plan.forecast import Forecaster, GroundTruthForecaster, ModelForecaster
+from povl.plan.scenarios import RecordingScene, Scenario, find_scenarios, load_scene
+
+DISTANCE_BINS_M = (3.0, 5.0, 7.0, 10.0, 20.0, 30.0, 50.0)
+METRICS = (("ittc", "iTTC [1/s]"), ("jerk", "jerk [m/s³]"), ("force_kN", "|F_u| [kN]"))
+
+_WORKER: dict[str, Any] = {}
+
+
+def _forecasters(checkpoint: Path | None, config: FeatureConfig) -> list[Forecaster]:
+    from povl.models import KinematicPredictor, NeuralPredictor, load_checkpoint
+
+    dt = 1.0 / config.sample_rate_hz
+    out: list[Forecaster] = [GroundTruthForecaster(config.horizon),
+                             ModelForecaster(KinematicPredictor("cv", config.horizon, dt), config.max_observation)]
+    if checkpoint is not None:
+        model, _ = load_checkpoint(checkpoint)
+        out.append(ModelForecaster(NeuralPredictor(model, name="POVL"), config.max_observation))
+    return out
+
+
+def _init_worker(prepared_dir: str, checkpoint: str | None, params: ClosedLoopParams) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    manifest, recordings = open_prepared(prepared_dir)
+    config = FeatureConfig.from_json(manifest["config"])
+    _WORKER.update(
+        records={r["recording_id"]: r for r in manifest["recordings"]},
+        prepared={r.recording_id: r for r in recordings},
+        dt=1.0 / config.sample_rate_hz,
+        forecasters=_forecasters(Path(checkpoint) if checkpoint else None, config),
+        loop=ClosedLoop(params),
+        scenes={},
+    )
+
+
+def _scene(recording_id: int) -> RecordingScene:
+    scenes: dict[int, RecordingScene] = _WORKER["scenes"]
+    if recording_id not in scenes:
+        scenes.clear()  # scenarios arrive grouped by recording: keep one in memory
+        scenes[recording_id] = load_scene(_WORKER["prepared"][recording_id], _WORKER["records"][recording_id],
+                                          _WORKER["dt"])
+    return scenes[recording_id]
+
+
+def _run_scenario(scenario: Scenario) -> list[dict[str, Any]]:
+    scene = _scene(scenario.recording_id)
+    loop: ClosedLoop = _WORKER["loop"]
+    return [summarise_trace(loop.run(scene, scenario, f)) for f in _WORKER["forecasters"]]
+
+
+def summarise_trace(trace: ScenarioTrace) -> dict[str, Any]:
+    """The per-step metrics and the outcome of one trace, as plain arrays."""
+    s = trace.scenario
+    return {
+        "forecaster": trace.forecaster, "recording_id": s.recording_id, "track_id": s.track_id,
+        "start_step": s.start_step, "start_offset": s.start_offset,
+        "clearance_m": trace.clearance, "ittc": trace.ittc, "jerk": trace.jerk[1:] if len(trace.jerk) else trace.jerk,
+        "force_kN": np.abs(trace.controls[:, 0]) / 1000.0, "steer_rad": trace.controls[:, 1],
+        "solved": trace.solved, "solve_ms": trace.solve_time_s * 1000.0, "collision": trace.collision,
+        "struck_from_behind": trace.struck_from_behind, "off_road": trace.off_road, "merged": trace.merged,
+    }
+
+
+def scenarios_of(prepared_dir: Path, start_offsets: Sequence[int], max_scenarios: int | None,
+                 split: str = "test") -> list[Scenario]:
+    """All scenarios of a split's recordings, or ``max_scenarios`` of them spread evenly over the list."""
+    manifest, recordings = open_prepared(prepared_dir)
+    config = FeatureConfig.from_json(manifest["config"])
+    records = {r["recording_id"]: r for r in manifest["recordings"]}
+    out: list[Scenario] = []
+    for prepared in recordings:
+        if prepared.split == split:
+            scene = load_scene(prepared, records[prepared.recording_id], 1.0 / config.sample_rate_hz)
+            out += find_scenarios(scene, tuple(start_offsets))
+    if max_scenarios is not None and len(out) > max_scenarios:
+        keep = np.unique(np.linspace(0, len(out) - 1, max_scenarios).round().astype(int))
+        out = [out[i] for i in keep]
+    return out
+
+
+def run_study(
+    prepared_dir: Path,
+    out_dir: Path,
+    checkpoint: Path | None,
+    start_offsets: Sequence[int] = (0, 5, 10),
+    max_scenarios: int | None = None,
+    workers: int | None = None,
+    params: ClosedLoopParams | None = None,
+) -> dict[str, Any]:
+    """Run every scenario with GT, CV and (given a checkpoint) POVL; write tables and figures to ``out_dir``."""
+    params = params or ClosedLoopParams()
+    if checkpoint is not None and not (Path(checkpoint) / "config.json").is_file():
+        raise PovlInputError(f"{checkpoint}: not a checkpoint folder (no config.json)")
+    scenarios = scenarios_of(prepared_dir, start_offsets, max_scenarios)
+    if not scenarios:
+        raise PovlInputError(f"{prepared_dir}: the test recordings have no vehicle merging from an acceleration lane")
+    workers = max(1, min(workers or os.cpu_count() or 1, len(scenarios)))
+    init = (str(prepared_dir), str(checkpoint) if checkpoint else None, params)
+    results: list[dict[str, Any]] = []
+    progress = tqdm(total=len(scenarios), desc="plan", unit="scenario")
+    if workers == 1:
+        _init_worker(*init)
+        for scenario in scenarios:
+            results += _run_scenario(scenario)
+            progress.update()
+    else:
+        with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=init) as pool:
+            for chunk in pool.map(_run_scenario, scenarios, chunksize=4):
+                results += chunk
+                progress.update()
+    progress.close()
+    steps, outcomes = step_table(results), scenario_table(results)
+    names = list(dict.fromkeys(r["forecaster"] for r in results))
+    metrics = {
+        "scenarios": len(scenarios),
+        "start_offsets_steps": list(start_offsets),
+        "distance_bins_m": list(DISTANCE_BINS_M),
+        "forecasters": names,
+        "table_ii": table_ii(steps, names),
+        "summary": summary_table(steps, outcomes, names),
+        "params": asdict(params),
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out_dir / "steps.csv") as tmp:
+        steps.to_csv(tmp, index=False)
+    with atomic_path(out_dir / "scenarios.csv") as tmp:
+        outcomes.to_csv(tmp, index=False)
+    write_json_atomic(out_dir / "metrics.json", metrics)
+    write_text_atomic(out_dir / "table.md", markdown_tables(metrics))
+    from povl.plan.figures import plot_study_figures
+
+    plot_study_figures(prepared_dir, checkpoint, scenarios, outcomes, out_dir / "figures", params)
+    return metrics
+
+
+def step_table(results: list[dict[str, Any]]) -> pd.DataFrame:
+    """One row per closed-loop step of every trace."""
+    frames = []
+    for r in results:
+        k = len(r["ittc"])
+        frames.append(pd.DataFrame({
+            "forecaster": r["forecaster"], "recording_id": r["recording_id"], "track_id": r["track_id"],
+            "start_offset": r["start_offset"], "k": np.arange(k), "clearance_m": r["clearance_m"],
+            "ittc": r["ittc"], "jerk": np.concatenate([[np.nan], r["jerk"]])[:k], "force_kN": r["force_kN"],
+            "steer_rad": r["steer_rad"], "solved": r["solved"], "solve_ms": r["solve_ms"],
+            "collision": r["collision"], "off_road": r["off_road"],
+        }))
+    return pd.concat(frames, ignore_index=True)
+
+
+def scenario_table(results: list[dict[str, Any]]) -> pd.DataFrame:
+    """One row per trace: its outcome."""
+    return pd.DataFrame([{
+        "forecaster": r["forecaster"], "recording_id": r["recording_id"], "track_id": r["track_id"],
+        "start_step": r["start_step"], "start_offset": r["start_offset"], "steps": len(r["ittc"]),
+        "merged": r["merged"], "collided": bool(np.any(r["collision"])),
+        "struck_from_behind": bool(np.any(r["collision"])) and bool(np.all(
+            np.asarray(r["struck_from_behind"])[np.asarray(r["collision"], bool)])),
+        "off_road": bool(np.any(r["off_road"])),
+        "failures": int(np.sum(~np.asarray(r["solved"], bool))),
+        "min_clearance_m": float(np.min(r["clearance_m"])) if len(r["clearance_m"]) else np.inf,
+    } for r in results])
+
+
+def table_ii(steps: pd.DataFrame, names: Sequence[str]) -> list[dict[str, Any]]:
+    """Mean iTTC, |jerk| and |F_u| over the steps whose clearance is below each bin, per forecaster.
+
+    Row ``"all"`` averages every step. ``improvement_%`` is ``(CV - POVL) / CV`` (positive: POVL lower).
+    """
+    rows = []
+    for bound in (*DISTANCE_BINS_M, np.inf):
+        inside = steps[steps["clearance_m"] < bound]
+        row: dict[str, Any] = {"clearance_below_m": "all" if np.isinf(bound) else bound}
+        for key, _ in METRICS:
+            means = inside.groupby("forecaster")[key].mean()
+            counts = inside.groupby("forecaster")[key].count()
+            for name in names:
+                row[f"{key}_{name}"] = float(means.get(name, np.nan))
+                row[f"steps_{name}"] = int(counts.get(name, 0))
+            cv, povl = row.get(f"{key}_CV", np.nan), row.get(f"{key}_POVL", np.nan)
+            row[f"{key}_improvement_%"] = float(100.0 * (cv - povl) / cv) if cv and np.isfinite(povl) else np.nan
+        rows.append(row)
+    return rows
+
+
+def summary_table(steps: pd.DataFrame, outcomes: pd.DataFrame, names: Sequence[str]) -> list[dict[str, Any]]:
+    """Per forecaster: merges completed, collisions, road departures, solver failures and solve times."""
+    rows = []
+    for name in names:
+        s, o = steps[steps["forecaster"] == name], outcomes[outcomes["forecaster"] == name]
+        rows.append({
+            "forecaster": name, "scenarios": len(o), "steps": len(s),
+            "merged": int(o["merged"].sum()), "collisions": int(o["collided"].sum()),
+            "struck_from_behind": int(o["struck_from_behind"].sum()),
+            "off_road": int(o["off_road"].sum()), "solver_failures": int((~s["solved"].astype(bool)).sum()),
+            "solve_median_ms": float(s["solve_ms"].median()), "solve_p95_ms": float(s["solve_ms"].quantile(0.95)),
+            "min_clearance_m": float(o["min_clearance_m"].min()),
+        })
+    return rows
+
+
+def _fmt(value: Any, digits: int = 3) -> str:
+    return "–" if value is None or (isinstance(value, float) and not np.isfinite(value)) else f"{value:.{digits}f}"
+
+
+def markdown_tables(metrics: dict[str, Any]) -> str:
+    """Table II (one column group per metric) and the outcome summary, as Markdown."""
+    names = metrics["forecasters"]
+    has_gain = "CV" in names and "POVL" in names
+    head = ["clearance <"]
+    for _, label in METRICS:
+        head += [f"{label} {n}" for n in names] + (["(CV−POVL)/CV"] if has_gain else [])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in metrics["table_ii"]:
+        bound = row["clearance_below_m"]
+        cells = ["all" if bound == "all" else f"{bound:g} m"]
+        for key, _ in METRICS:
+            cells += [_fmt(row[f"{key}_{n}"]) for n in names]
+            if has_gain:
+                gain = row[f"{key}_improvement_%"]
+                cells.append("–" if not np.isfinite(gain) else f"{gain:+.1f} %")
+        lines.append("| " + " | ".join(cells) + " |")
+    steps_line = ", ".join(f"{n} {metrics['table_ii'][-1][f'steps_{n}']}" for n in names)
+    out = ["Averages over the closed-loop steps whose clearance (bounding-box gap to the nearest vehicle) is "
+           f"below the bound; steps per forecaster in total: {steps_line}.", "", *lines, ""]
+    summary = metrics["summary"]
+    keys = ["scenarios", "steps", "merged", "collisions", "struck_from_behind", "off_road", "solver_failures",
+            "solve_median_ms", "solve_p95_ms", "min_clearance_m"]
+    out += ["| forecaster | " + " | ".join(keys) + " |", "|" + "---|" * (len(keys) + 1)]
+    for row in summary:
+        out.append(f"| {row['forecaster']} | " + " | ".join(
+            _fmt(row[k], 1) if isinstance(row[k], float) else str(row[k]) for k in keys) + " |")
+    return "\n".join(out) + "\n"
+

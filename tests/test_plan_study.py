@@ -1,0 +1,108 @@
+"""The closed-loop planning study on real short SUMO recordings: scenarios, forecasts, the study's outputs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from povl.features import FeatureConfig, open_prepared
+from povl.models import KinematicPredictor
+from povl.plan.closed_loop import ClosedLoop
+from povl.plan.forecast import GroundTruthForecaster, ModelForecaster
+from povl.plan.scenarios import RecordingScene, find_scenarios, load_scene
+from povl.plan.study import DISTANCE_BINS_M, run_study
+from tests.conftest import run_povl
+
+
+@pytest.fixture(scope="module")
+def test_scene(short_prepared: Path) -> RecordingScene:
+    manifest, recordings = open_prepared(short_prepared)
+    record = next(r for r in manifest["recordings"] if r["split"] == "test")
+    prepared = next(r for r in recordings if r.recording_id == record["recording_id"])
+    return load_scene(prepared, record, 0.2)
+
+
+def test_scenarios_start_on_the_acceleration_lane_and_the_vehicle_merges_later(test_scene: RecordingScene) -> None:
+    scenarios = find_scenarios(test_scene, (0, 5))
+    assert scenarios, "the heavy-ramp test recording has merging vehicles"
+    road = test_scene.road
+    track_id = np.asarray(test_scene.arrays["track_id"])
+    for sc in scenarios:
+        assert track_id[sc.start_row] == sc.track_id
+        assert road.slot_of(test_scene.s[sc.start_row : sc.start_row + 1],
+                            test_scene.d[sc.start_row : sc.start_row + 1])[0] == 0
+        assert road.merge_range[0] <= test_scene.s[sc.start_row] <= road.merge_range[1]
+        later = np.flatnonzero(track_id == sc.track_id)
+        later = later[later > sc.start_row]
+        assert (road.slot_of(test_scene.s[later], test_scene.d[later]) >= 1).any()
+    firsts = {sc.track_id: sc.start_step for sc in scenarios if sc.start_offset == 0}
+    for sc in scenarios:
+        if sc.start_offset == 5 and sc.track_id in firsts:
+            assert sc.start_step == firsts[sc.track_id] + 5
+
+
+def test_ground_truth_forecast_is_the_recorded_future_and_cv_matches_it_at_first(test_scene: RecordingScene) -> None:
+    seg = np.asarray(test_scene.arrays["segment"])
+    # rows with a full recorded 5-s future on the main carriageway
+    rows = np.flatnonzero((test_scene.segment_position >= 4) & (np.asarray(test_scene.arrays["path"]) == 0))
+    rows = rows[(rows + 25 < len(seg)) & (seg[np.minimum(rows + 25, len(seg) - 1)] == seg[rows])][:50]
+    gt = GroundTruthForecaster(25).forecast(test_scene, rows, np.full(len(rows), 5))
+    np.testing.assert_array_equal(gt[:, 9, 0], test_scene.s[rows + 10])
+    np.testing.assert_array_equal(gt[:, 24, 1], test_scene.d[rows + 25])
+    cv = ModelForecaster(KinematicPredictor("cv", 25, 0.2), 15).forecast(test_scene, rows, np.full(len(rows), 5))
+    assert np.isfinite(cv).all()
+    assert np.abs(cv[:, 0] - gt[:, 0]).max() < 0.5, "one step ahead constant velocity is within 0.5 m"
+
+
+def test_closed_loop_is_finite_deterministic_and_scored(test_scene: RecordingScene) -> None:
+    scenario = find_scenarios(test_scene, (0,))[0]
+    loop = ClosedLoop()
+    first = loop.run(test_scene, scenario, GroundTruthForecaster(25))
+    again = loop.run(test_scene, scenario, GroundTruthForecaster(25))
+    assert len(first.controls) == 25 and np.isfinite(first.states).all() and np.isfinite(first.controls).all()
+    np.testing.assert_array_equal(first.states, again.states)
+    assert (first.ittc >= 0).all() and (first.clearance >= 0).all()
+    # the EV moves forward and stays on the road
+    assert first.states[-1, 0] > first.states[0, 0] + 20.0 and not first.off_road.any()
+
+
+def test_povl_plan_writes_table_ii_outcomes_and_figures(short_prepared: Path, small_checkpoint: Path,
+                                                        tmp_path: Path) -> None:
+    out = tmp_path / "planning"
+    metrics = run_study(short_prepared, out, small_checkpoint, (0, 5), max_scenarios=3, workers=2)
+    assert metrics["forecasters"] == ["GT", "CV", "POVL"]
+    assert [r["clearance_below_m"] for r in metrics["table_ii"]] == [*DISTANCE_BINS_M, "all"]
+    everything = metrics["table_ii"][-1]
+    for key in ("ittc", "jerk", "force_kN"):
+        for name in ("GT", "CV", "POVL"):
+            assert np.isfinite(everything[f"{key}_{name}"])
+        cv, povl = everything[f"{key}_CV"], everything[f"{key}_POVL"]
+        assert everything[f"{key}_improvement_%"] == pytest.approx(100 * (cv - povl) / cv)
+    for row in metrics["summary"]:
+        assert row["scenarios"] == metrics["scenarios"] <= 3
+        assert row["solver_failures"] <= 0.2 * row["steps"]
+    assert json.loads((out / "metrics.json").read_text())["scenarios"] == metrics["scenarios"]
+    table = (out / "table.md").read_text()
+    assert "(CV−POVL)/CV" in table and "3 m" in table and "solve_median_ms" in table
+    for name in ("plan_scenario.png", "plan_controls.png", "potential_field.png"):
+        assert (out / "figures" / name).read_bytes()[:4] == b"\x89PNG"
+    steps = (out / "steps.csv").read_text().splitlines()
+    assert len(steps) == 1 + sum(r["steps"] for r in metrics["summary"])
+
+
+def test_povl_plan_rejects_bad_flags(short_prepared: Path, tmp_path: Path) -> None:
+    result = run_povl("plan", "--data", str(short_prepared), "--start-offsets", "0,x", "--out", str(tmp_path))
+    assert result.returncode == 2 and "start-offsets" in result.stderr and "Traceback" not in result.stderr
+    result = run_povl("plan", "--data", str(short_prepared), "--model", str(tmp_path / "missing"),
+                      "--out", str(tmp_path))
+    assert result.returncode == 2 and "checkpoint" in result.stderr and "Traceback" not in result.stderr
+    assert not (tmp_path / "table.md").exists()
+
+
+def test_feature_config_of_the_prepared_folder_matches_the_planning_rate(short_prepared: Path) -> None:
+    manifest, _ = open_prepared(short_prepared)
+    config = FeatureConfig.from_json(manifest["config"])
+    assert 1.0 / config.sample_rate_hz == pytest.approx(ClosedLoop().params.mpc.dt)
