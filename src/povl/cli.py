@@ -11,11 +11,9 @@ from typing import Any
 import click
 
 from povl import __version__
+from povl.defaults import DEFAULT_CHECKPOINT, DEFAULT_DATA_DIR, DEFAULT_PREPARED_DIR
 from povl.errors import PovlInputError, SimulationError
 from povl.sim.sites import SITES
-
-DEFAULT_DATA_DIR = Path("povl_data") / "benchmark"
-DEFAULT_PREPARED_DIR = Path("povl_data") / "prepared"
 
 
 def _table(rows: Sequence[dict[str, Any]]) -> str:
@@ -178,7 +176,7 @@ def evaluate(prepared_dir: Path, models: tuple[str, ...], out_dir: Path, max_sam
 @click.option("--data", "prepared_dir", type=click.Path(file_okay=False, path_type=Path),
               default=DEFAULT_PREPARED_DIR, show_default=True, help="Prepared samples (povl prepare).")
 @click.option("--model", "checkpoint", type=click.Path(file_okay=False, path_type=Path),
-              default=Path("checkpoints") / "small", show_default=True,
+              default=DEFAULT_CHECKPOINT, show_default=True,
               help="POVL checkpoint whose predictions the planner uses (next to GT and CV).")
 @click.option("--no-model", is_flag=True, help="Plan with GT and CV predictions only.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("runs") / "planning",
@@ -201,6 +199,40 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, st
         raise PovlInputError("--start-offsets must not be negative")
     run_study(prepared_dir, out_dir, None if no_model else checkpoint, offsets, max_scenarios, workers)
     click.echo((out_dir / "table.md").read_text(encoding="utf-8"))
+
+
+@cli.command()
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("runs") / "demo",
+              show_default=True, help="The run folder.")
+@click.option("--data", "data_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="An exiD-format dataset to use instead of simulating the default benchmark.")
+@click.option("--splits", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Splits file for --data (YAML with train/val/test recording ids).")
+@click.option("--preset", type=click.Choice(["small", "tiny", "paper"]), default="small", show_default=True)
+@click.option("--iterations", type=click.IntRange(min=1), default=1500, show_default=True,
+              help="Training steps (the demo budget).")
+@click.option("--val-every", type=click.IntRange(min=1), default=250, show_default=True)
+@click.option("--reuse-checkpoint", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Use this checkpoint instead of training if it was trained on exactly these recordings.")
+@click.option("--eval-samples", type=click.IntRange(min=100), default=50_000, show_default=True)
+@click.option("--plan-scenarios", type=click.IntRange(min=1), default=48, show_default=True)
+@click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel processes (default: cores).")
+@click.option("--seed", type=int, default=0, show_default=True)
+def demo(out_dir: Path, data_dir: Path | None, splits: Path | None, preset: str, iterations: int, val_every: int,
+         reuse_checkpoint: Path | None, eval_samples: int, plan_scenarios: int, workers: int | None,
+         seed: int) -> None:
+    """The whole study: simulate, prepare, train, evaluate, plan; one run folder with report.html/report.md.
+
+    Rerun the same command to continue an interrupted demo: finished stages are reused.
+    """
+    from povl.demo import DemoConfig, run_demo
+
+    config = DemoConfig(out=out_dir, data=data_dir, splits=splits, preset=preset, iterations=iterations,
+                        val_every=val_every, reuse_checkpoint=reuse_checkpoint, eval_samples=eval_samples,
+                        plan_scenarios=plan_scenarios, workers=workers, seed=seed)
+    result = run_demo(config)
+    click.echo((out_dir / "report.md").read_text(encoding="utf-8").split("## Figures")[0])
+    click.echo(f"report: {result['report']}")
 
 
 @cli.command()

@@ -31,7 +31,7 @@ from povl.plan.forecast import Forecaster, GroundTruthForecaster, ModelForecaste
 from povl.plan.scenarios import RecordingScene, Scenario, find_scenarios, load_scene
 
 DISTANCE_BINS_M = (3.0, 5.0, 7.0, 10.0, 20.0, 30.0, 50.0)
-METRICS = (("ittc", "iTTC [1/s]"), ("jerk", "jerk [m/s³]"), ("force_kN", "|F_u| [kN]"))
+METRICS = (("ittc", "iTTC [1/s]"), ("jerk", "jerk [m/s³]"), ("force_kN", "force [kN]"))
 
 _WORKER: dict[str, Any] = {}
 
@@ -253,7 +253,8 @@ def markdown_tables(metrics: dict[str, Any]) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     steps_line = ", ".join(f"{n} {metrics['table_ii'][-1][f'steps_{n}']}" for n in names)
     out = ["Averages over the closed-loop steps whose clearance (bounding-box gap to the nearest vehicle) is "
-           f"below the bound; steps per forecaster in total: {steps_line}.", "", *lines, ""]
+           "below the bound: iTTC (largest over vehicles within 50 m), |longitudinal jerk|, |F_u|. "
+           f"Steps per forecaster in total: {steps_line}.", "", *lines, ""]
     summary = metrics["summary"]
     keys = ["scenarios", "steps", "merged", "collisions", "struck_from_behind", "off_road", "solver_failures",
             "solve_median_ms", "solve_p95_ms", "min_clearance_m"]

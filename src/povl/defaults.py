@@ -1,0 +1,7 @@
+"""Default locations of the embedded benchmark and its prepared samples (relative to the working directory)."""
+
+from pathlib import Path
+
+DEFAULT_DATA_DIR = Path("povl_data") / "benchmark"
+DEFAULT_PREPARED_DIR = Path("povl_data") / "prepared"
+DEFAULT_CHECKPOINT = Path("checkpoints") / "small"

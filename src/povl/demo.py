@@ -1,0 +1,220 @@
+"""``povl demo``: the whole study in one command, resumable stage by stage, with a report.
+
+Stages: simulate (the default benchmark, cached) -> prepare (cached) -> train (the ``small`` preset
+on a demo budget, or a matching checkpoint reused) -> evaluate -> plan -> report. Every stage writes
+its outputs atomically and, when it is complete, a marker ``stages/<name>.json`` holding the hash of
+everything it depends on. A rerun skips a stage whose marker matches and whose outputs exist, resumes
+an interrupted training from its last checkpoint, and redoes any other interrupted stage; nothing
+half-written is ever taken for a result.
+
+Run folder::
+
+    stages/*.json        one marker per completed stage (key, seconds, summary)
+    train/               best/ and last/ checkpoints, log.csv (unless a checkpoint is reused)
+    evaluation/          prediction table, metrics, figures (povl evaluate)
+    planning/            Table II, outcomes, figures (povl plan)
+    report.md, report.html
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import click
+
+from povl.atomic import config_hash, write_json_atomic
+from povl.defaults import DEFAULT_DATA_DIR, DEFAULT_PREPARED_DIR
+from povl.errors import PovlInputError
+
+DEMO_VERSION = 1  # bump when a stage's outputs change for the same configuration
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """What the demo runs.
+
+    Attributes:
+        out: the run folder.
+        data: an exiD-format dataset to use instead of simulating the default benchmark.
+        splits: a splits file (YAML ``train/val/test: [ids]``) for ``data``.
+        prepared: where the prepared samples go (default: ``povl_data/prepared`` for the default
+            benchmark, ``<out>/prepared`` for other data).
+        preset: model and training preset.
+        iterations: training steps (the demo budget).
+        val_every: validation (and checkpoint) interval [steps].
+        reuse_checkpoint: a checkpoint used instead of training when it was trained with this preset
+            on exactly these prepared recordings.
+        eval_samples: seeded test samples of the prediction evaluation.
+        plan_scenarios: planning scenarios (spread evenly over all of them).
+        start_offsets: planning start steps after each merging vehicle's first acceleration-lane step.
+        workers: processes for simulation, preparation and planning (default: cores).
+        seed: seed of training and evaluation.
+    """
+
+    out: Path = Path("runs") / "demo"
+    data: Path | None = None
+    splits: Path | None = None
+    prepared: Path | None = None
+    preset: str = "small"
+    iterations: int = 1500
+    val_every: int = 250
+    reuse_checkpoint: Path | None = None
+    eval_samples: int = 50_000
+    plan_scenarios: int = 48
+    start_offsets: tuple[int, ...] = (0, 5, 10)
+    workers: int | None = None
+    seed: int = 0
+
+    @property
+    def prepared_dir(self) -> Path:
+        if self.prepared is not None:
+            return self.prepared
+        return DEFAULT_PREPARED_DIR if self.data is None else self.out / "prepared"
+
+
+def _marker(out: Path, name: str) -> Path:
+    return out / "stages" / f"{name}.json"
+
+
+def _stage(out: Path, name: str, key: Any, outputs: list[Path], fn: Callable[[], dict[str, Any]],
+           log: list[dict[str, Any]]) -> dict[str, Any]:
+    """Run ``fn`` unless a marker with the same key exists and every output is there."""
+    digest = config_hash({"stage": name, "version": DEMO_VERSION, "key": key})
+    marker = _marker(out, name)
+    if marker.is_file():
+        try:
+            done = json.loads(marker.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError):
+            done = {}
+        if done.get("key") == digest and all(p.exists() for p in outputs):
+            click.echo(f"[demo] {name}: done before ({done['seconds']:.1f} s then), reused", err=True)
+            log.append({"stage": name, "status": "reused", "seconds": done["seconds"], **done["summary"]})
+            return done["summary"]
+    marker.unlink(missing_ok=True)
+    click.echo(f"[demo] {name} ...", err=True)
+    start = time.perf_counter()
+    summary = fn()
+    seconds = time.perf_counter() - start
+    write_json_atomic(marker, {"key": digest, "seconds": seconds, "summary": summary})
+    click.echo(f"[demo] {name}: {seconds:.1f} s", err=True)
+    log.append({"stage": name, "status": "ran", "seconds": seconds, **summary})
+    return summary
+
+
+def _checkpoint_matches(checkpoint: Path, manifest: dict[str, Any], preset: str) -> bool:
+    """Whether ``checkpoint`` was trained with ``preset`` on exactly the recordings of ``manifest``."""
+    from povl.models.config import MODEL_PRESETS
+
+    try:
+        meta = json.loads((checkpoint / "config.json").read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return False
+    keys = {str(r["recording_id"]): r["key"] for r in manifest["recordings"]}
+    return (meta.get("data_config_hash") == manifest["config_hash"] and meta.get("data_recordings") == keys
+            and meta.get("model") == MODEL_PRESETS[preset].to_json())
+
+
+def run_demo(config: DemoConfig) -> dict[str, Any]:
+    """Run (or resume) every stage; return the stage log and the report's path."""
+    from povl.features import prepare
+    from povl.models.config import MODEL_PRESETS, TRAIN_PRESETS
+
+    if config.preset not in MODEL_PRESETS:
+        raise PovlInputError(f"unknown preset {config.preset!r} (choose from {', '.join(MODEL_PRESETS)})")
+    out = config.out
+    out.mkdir(parents=True, exist_ok=True)
+    log: list[dict[str, Any]] = []
+
+    # simulate and prepare keep their own content-hash caches; they always run and report whether cached
+    start = time.perf_counter()
+    if config.data is None:
+        from povl.sim.benchmark import generate_benchmark
+
+        sim_manifest, cached = generate_benchmark(DEFAULT_DATA_DIR, workers=config.workers)
+        data_dir = DEFAULT_DATA_DIR
+        log.append({"stage": "simulate", "status": "cached" if cached else "ran",
+                    "seconds": time.perf_counter() - start, "recordings": len(sim_manifest["recordings"])})
+    else:
+        if not config.data.is_dir():
+            raise PovlInputError(f"{config.data}: no such dataset folder")
+        data_dir = config.data
+        log.append({"stage": "simulate", "status": "skipped (given data)", "seconds": 0.0})
+    start = time.perf_counter()
+    manifest, cached = prepare(data_dir, config.prepared_dir, splits_file=config.splits, workers=config.workers)
+    log.append({"stage": "prepare", "status": "cached" if cached else "ran", "seconds": time.perf_counter() - start,
+                "samples": sum(t["samples"] for t in manifest["totals"].values())})
+    data_key = {"config_hash": manifest["config_hash"],
+                "recordings": {str(r["recording_id"]): [r["key"], r["split"]] for r in manifest["recordings"]}}
+
+    model_config = MODEL_PRESETS[config.preset]
+    train_config = replace(TRAIN_PRESETS[config.preset], max_iterations=config.iterations,
+                           val_every=min(config.val_every, config.iterations), seed=config.seed)
+    reuse = config.reuse_checkpoint
+    if reuse is not None and not _checkpoint_matches(reuse, manifest, config.preset):
+        click.echo(f"[demo] {reuse} was not trained with preset {config.preset} on these recordings: training",
+                   err=True)
+        reuse = None
+    train_dir = out / "train"
+    checkpoint = reuse if reuse is not None else train_dir / "best"
+    train_key = {"data": data_key, "model": model_config.to_json(), "train": train_config.to_json(),
+                 "reuse": str(reuse) if reuse is not None else None}
+
+    def do_train() -> dict[str, Any]:
+        if reuse is not None:
+            return {"checkpoint": str(reuse), "reused_checkpoint": True}
+        from povl.train import train
+
+        key_file = train_dir / "demo_key.json"
+        digest = config_hash(train_key)
+        if train_dir.exists() and (not key_file.is_file() or json.loads(key_file.read_text())["key"] != digest):
+            shutil.rmtree(train_dir)  # a run of another configuration: never resume from it
+        train_dir.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(key_file, {"key": digest})
+        result = train(config.prepared_dir, train_dir, model_config, train_config, resume=True)
+        return {"checkpoint": str(checkpoint), "iterations": result.iterations,
+                "best_val_rmse_m": round(result.best_val_rmse, 4)}
+
+    _stage(out, "train", train_key, [checkpoint / "config.json"], do_train, log)
+
+    evaluation = out / "evaluation"
+    eval_key = {"train": train_key, "samples": config.eval_samples, "seed": config.seed}
+
+    def do_evaluate() -> dict[str, Any]:
+        from povl.eval import evaluate
+
+        results = evaluate(config.prepared_dir, evaluation, {"POVL": checkpoint}, max_samples=config.eval_samples,
+                           seed=config.seed)
+        return {"samples": results["samples"]}
+
+    _stage(out, "evaluate", eval_key, [evaluation / "table.md", evaluation / "metrics.json"], do_evaluate, log)
+
+    planning = out / "planning"
+    plan_key = {"train": train_key, "scenarios": config.plan_scenarios, "offsets": list(config.start_offsets)}
+
+    def do_plan() -> dict[str, Any]:
+        from povl.plan.study import run_study
+
+        metrics = run_study(config.prepared_dir, planning, checkpoint, config.start_offsets,
+                            config.plan_scenarios, config.workers)
+        return {"scenarios": metrics["scenarios"]}
+
+    _stage(out, "plan", plan_key, [planning / "table.md", planning / "metrics.json"], do_plan, log)
+
+    from povl.report import write_report
+
+    report = write_report(out, log, config_summary(config))
+    write_json_atomic(out / "timings.json", {"stages": log, "total_seconds": sum(s["seconds"] for s in log
+                                                                                 if s["status"] != "reused")})
+    return {"stages": log, "report": str(report)}
+
+
+def config_summary(config: DemoConfig) -> dict[str, Any]:
+    """The configuration as plain JSON values (for the report)."""
+    return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v)
+            for k, v in asdict(config).items()}

@@ -1,0 +1,89 @@
+"""``povl demo`` end to end on short real SUMO recordings with the tiny preset: report, reuse, resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from povl.report import FIGURES
+from tests.conftest import run_povl
+
+DEMO_ARGS = ("--preset", "tiny", "--iterations", "80", "--val-every", "20", "--eval-samples", "2000",
+             "--plan-scenarios", "2", "--workers", "2")
+
+
+def _demo_command(out: Path, data: Path, splits: Path) -> list[str]:
+    return ["demo", "--out", str(out), "--data", str(data), "--splits", str(splits), *DEMO_ARGS]
+
+
+@pytest.fixture(scope="module")
+def splits(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("demo-splits") / "splits.yaml"
+    path.write_text("train: [1]\nval: [2]\ntest: [3]\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def demo_run(short_dataset: Path, splits: Path, tmp_path_factory: pytest.TempPathFactory):
+    out = tmp_path_factory.mktemp("demo") / "run"
+    first = run_povl(*_demo_command(out, short_dataset, splits))
+    first_timings = json.loads((out / "timings.json").read_text()) if first.returncode == 0 else None
+    second = run_povl(*_demo_command(out, short_dataset, splits))
+    return out, first, first_timings, second
+
+
+def _results(out: Path) -> tuple[dict, list, list]:
+    evaluation = json.loads((out / "evaluation" / "metrics.json").read_text())
+    planning = json.loads((out / "planning" / "metrics.json").read_text())
+    outcomes = [{k: v for k, v in row.items() if not k.startswith("solve_")} for row in planning["summary"]]
+    return evaluation["models"], planning["table_ii"], outcomes
+
+
+def test_demo_report_holds_every_table_and_figure(demo_run) -> None:
+    out, first, timings, _ = demo_run
+    assert first.returncode == 0, first.stderr[-2000:]
+    assert [s["stage"] for s in timings["stages"]] == ["simulate", "prepare", "train", "evaluate", "plan"]
+    assert all(s["status"] in ("ran", "skipped (given data)") for s in timings["stages"])
+    markdown = (out / "report.md").read_text()
+    for heading in ("## Stages", "## Trajectory prediction", "## Merging with the MPC planner"):
+        assert heading in markdown
+    assert "RMSE" in markdown and "POVL" in markdown and "(CV−POVL)/CV" in markdown and "solver_failures" in markdown
+    for rel, _ in FIGURES:
+        assert f"]({rel})" in markdown and (out / rel).read_bytes()[:4] == b"\x89PNG"
+    page = (out / "report.html").read_text()
+    assert page.count("<table>") == 5  # stages, prediction (cumulative, at-step), Table II, planning outcomes
+    assert page.count("data:image/png;base64,") == len(FIGURES)
+
+
+def test_second_demo_run_reuses_every_stage(demo_run) -> None:
+    out, _, _, second = demo_run
+    assert second.returncode == 0, second.stderr[-2000:]
+    stages = {s["stage"]: s["status"] for s in json.loads((out / "timings.json").read_text())["stages"]}
+    assert stages == {"simulate": "skipped (given data)", "prepare": "cached", "train": "reused",
+                      "evaluate": "reused", "plan": "reused"}
+
+
+def test_interrupted_demo_resumes_to_the_same_results(demo_run, short_dataset: Path, splits: Path,
+                                                      tmp_path: Path) -> None:
+    reference, first, _, _ = demo_run
+    assert first.returncode == 0
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "povl", *_demo_command(out, short_dataset, splits)]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 300
+    while not (out / "train" / "last" / "config.json").exists() and process.poll() is None:
+        assert time.monotonic() < deadline, "training never wrote a checkpoint"
+        time.sleep(0.02)
+    os.killpg(process.pid, signal.SIGKILL)  # mid-training, with a checkpoint on disk
+    process.wait()
+    assert not (out / "stages" / "plan.json").exists(), "the demo was interrupted before it finished"
+    rerun = run_povl(*_demo_command(out, short_dataset, splits))
+    assert rerun.returncode == 0, rerun.stderr[-2000:]
+    assert _results(out) == _results(reference)
