@@ -38,6 +38,7 @@ class ClosedLoopParams:
         ittc_range: centre distance [m] within which a vehicle counts for the step's iTTC.
         lane_speed_window: |s| distance [m] of main-lane-1 vehicles whose mean speed is the target speed.
         speed_bounds: target speed clipped to this range [m/s].
+        gap_check_steps, gap_time, gap_min: gap acceptance for the merge (see ``_target_lane_centre``).
         mpc: the planner's parameters.
     """
 
@@ -48,6 +49,9 @@ class ClosedLoopParams:
     ittc_range: float = 50.0
     lane_speed_window: float = 60.0
     speed_bounds: tuple[float, float] = (8.0, 33.0)
+    gap_check_steps: int = 10
+    gap_time: float = 0.3
+    gap_min: float = 4.0
     mpc: MPCParams = field(default_factory=MPCParams)
 
 
@@ -149,8 +153,10 @@ class ClosedLoop:
             s_ahead = self.planner.expected_longitudinal(x)
             bounds = np.stack([road.boundary_d(0, s_ahead), road.boundary_d(road.n_slots, s_ahead)], axis=1)
             markings = [float(road.boundary_d(i, x[0])) for i in range(1, road.n_slots)]
-            target_y = float(0.5 * (road.boundary_d(1, x[0]) + road.boundary_d(2, x[0])))
-            result = self.planner.plan(x, u, predicted, markings, bounds, target_y, self._lane_speed(scene, rows, x))
+            target_y = self._target_lane_centre(scene, x, s_ahead, predicted, near)
+            sizes = np.stack([scene.length[near], scene.width[near]], axis=1)
+            result = self.planner.plan(x, u, predicted, markings, bounds, target_y, self._lane_speed(scene, rows, x),
+                                       sizes)
             u = result.control
             x = np.asarray(self._step(x, u)).ravel()
             states.append(x)
@@ -183,6 +189,29 @@ class ClosedLoop:
             np.array(behind, bool), np.array(off_road, bool), bool(final_slot >= 1),
             trace_plans, trace_preds, trace_ids,
         )
+
+    def _target_lane_centre(self, scene: RecordingScene, x: NDArray[np.float64], s_ahead: NDArray[np.float64],
+                            predicted: NDArray[np.float64], near: NDArray[np.int64]) -> float:
+        """Gap acceptance: main lane 1's centre [m] if the predicted gap there is wide enough, else the merge lane's.
+
+        The gap is checked over the first ``gap_check_steps`` horizon steps between the EV's expected
+        positions and every obstacle predicted in lane 1: it must leave ``gap_time`` [s] of the EV's
+        speed (at least ``gap_min`` [m]) between the bumpers ahead and behind. Once the EV's centre is
+        in lane 1, it stays the target.
+        """
+        p, road = self.params, scene.road
+        s0 = np.array([x[0]])
+        lane1 = float(0.5 * (road.boundary_d(1, s0) + road.boundary_d(2, s0))[0])
+        if x[2] >= road.boundary_d(1, s0)[0] or road.slot_width(np.array([0]), s0)[0] < 0.5:
+            return lane1
+        k = min(p.gap_check_steps, predicted.shape[1]) if len(near) else 0
+        in_lane1 = road.slot_of(predicted[:, :k, 0].ravel(), predicted[:, :k, 1].ravel()).reshape(len(near), k) == 1
+        gap = np.abs(predicted[:, :k, 0] - s_ahead[None, :k]) - 0.5 * (scene.length[near][:, None]
+                                                                      + p.mpc.vehicle.length)
+        needed = max(p.gap_min, p.gap_time * float(x[1]))
+        if (in_lane1 & (gap < needed)).any():
+            return float(0.5 * (road.boundary_d(0, s0) + road.boundary_d(1, s0))[0])
+        return lane1
 
     def _lane_speed(self, scene: RecordingScene, rows: NDArray[np.int64], x: NDArray[np.float64]) -> float:
         """Mean speed [m/s] of main-lane-1 vehicles near the EV; the EV's own speed if there are none."""

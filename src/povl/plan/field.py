@@ -5,6 +5,7 @@ function works on CasADi symbols and on numpy arrays alike.
 
 * vehicle field ``V_o = a_o / (((x - x_o) / X_c)^c_x + ((y - y_o) / Y_c)^c_y + eps)`` at the
   obstacle's predicted position for that horizon step; ``eps`` bounds the peak at ``a_o / eps``;
+  ``X_c``, ``Y_c`` grow with the obstacle's length and width beyond a car's;
 * road boundary ``V_r = a_r (d_r - D_r)^2`` for a distance ``d_r <= D_r`` to the boundary, else 0;
 * lane marking ``V_l = a_l exp(-b_l d_l^2)`` with ``a_l`` below ``a_o`` and ``a_r``, so crossing a
   marking is cheaper than approaching a vehicle or leaving the road.
@@ -31,6 +32,7 @@ class FieldParams:
         d_road: D_r [m], distance from a boundary at which its field starts.
         a_lane: height of the lane-marking field.
         b_lane: b_l [1/m^2], the marking field's sharpness.
+        reference_length, reference_width: obstacle size [m] for which X_c, Y_c hold (a car).
     """
 
     a_obstacle: float = 100.0
@@ -43,15 +45,25 @@ class FieldParams:
     d_road: float = 1.5
     a_lane: float = 2.0
     b_lane: float = 2.0
+    reference_length: float = 4.7
+    reference_width: float = 1.85
 
     def __post_init__(self) -> None:
         if self.a_lane >= min(self.a_obstacle, self.a_road):
             raise ValueError("a lane marking must cost less than an obstacle and a road boundary")
 
 
-def vehicle_field(p: FieldParams, x: Any, y: Any, x_obs: Any, y_obs: Any) -> Any:
-    """``V_o`` of one obstacle at ``(x_obs, y_obs)`` evaluated at ``(x, y)``."""
-    return p.a_obstacle / (((x - x_obs) / p.x_scale) ** p.x_power + ((y - y_obs) / p.y_scale) ** p.y_power
+def vehicle_field(p: FieldParams, x: Any, y: Any, x_obs: Any, y_obs: Any, length: Any = None,
+                  width: Any = None) -> Any:
+    """``V_o`` of one obstacle at ``(x_obs, y_obs)`` evaluated at ``(x, y)``.
+
+    ``X_c`` and ``Y_c`` are for an obstacle of the reference size; a longer or wider one (``length``,
+    ``width`` [m]) stretches them by half its excess, so a 16-m truck repels from its rear bumper as
+    a car does from its own, not only from its centre.
+    """
+    x_scale = p.x_scale if length is None else p.x_scale + 0.5 * ca.fmax(length - p.reference_length, 0.0)
+    y_scale = p.y_scale if width is None else p.y_scale + 0.5 * ca.fmax(width - p.reference_width, 0.0)
+    return p.a_obstacle / (((x - x_obs) / x_scale) ** p.x_power + ((y - y_obs) / y_scale) ** p.y_power
                            + p.peak_guard)
 
 

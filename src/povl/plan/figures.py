@@ -146,7 +146,7 @@ def plot_potential_field(scene: RecordingScene, scenario: Scenario, traces: dict
         field += np.asarray(lane_field(p.field, dd, road.boundary_d(i, np.array([x0[0]]))[0]))
     near = rows[np.abs(scene.s[rows] - x0[0]) < 150.0]
     for r in near:
-        field += np.asarray(vehicle_field(p.field, ss, dd, scene.s[r], scene.d[r]))
+        field += np.asarray(vehicle_field(p.field, ss, dd, scene.s[r], scene.d[r], scene.length[r], scene.width[r]))
     fig, ax = plt.subplots(figsize=(11, 3.2))
     mesh = ax.pcolormesh(ss, dd, np.log10(1.0 + field), shading="auto", cmap="magma")
     fig.colorbar(mesh, ax=ax, label="log10(1 + U_env)")

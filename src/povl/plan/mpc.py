@@ -89,6 +89,7 @@ class MPCPlanner:
         self._c = opti.parameter(6)
         self._obs_x = opti.parameter(p.max_obstacles, n)
         self._obs_y = opti.parameter(p.max_obstacles, n)
+        self._obs_size = opti.parameter(p.max_obstacles, 2)  # length, width [m]
         self._markings = opti.parameter(p.max_markings)
         self._bounds = opti.parameter(2, n)  # right and left road boundary y [m] at each horizon step
         self._ref = opti.parameter(2)  # y_des [m], u_des [m/s]
@@ -111,7 +112,8 @@ class MPCPlanner:
             for j in range(p.max_markings):
                 env += lane_field(p.field, py, self._markings[j])
             for j in range(p.max_obstacles):
-                env += vehicle_field(p.field, px, py, self._obs_x[j, k], self._obs_y[j, k])
+                env += vehicle_field(p.field, px, py, self._obs_x[j, k], self._obs_y[j, k],
+                                     self._obs_size[j, 0], self._obs_size[j, 1])
             cost += env + p.q_lateral * (py - self._ref[0]) ** 2 + p.q_speed * (speed - self._ref[1]) ** 2
         opti.minimize(cost)
         opti.solver("ipopt", {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
@@ -135,6 +137,7 @@ class MPCPlanner:
         road_bounds: tuple[float, float] | NDArray[np.float64],
         target_y: float,
         target_speed: float,
+        obstacle_sizes: NDArray[np.float64] | None = None,
     ) -> PlanResult:
         """Plan from ``state`` ``(6,)`` [planning frame].
 
@@ -145,6 +148,7 @@ class MPCPlanner:
             road_bounds: ``(y_right, y_left)`` [m], or ``(horizon, 2)`` of them, one per horizon step
                 (a lane that ends within the horizon moves the right boundary there).
             target_y, target_speed: lane-centre position [m] and speed [m/s] to hold.
+            obstacle_sizes: ``(M, 2)`` length and width [m] of the obstacles (default: a car's).
         """
         p = self.params
         n = p.horizon
@@ -162,6 +166,10 @@ class MPCPlanner:
         ox[: len(obstacles)], oy[: len(obstacles)] = obstacles[..., 0], obstacles[..., 1]
         opti.set_value(self._obs_x, ox)
         opti.set_value(self._obs_y, oy)
+        sizes = np.tile([p.field.reference_length, p.field.reference_width], (p.max_obstacles, 1))
+        if obstacle_sizes is not None and len(obstacles):
+            sizes[: len(obstacles)] = np.asarray(obstacle_sizes, dtype=np.float64).reshape(-1, 2)[: len(obstacles)]
+        opti.set_value(self._obs_size, sizes)
         marks = np.full(p.max_markings, FAR)
         marks[: min(len(markings), p.max_markings)] = np.asarray(markings, dtype=np.float64)[: p.max_markings]
         opti.set_value(self._markings, marks)

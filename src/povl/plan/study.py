@@ -12,6 +12,7 @@ Every scenario (a merging vehicle replaced by the EV at one start step) is run o
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -135,7 +136,12 @@ def run_study(
             results += _run_scenario(scenario)
             progress.update()
     else:
-        with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=init) as pool:
+        # one BLAS/OpenMP thread per worker: the solver's linear algebra otherwise spins a second
+        # thread in every process, and two workers on two cores run at half speed
+        for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(name, "1")
+        context = multiprocessing.get_context("spawn")  # fresh processes read those variables at start
+        with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=init) as pool:
             for chunk in pool.map(_run_scenario, scenarios, chunksize=4):
                 results += chunk
                 progress.update()
