@@ -100,6 +100,12 @@ def source_files(tracks: Path) -> list[Path]:
     return [f for f in files if f.is_file()]
 
 
+def _source_name(path: Path, dataset: Path) -> str:
+    """A source file's name relative to the dataset folder, so keys do not depend on where it lives."""
+    resolved, root = path.resolve(), dataset.resolve()
+    return str(resolved.relative_to(root)) if resolved.is_relative_to(root) else resolved.name
+
+
 def _prepare_one(args: tuple[Path, FeatureConfig, Path]) -> dict[str, Any]:
     tracks, config, target = args
     recording = read_recording(tracks)
@@ -176,8 +182,7 @@ def prepare(
     previous = _load_manifest(out)
     records, jobs = [], []
     for tracks, rid in zip(recordings, ids, strict=True):
-        hashes = {str(f.relative_to(dataset) if f.is_relative_to(dataset) else f): file_sha256(f)
-                  for f in source_files(tracks)}
+        hashes = {_source_name(f, dataset): file_sha256(f) for f in source_files(tracks)}
         key = config_hash({"config": config_digest, "files": hashes})
         folder = f"rec_{rid:02d}_{key}"
         record = {"recording_id": rid, "split": splits[rid], "key": key, "dir": folder,

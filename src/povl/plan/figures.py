@@ -102,6 +102,9 @@ def plot_scenario(scene: RecordingScene, scenario: Scenario, traces: dict[str, S
             ax.scatter(tr.states[k, 0], tr.states[k, 2], color=COLOURS.get(name, "tab:red"), s=30, zorder=4)
         ax.set_ylabel(f"t = {k * scene.dt:.0f} s\nd [m]")
         ax.set_xlim(*s_range)
+        edges = np.linspace(*s_range, 50)
+        ax.set_ylim(scene.road.boundary_d(0, edges).min() - 2.0, scene.road.boundary_d(scene.road.n_slots, edges).max()
+                    + 2.0)
     axes[0, 0].legend(loc="upper left", fontsize=7, ncol=3)
     axes[-1, 0].set_xlabel("s along the main carriageway [m]")
     fig.suptitle(f"recording {scenario.recording_id}, EV replaces vehicle {scenario.track_id} "

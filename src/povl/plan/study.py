@@ -191,12 +191,17 @@ def scenario_table(results: list[dict[str, Any]]) -> pd.DataFrame:
         "forecaster": r["forecaster"], "recording_id": r["recording_id"], "track_id": r["track_id"],
         "start_step": r["start_step"], "start_offset": r["start_offset"], "steps": len(r["ittc"]),
         "merged": r["merged"], "collided": bool(np.any(r["collision"])),
-        "struck_from_behind": bool(np.any(r["collision"])) and bool(np.all(
-            np.asarray(r["struck_from_behind"])[np.asarray(r["collision"], bool)])),
+        "struck_from_behind": _first_collision_from_behind(r),
         "off_road": bool(np.any(r["off_road"])),
         "failures": int(np.sum(~np.asarray(r["solved"], bool))),
         "min_clearance_m": float(np.min(r["clearance_m"])) if len(r["clearance_m"]) else np.inf,
     } for r in results])
+
+
+def _first_collision_from_behind(result: dict[str, Any]) -> bool:
+    """Whether the trace's first collision was a replayed follower driving into the EV."""
+    collision = np.asarray(result["collision"], bool)
+    return bool(collision.any()) and bool(np.asarray(result["struck_from_behind"])[np.argmax(collision)])
 
 
 def table_ii(steps: pd.DataFrame, names: Sequence[str]) -> list[dict[str, Any]]:
