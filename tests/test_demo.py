@@ -87,3 +87,18 @@ def test_interrupted_demo_resumes_to_the_same_results(demo_run, short_dataset: P
     rerun = run_povl(*_demo_command(out, short_dataset, splits))
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     assert _results(out) == _results(reference)
+
+
+def test_a_checkpoint_is_reused_only_for_the_recordings_and_preset_it_was_trained_on(demo_run,
+                                                                                     short_prepared: Path) -> None:
+    from povl.demo import _checkpoint_matches
+
+    out, first, _, _ = demo_run
+    assert first.returncode == 0
+    own = json.loads((out / "prepared" / "manifest.json").read_text())
+    other = json.loads((short_prepared / "manifest.json").read_text())  # same recordings, other folder
+    assert _checkpoint_matches(out / "train" / "best", own, "tiny")
+    assert _checkpoint_matches(out / "train" / "best", other, "tiny"), "keys do not depend on paths"
+    assert not _checkpoint_matches(out / "train" / "best", own, "small")
+    changed = {**own, "recordings": [{**r, "key": "0" * 16} if i == 0 else r for i, r in enumerate(own["recordings"])]}
+    assert not _checkpoint_matches(out / "train" / "best", changed, "tiny")

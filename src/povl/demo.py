@@ -108,7 +108,7 @@ def _stage(out: Path, name: str, key: Any, outputs: list[Path], fn: Callable[[],
 
 
 def _checkpoint_matches(checkpoint: Path, manifest: dict[str, Any], preset: str) -> bool:
-    """Whether ``checkpoint`` was trained with ``preset`` on exactly the recordings of ``manifest``."""
+    """Whether ``checkpoint`` was trained with ``preset`` (variable lengths) on exactly these recordings."""
     from povl.models.config import MODEL_PRESETS
 
     try:
@@ -117,7 +117,8 @@ def _checkpoint_matches(checkpoint: Path, manifest: dict[str, Any], preset: str)
         return False
     keys = {str(r["recording_id"]): r["key"] for r in manifest["recordings"]}
     return (meta.get("data_config_hash") == manifest["config_hash"] and meta.get("data_recordings") == keys
-            and meta.get("model") == MODEL_PRESETS[preset].to_json())
+            and meta.get("model") == MODEL_PRESETS[preset].to_json()
+            and not meta.get("train", {}).get("fixed_length", False))
 
 
 def run_demo(config: DemoConfig) -> dict[str, Any]:
