@@ -45,7 +45,7 @@ def pick_scenario(scenarios: Sequence[Scenario], outcomes: pd.DataFrame) -> Scen
 def plot_study_figures(prepared_dir: Path, checkpoint: Path | None, scenarios: Sequence[Scenario],
                        outcomes: pd.DataFrame, out_dir: Path, params: ClosedLoopParams) -> None:
     """Re-run the chosen scenario with every forecaster (recording the plans) and draw the three figures."""
-    from povl.plan.study import _forecasters
+    from povl.plan.study import make_forecasters
 
     manifest, recordings = open_prepared(prepared_dir)
     config = FeatureConfig.from_json(manifest["config"])
@@ -54,7 +54,7 @@ def plot_study_figures(prepared_dir: Path, checkpoint: Path | None, scenarios: S
     prepared = next(r for r in recordings if r.recording_id == scenario.recording_id)
     scene = load_scene(prepared, records[scenario.recording_id], 1.0 / config.sample_rate_hz)
     loop = ClosedLoop(params)
-    traces = {f.name: loop.run(scene, scenario, f, record=True) for f in _forecasters(checkpoint, config)}
+    traces = {f.name: loop.run(scene, scenario, f, record=True) for f in make_forecasters(checkpoint, config)}
     plot_scenario(scene, scenario, traces, out_dir / "plan_scenario.png")
     plot_controls(traces, params.mpc.dt, out_dir / "plan_controls.png")
     plot_potential_field(scene, scenario, traces, loop, out_dir / "potential_field.png")

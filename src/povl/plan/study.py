@@ -37,7 +37,8 @@ METRICS = (("ittc", "iTTC [1/s]"), ("jerk", "jerk [m/s³]"), ("force_kN", "force
 _WORKER: dict[str, Any] = {}
 
 
-def _forecasters(checkpoint: Path | None, config: FeatureConfig) -> list[Forecaster]:
+def make_forecasters(checkpoint: Path | None, config: FeatureConfig) -> list[Forecaster]:
+    """GT, CV and, given a checkpoint, POVL, as the planner sees them."""
     from povl.models import KinematicPredictor, NeuralPredictor, load_checkpoint
 
     dt = 1.0 / config.sample_rate_hz
@@ -59,7 +60,7 @@ def _init_worker(prepared_dir: str, checkpoint: str | None, params: ClosedLoopPa
         records={r["recording_id"]: r for r in manifest["recordings"]},
         prepared={r.recording_id: r for r in recordings},
         dt=1.0 / config.sample_rate_hz,
-        forecasters=_forecasters(Path(checkpoint) if checkpoint else None, config),
+        forecasters=make_forecasters(Path(checkpoint) if checkpoint else None, config),
         loop=ClosedLoop(params),
         scenes={},
     )
