@@ -52,7 +52,8 @@ def test_ground_truth_forecast_is_the_recorded_future_and_cv_matches_it_at_first
     gt = GroundTruthForecaster(25).forecast(test_scene, rows, np.full(len(rows), 5))
     np.testing.assert_array_equal(gt[:, 9, 0], test_scene.s[rows + 10])
     np.testing.assert_array_equal(gt[:, 24, 1], test_scene.d[rows + 25])
-    cv = ModelForecaster(KinematicPredictor("cv", 25, 0.2), 15).forecast(test_scene, rows, np.full(len(rows), 5))
+    cv = ModelForecaster(KinematicPredictor("cv", 25, 0.2), FeatureConfig()).forecast(test_scene, rows,
+                                                                                      np.full(len(rows), 5))
     assert np.isfinite(cv).all()
     assert np.abs(cv[:, 0] - gt[:, 0]).max() < 0.5, "one step ahead constant velocity is within 0.5 m"
 
@@ -99,6 +100,11 @@ def test_povl_plan_rejects_bad_flags(short_prepared: Path, tmp_path: Path) -> No
     result = run_povl("plan", "--data", str(short_prepared), "--model", str(tmp_path / "missing"),
                       "--out", str(tmp_path))
     assert result.returncode == 2 and "checkpoint" in result.stderr and "Traceback" not in result.stderr
+    corrupt = tmp_path / "corrupt"
+    corrupt.mkdir()
+    (corrupt / "config.json").write_text("{not json")
+    result = run_povl("plan", "--data", str(short_prepared), "--model", str(corrupt), "--out", str(tmp_path))
+    assert result.returncode == 2 and "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "table.md").exists()
 
 

@@ -15,7 +15,9 @@ from matplotlib.patches import Ellipse
 from povl.atomic import atomic_path
 
 
-def _save(fig: plt.Figure, path: Path) -> None:
+def save_png(fig: plt.Figure, path: Path) -> None:
+    """Write ``fig`` to ``path`` atomically (creating its folder) and close it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
     plt.close(fig)
@@ -33,7 +35,7 @@ def plot_rmse_vs_horizon(results: dict[str, Any], path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("RMSE [m]")
     axes[0].legend()
-    _save(fig, path)
+    save_png(fig, path)
 
 
 def plot_rmse_vs_observation_length(results: dict[str, Any], path: Path) -> None:
@@ -49,7 +51,7 @@ def plot_rmse_vs_observation_length(results: dict[str, Any], path: Path) -> None
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("RMSE [m]")
     axes[0].legend()
-    _save(fig, path)
+    save_png(fig, path)
 
 
 def plot_examples(examples: list[dict[str, Any]], jobs: list[Any], path: Path) -> None:
@@ -82,5 +84,5 @@ def plot_examples(examples: list[dict[str, Any]], jobs: list[Any], path: Path) -
         ax.set_aspect("equal")
         ax.set_title(f"recording {rid}, observed {preds[0]['length']} steps")
     axes[0, 0].legend(fontsize=8, loc="upper left")
-    _save(fig, path)
+    save_png(fig, path)
 

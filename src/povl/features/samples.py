@@ -79,6 +79,28 @@ def observation_window(
     return observation, padded
 
 
+def observation_batch(
+    features: NDArray[np.float32],
+    frenet: NDArray[np.float64],
+    path: NDArray[np.int8],
+    rows: NDArray[np.int64],
+    lengths: NDArray[np.int64],
+    config: FeatureConfig,
+) -> Batch:
+    """A batch of observations only, as a predictor sees them online: ``future`` is zero.
+
+    Args: as :func:`make_batch`; ``rows`` need no recorded future.
+    """
+    observation, padded = observation_window(features, rows, lengths, config.max_observation)
+    current_path = np.asarray(path[rows])
+    column = np.where(current_path == PATH_SLIP, 2, 0)
+    now = np.asarray(frenet[rows])
+    index = np.arange(len(rows))
+    origin = np.stack([now[index, column], now[index, column + 1]], axis=1)
+    future = np.zeros((len(rows), config.horizon, 2), np.float32)
+    return Batch(observation, padded, np.asarray(lengths, np.int64), future, origin, current_path)
+
+
 def make_batch(
     features: NDArray[np.float32],
     frenet: NDArray[np.float64],
@@ -94,16 +116,12 @@ def make_batch(
         frenet: ``(N, 4)`` per-row ``s_main, d_main, s_slip, d_slip`` [m].
         path: ``(N,)`` per-row associated path.
     """
+    batch = observation_batch(features, frenet, path, rows, lengths, config)
     horizon = config.horizon
-    observation, padded = observation_window(features, rows, lengths, config.max_observation)
-    current_path = np.asarray(path[rows])
-    column = np.where(current_path == PATH_SLIP, 2, 0)
+    column = np.where(batch.path == PATH_SLIP, 2, 0)
     future_rows = rows[:, None] + np.arange(1, horizon + 1)[None, :]
-    block = np.asarray(frenet[np.concatenate([rows, future_rows.ravel()])])
-    now = block[: len(rows)]
-    fut = block[len(rows) :].reshape(len(rows), horizon, 4)
-    origin = np.stack([now[np.arange(len(rows)), column], now[np.arange(len(rows)), column + 1]], axis=1)
+    fut = np.asarray(frenet[future_rows.ravel()]).reshape(len(rows), horizon, 4)
     s_f = np.take_along_axis(fut, column[:, None, None].repeat(horizon, 1), axis=2)[..., 0]
     d_f = np.take_along_axis(fut, (column + 1)[:, None, None].repeat(horizon, 1), axis=2)[..., 0]
-    future = np.stack([s_f - origin[:, :1], d_f - origin[:, 1:]], axis=2).astype(np.float32)
-    return Batch(observation, padded, np.asarray(lengths, np.int64), future, origin, current_path)
+    batch.future = np.stack([s_f - batch.origin[:, :1], d_f - batch.origin[:, 1:]], axis=2).astype(np.float32)
+    return batch

@@ -17,10 +17,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from povl.models.baselines import V_D, V_S
 from povl.plan.forecast import Forecaster
 from povl.plan.metrics import inverse_ttc
 from povl.plan.mpc import MPCParams, MPCPlanner
-from povl.plan.scenarios import V_D, V_S, RecordingScene, Scenario
+from povl.plan.scenarios import RecordingScene, Scenario
 from povl.plan.vehicle import rk4_step
 
 SIM_SUBSTEPS = 20  # RK4 sub-steps of 10 ms per 0.2-s control step (stiff tyre dynamics at low speed)
@@ -71,8 +72,8 @@ class ScenarioTrace:
             follower that cannot react to the EV drove into it.
         off_road: ``(K,)`` EV centre right of the road's right boundary after the step.
         merged: EV ends in a main lane.
-        plans, predictions, predicted_ids: per step, the planned states ``(H + 1, 6)``, the
-            obstacles' predictions ``(M, H, 2)`` and their track ids (kept when ``record`` is set).
+        plans, predictions, predicted_rows: per step, the planned states ``(H + 1, 6)``, the
+            obstacles' predictions ``(M, H, 2)`` and their rows (kept when ``record`` is set).
     """
 
     scenario: Scenario
@@ -90,7 +91,7 @@ class ScenarioTrace:
     merged: bool
     plans: list[NDArray[np.float64]] = field(default_factory=list)
     predictions: list[NDArray[np.float64]] = field(default_factory=list)
-    predicted_ids: list[NDArray[np.int64]] = field(default_factory=list)
+    predicted_rows: list[NDArray[np.int64]] = field(default_factory=list)
 
 
 def initial_state(scene: RecordingScene, row: int) -> NDArray[np.float64]:
@@ -136,7 +137,7 @@ class ClosedLoop:
         steps = min(p.steps, scene.last_step - scenario.start_step)
         states, controls = [x], []
         solved, times, clearance, ittc, collision, behind, off_road = [], [], [], [], [], [], []
-        trace_plans, trace_preds, trace_ids = [], [], []
+        trace_plans, trace_preds, trace_rows = [], [], []
         for k in range(steps):
             t = scenario.start_step + k
             rows = scene.rows_at(t)
@@ -178,7 +179,7 @@ class ClosedLoop:
             if record:
                 trace_plans.append(result.states)
                 trace_preds.append(predicted)
-                trace_ids.append(track_id[near])
+                trace_rows.append(near)
         states_arr = np.array(states)
         accel = np.diff(states_arr[:, 1]) / p.mpc.dt
         jerk = np.concatenate([[np.nan], np.abs(np.diff(accel)) / p.mpc.dt]) if len(accel) else np.zeros(0)
@@ -187,7 +188,7 @@ class ClosedLoop:
             scenario, forecaster.name, states_arr, np.array(controls).reshape(-1, 2), np.array(solved, bool),
             np.array(times), np.array(clearance), np.array(ittc), jerk, np.array(collision, bool),
             np.array(behind, bool), np.array(off_road, bool), bool(final_slot >= 1),
-            trace_plans, trace_preds, trace_ids,
+            trace_plans, trace_preds, trace_rows,
         )
 
     def _target_lane_centre(self, scene: RecordingScene, x: NDArray[np.float64], s_ahead: NDArray[np.float64],

@@ -12,21 +12,15 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from povl.atomic import atomic_path
+from povl.eval.figures import save_png
 from povl.features import FeatureConfig, open_prepared
 from povl.plan.closed_loop import ClosedLoop, ClosedLoopParams, ScenarioTrace
 from povl.plan.field import lane_field, road_field, vehicle_field
+from povl.plan.forecast import GroundTruthForecaster
 from povl.plan.scenarios import RecordingScene, Scenario, load_scene
 
 MARKS_STEPS = (0, 5, 10, 15, 20)  # 1-s marks at 5 Hz
 COLOURS = {"GT": "tab:green", "CV": "tab:orange", "POVL": "tab:blue"}
-
-
-def _save(fig: plt.Figure, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
-    plt.close(fig)
 
 
 def pick_scenario(scenarios: Sequence[Scenario], outcomes: pd.DataFrame) -> Scenario:
@@ -84,16 +78,11 @@ def plot_scenario(scene: RecordingScene, scenario: Scenario, traces: dict[str, S
         rows = rows[track_id[rows] != scenario.track_id]
         ax.scatter(scene.s[rows], scene.d[rows], s=18, c="0.4", marker="s", zorder=3)
         trace = traces[shown]
-        for j, tid in enumerate(trace.predicted_ids[k]):
-            mine = rows[track_id[rows] == tid]
-            if len(mine) == 0:
-                continue
-            row = int(mine[0])
-            seg = np.asarray(scene.arrays["segment"])
-            ahead = row + np.arange(0, 26)
-            ahead = ahead[(ahead < len(seg)) & (seg[np.minimum(ahead, len(seg) - 1)] == seg[row])]
-            ax.plot(scene.s[ahead], scene.d[ahead], color="k", lw=0.8, label="recorded future" if j == 0 else None)
-            pred = trace.predictions[k][j]
+        predicted_rows = trace.predicted_rows[k]
+        recorded = GroundTruthForecaster(trace.predictions[k].shape[1]).forecast(scene, predicted_rows,
+                                                                                 np.ones(len(predicted_rows), int))
+        for j, (truth, pred) in enumerate(zip(recorded, trace.predictions[k], strict=True)):
+            ax.plot(truth[:, 0], truth[:, 1], color="k", lw=0.8, label="recorded future" if j == 0 else None)
             ax.plot(pred[:, 0], pred[:, 1], color=COLOURS.get(shown, "tab:blue"), lw=0.8, ls=":",
                     label=f"{shown} prediction" if j == 0 else None)
         for name, tr in traces.items():
@@ -109,7 +98,7 @@ def plot_scenario(scene: RecordingScene, scenario: Scenario, traces: dict[str, S
     axes[-1, 0].set_xlabel("s along the main carriageway [m]")
     fig.suptitle(f"recording {scenario.recording_id}, EV replaces vehicle {scenario.track_id} "
                  f"(start +{scenario.start_offset * scene.dt:.0f} s on the acceleration lane)", fontsize=10)
-    _save(fig, path)
+    save_png(fig, path)
 
 
 def plot_controls(traces: dict[str, ScenarioTrace], dt: float, path: Path) -> None:
@@ -126,7 +115,7 @@ def plot_controls(traces: dict[str, ScenarioTrace], dt: float, path: Path) -> No
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].legend()
-    _save(fig, path)
+    save_png(fig, path)
 
 
 def plot_potential_field(scene: RecordingScene, scenario: Scenario, traces: dict[str, ScenarioTrace],
@@ -160,4 +149,4 @@ def plot_potential_field(scene: RecordingScene, scenario: Scenario, traces: dict
     ax.set_ylabel("d [m]")
     ax.legend(loc="upper right", fontsize=7)
     ax.set_title("potential field at the scenario's start (road boundaries, lane markings, vehicles)")
-    _save(fig, path)
+    save_png(fig, path)

@@ -12,7 +12,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from povl.features.samples import Batch, observation_window
+from povl.features.config import FeatureConfig
+from povl.features.samples import Batch, observation_batch
 from povl.models import KinematicPredictor, Predictor
 from povl.plan.scenarios import RecordingScene
 from povl.road import PATH_SLIP
@@ -63,39 +64,23 @@ class ModelForecaster:
     at least ``min_length`` frames.
     """
 
-    def __init__(self, predictor: Predictor, max_observation: int, min_length: int = 2) -> None:
+    def __init__(self, predictor: Predictor, config: FeatureConfig, min_length: int = 2) -> None:
         self.name = predictor.name
         self.predictor = predictor
-        self.max_observation = max_observation
+        self.config = config
         self.min_length = 1 if isinstance(predictor, KinematicPredictor) else min_length
-        horizon = getattr(predictor, "horizon", None) or predictor.model.config.horizon  # type: ignore[attr-defined]
-        self.fallback = KinematicPredictor("cv", int(horizon), 0.0)
+        self.fallback = KinematicPredictor("cv", config.horizon, 1.0 / config.sample_rate_hz)
 
     def forecast(self, scene: RecordingScene, rows: NDArray[np.int64], lengths: NDArray[np.int64]) -> NDArray:
-        self.fallback.dt = scene.dt
-        if isinstance(self.predictor, KinematicPredictor):
-            self.predictor.dt = scene.dt
-        horizon = self.fallback.horizon
-        out = np.empty((len(rows), horizon, 2))
-        if len(rows) == 0:
-            return out
+        out = np.empty((len(rows), self.config.horizon, 2))
         short = lengths < self.min_length
+        a = scene.arrays
         for predictor, pick in ((self.predictor, ~short), (self.fallback, short)):
             if pick.any():
-                batch = self._batch(scene, rows[pick], lengths[pick], horizon)
+                batch = observation_batch(a["features"], a["frenet"], a["path"], rows[pick], lengths[pick],
+                                          self.config)
                 out[pick] = self._to_main(scene, batch, predictor.predict(batch).mean)
         return out
-
-    def _batch(self, scene: RecordingScene, rows: NDArray[np.int64], lengths: NDArray[np.int64],
-               horizon: int) -> Batch:
-        a = scene.arrays
-        observation, padded = observation_window(a["features"], rows, lengths, self.max_observation)
-        path = np.asarray(a["path"])[rows]
-        frenet = np.asarray(a["frenet"])[rows]
-        column = np.where(path == PATH_SLIP, 2, 0)
-        origin = np.stack([frenet[np.arange(len(rows)), column], frenet[np.arange(len(rows)), column + 1]], axis=1)
-        future = np.zeros((len(rows), horizon, 2), np.float32)
-        return Batch(observation, padded, np.asarray(lengths, np.int64), future, origin, path)
 
     @staticmethod
     def _to_main(scene: RecordingScene, batch: Batch, mean: NDArray[np.float64]) -> NDArray[np.float64]:

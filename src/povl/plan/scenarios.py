@@ -17,11 +17,9 @@ from numpy.typing import NDArray
 
 from povl.data import read_recording
 from povl.features.cache import PreparedRecording
-from povl.features.config import FEATURE_NAMES
 from povl.features.scene import road_of
 from povl.road import MERGE_SLOT, RoadModel
-
-V_D, V_S = FEATURE_NAMES.index("lateral_velocity"), FEATURE_NAMES.index("longitudinal_velocity")
+from povl.trackops import gradient, track_bounds
 
 
 @dataclass
@@ -87,10 +85,9 @@ def load_scene(prepared: PreparedRecording, record: dict[str, Any], dt: float) -
     s, d = frenet[:, 0].copy(), frenet[:, 1].copy()
     segment = np.asarray(a["segment"]).astype(np.int64)
     n = len(s)
-    starts = np.flatnonzero(np.concatenate([[True], segment[1:] != segment[:-1]])) if n else np.zeros(0, np.int64)
-    counts = np.diff(np.concatenate([starts, [n]]))
-    segment_position = np.arange(n) - np.repeat(starts, counts)
-    vs, vd = _segment_velocity(s, segment, dt), _segment_velocity(d, segment, dt)
+    first_row, last_row = track_bounds(segment)
+    segment_position = np.arange(n) - first_row
+    vs, vd = gradient(s, first_row, last_row, dt), gradient(d, first_row, last_row, dt)
     meta = recording.track_meta.set_index("track_id")
     track_id = np.asarray(a["track_id"])
     length = meta["length"].reindex(track_id).to_numpy(np.float64)
@@ -102,20 +99,6 @@ def load_scene(prepared: PreparedRecording, record: dict[str, Any], dt: float) -
     step_offsets = np.searchsorted(step[by_step], np.arange(first, last + 2))
     return RecordingScene(int(prepared.recording_id), road, dt, a, s, d, vs, vd, length, width,
                           segment_position, by_step, step_offsets, first)
-
-
-def _segment_velocity(value: NDArray[np.float64], segment: NDArray[np.int64], dt: float) -> NDArray[np.float64]:
-    """Central differences within each segment, one-sided at its ends, zero for one-row segments [unit/s]."""
-    n = len(value)
-    out = np.zeros(n)
-    if n < 2:
-        return out
-    same_next = np.concatenate([segment[1:] == segment[:-1], [False]])
-    same_prev = np.concatenate([[False], segment[1:] == segment[:-1]])
-    nxt = np.where(same_next, np.roll(value, -1), value)
-    prv = np.where(same_prev, np.roll(value, 1), value)
-    span = (same_next.astype(float) + same_prev.astype(float)) * dt
-    return np.divide(nxt - prv, span, out=out, where=span > 0)
 
 
 def find_scenarios(scene: RecordingScene, start_offsets: tuple[int, ...] = (0, 5, 10),

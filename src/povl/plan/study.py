@@ -43,10 +43,10 @@ def make_forecasters(checkpoint: Path | None, config: FeatureConfig) -> list[For
 
     dt = 1.0 / config.sample_rate_hz
     out: list[Forecaster] = [GroundTruthForecaster(config.horizon),
-                             ModelForecaster(KinematicPredictor("cv", config.horizon, dt), config.max_observation)]
+                             ModelForecaster(KinematicPredictor("cv", config.horizon, dt), config)]
     if checkpoint is not None:
         model, _ = load_checkpoint(checkpoint)
-        out.append(ModelForecaster(NeuralPredictor(model, name="POVL"), config.max_observation))
+        out.append(ModelForecaster(NeuralPredictor(model, name="POVL"), config))
     return out
 
 
@@ -87,7 +87,7 @@ def summarise_trace(trace: ScenarioTrace) -> dict[str, Any]:
     return {
         "forecaster": trace.forecaster, "recording_id": s.recording_id, "track_id": s.track_id,
         "start_step": s.start_step, "start_offset": s.start_offset,
-        "clearance_m": trace.clearance, "ittc": trace.ittc, "jerk": trace.jerk[1:] if len(trace.jerk) else trace.jerk,
+        "clearance_m": trace.clearance, "ittc": trace.ittc, "jerk": trace.jerk,
         "force_kN": np.abs(trace.controls[:, 0]) / 1000.0, "steer_rad": trace.controls[:, 1],
         "solved": trace.solved, "solve_ms": trace.solve_time_s * 1000.0, "collision": trace.collision,
         "struck_from_behind": trace.struck_from_behind, "off_road": trace.off_road, "merged": trace.merged,
@@ -122,8 +122,12 @@ def run_study(
 ) -> dict[str, Any]:
     """Run every scenario with GT, CV and (given a checkpoint) POVL; write tables and figures to ``out_dir``."""
     params = params or ClosedLoopParams()
-    if checkpoint is not None and not (Path(checkpoint) / "config.json").is_file():
-        raise PovlInputError(f"{checkpoint}: not a checkpoint folder (no config.json)")
+    if checkpoint is not None:
+        if not (Path(checkpoint) / "config.json").is_file():
+            raise PovlInputError(f"{checkpoint}: not a checkpoint folder (no config.json)")
+        from povl.models import load_checkpoint
+
+        load_checkpoint(checkpoint)  # a corrupt one fails here, with its one-line error, not in a worker
     scenarios = scenarios_of(prepared_dir, start_offsets, max_scenarios)
     if not scenarios:
         raise PovlInputError(f"{prepared_dir}: the test recordings have no vehicle merging from an acceleration lane")
@@ -179,7 +183,7 @@ def step_table(results: list[dict[str, Any]]) -> pd.DataFrame:
         frames.append(pd.DataFrame({
             "forecaster": r["forecaster"], "recording_id": r["recording_id"], "track_id": r["track_id"],
             "start_offset": r["start_offset"], "k": np.arange(k), "clearance_m": r["clearance_m"],
-            "ittc": r["ittc"], "jerk": np.concatenate([[np.nan], r["jerk"]])[:k], "force_kN": r["force_kN"],
+            "ittc": r["ittc"], "jerk": r["jerk"], "force_kN": r["force_kN"],
             "steer_rad": r["steer_rad"], "solved": r["solved"], "solve_ms": r["solve_ms"],
             "collision": r["collision"], "off_road": r["off_road"],
         }))
