@@ -133,7 +133,7 @@ def test_prediction_maps_onto_the_road_in_cartesian_coordinates() -> None:
 
     # a road heading north (+y): Frenet s along +y, d towards -x
     path = ReferencePath([[0.0, -100.0], [0.0, 100.0]], s_origin=100.0)
-    road = RoadModel(path, None, np.array([-100.0, 100.0]), np.zeros((2, 2)), None)
+    road = RoadModel(path, np.array([-100.0, 100.0]), np.zeros((2, 2)))
     mean = np.zeros((1, 25, 2))
     mean[0, :, 0] = np.arange(1, 26)  # 1 m a step along the road
     cov = np.zeros((1, 25, 2, 2))

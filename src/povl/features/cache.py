@@ -5,9 +5,12 @@ Layout of a prepared folder::
     manifest.json                 config and its hash, per recording: split, source file hashes,
                                   counts and folder; normalisation statistics of the training split
     rec_NN_<key>/features.npy     (N, 28) float32
-                 frenet.npy       (N, 4) float64: s_main, d_main, s_slip, d_slip [m]
+                 frenet.npy       (N, 4) float64: s_main, d_main, s_ramp, d_ramp [m]
                  xy.npy           (N, 2) float64: centre x, y [m]
-                 path.npy, segment.npy, track_id.npy, step.npy, direction.npy
+                 path.npy, segment.npy, track_id.npy, step.npy
+                 direction.npy    (N,) int8: road key (exiD carriageway index, highD driving direction)
+                 ramp.npy         (N,) int8: ramp of the row within its carriageway (-1: none); the
+                                  manifest names them
                  sample_row.npy   (S,) int64, sample_len.npy (S,) int8
 
 ``key`` hashes the feature configuration with the source files' SHA-256, so a second run with the
@@ -19,7 +22,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -31,7 +33,7 @@ import yaml
 from tqdm import tqdm
 
 from povl import __version__
-from povl.atomic import config_hash, file_sha256, write_json_atomic
+from povl.atomic import config_hash, file_sha256, temporary_directory_beside, write_json_atomic
 from povl.data import read_recording
 from povl.data.exid import sibling
 from povl.errors import PovlInputError
@@ -43,7 +45,9 @@ from povl.features.scene import build_scenes
 MANIFEST = "manifest.json"
 PIPELINE_VERSION = 1  # bump when the arrays change for the same inputs and configuration
 SPLITS = ("train", "val", "test")
-ARRAYS = ("features", "frenet", "xy", "path", "segment", "track_id", "step", "direction", "sample_row", "sample_len")
+RECORD_COUNTS = ("rows", "tracks", "samples", "feature_sum", "feature_sumsq", "off_road_rows", "roads")
+ARRAYS = ("features", "frenet", "xy", "path", "segment", "track_id", "step", "direction", "ramp", "sample_row",
+          "sample_len")
 
 
 def find_recordings(dataset_dir: Path) -> list[Path]:
@@ -109,7 +113,8 @@ def _source_name(path: Path, dataset: Path) -> str:
 def _prepare_one(args: tuple[Path, FeatureConfig, Path]) -> dict[str, Any]:
     tracks, config, target = args
     recording = read_recording(tracks)
-    scenes = build_scenes(recording, config)
+    report: dict[str, int] = {}
+    scenes = build_scenes(recording, config, report)
     parts: dict[str, list[np.ndarray]] = {name: [] for name in ARRAYS}
     row_offset = segment_offset = 0
     for scene in scenes:
@@ -122,13 +127,13 @@ def _prepare_one(args: tuple[Path, FeatureConfig, Path]) -> dict[str, Any]:
         parts["track_id"].append(scene.track_id.astype(np.int64))
         parts["step"].append(scene.step.astype(np.int64))
         parts["direction"].append(np.full(len(scene), scene.direction, np.int8))
+        parts["ramp"].append(scene.ramp.astype(np.int8))
         parts["sample_row"].append(rows + row_offset)
         parts["sample_len"].append(lengths)
         row_offset += len(scene)
         segment_offset += int(scene.segment[-1]) + 1
     arrays = {name: np.concatenate(chunks) for name, chunks in parts.items()}
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    tmp = temporary_directory_beside(target)
     try:
         for name, values in arrays.items():
             np.save(tmp / f"{name}.npy", values)
@@ -144,6 +149,9 @@ def _prepare_one(args: tuple[Path, FeatureConfig, Path]) -> dict[str, Any]:
         "samples": len(arrays["sample_row"]),
         "feature_sum": feats.sum(axis=0).tolist(),
         "feature_sumsq": (feats * feats).sum(axis=0).tolist(),
+        "off_road_rows": report.get("off_road_rows", 0),
+        "roads": {str(scene.direction): {"name": scene.road.name, "ramps": [r.name for r in scene.road.ramps]}
+                  for scene in scenes},
     }
 
 
@@ -188,8 +196,9 @@ def prepare(
         record = {"recording_id": rid, "split": splits[rid], "key": key, "dir": folder,
                   "tracks_file": str(tracks), "files_sha256": hashes}
         old = previous.get(key) if previous else None
-        if old is not None and all((out / folder / f"{a}.npy").is_file() for a in ARRAYS):
-            record.update({k: old[k] for k in ("rows", "tracks", "samples", "feature_sum", "feature_sumsq")})
+        reusable = old is not None and all(k in old for k in RECORD_COUNTS)
+        if reusable and all((out / folder / f"{a}.npy").is_file() for a in ARRAYS):
+            record.update({k: old[k] for k in RECORD_COUNTS})
         else:
             jobs.append((tracks, config, out / folder, record))
         records.append(record)

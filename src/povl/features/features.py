@@ -18,16 +18,23 @@ from numpy.typing import NDArray
 from povl.features.config import N_FEATURES, SURROUNDING_SLOTS, FeatureConfig
 from povl.features.scene import Scene
 from povl.features.surrounding import surrounding_rows
-from povl.road import PATH_SLIP
+from povl.road import PATH_MAIN
 
 
 def _path_heading(scene: Scene) -> NDArray[np.float64]:
     """Heading [rad] of each row's associated path at its position."""
     heading = scene.road.main_path.heading_at(scene.s_main)
-    slip = scene.path == PATH_SLIP
-    if slip.any() and scene.road.slip_path is not None:
-        heading[slip] = scene.road.slip_path.heading_at(scene.s_slip[slip])
+    for r, ramp in enumerate(scene.road.ramps):
+        rows = scene.path == r + 1
+        if rows.any():
+            heading[rows] = ramp.path.heading_at(scene.s_slip[rows])
     return heading
+
+
+def _ramp_width(scene: Scene) -> NDArray[np.float64]:
+    """Lane width [m] of the ramp road whose path each row follows (NaN on the main path)."""
+    widths = np.array([np.nan, *(ramp.width for ramp in scene.road.ramps)])
+    return widths[scene.path]
 
 
 def compute_features(scene: Scene, config: FeatureConfig) -> NDArray[np.float32]:
@@ -36,13 +43,14 @@ def compute_features(scene: Scene, config: FeatureConfig) -> NDArray[np.float32]
     n = len(scene)
     out = np.zeros((n, N_FEATURES), dtype=np.float64)
 
-    # where a slip-road vehicle is beside the carriageway it is off the main frame's lanes:
-    # its lane is the slip road, measured in the slip frame
-    off_lanes = (scene.path == PATH_SLIP) & (scene.d_main < road.slot_right_d(np.zeros(n, np.int64), scene.s_main))
+    # where a vehicle on a slip road or off-ramp is beside the carriageway it is off the main
+    # frame's lanes: its lane is the ramp road, measured in the ramp's frame
+    off_lanes = (scene.path != PATH_MAIN) & (scene.d_main < road.slot_right_d(np.zeros(n, np.int64), scene.s_main))
+    ramp_width = _ramp_width(scene)
     lateral = scene.d_main - road.slot_right_d(scene.slot, scene.s_main)
-    lateral[off_lanes] = scene.d_slip[off_lanes] + 0.5 * road.slip_width
+    lateral[off_lanes] = scene.d_slip[off_lanes] + 0.5 * ramp_width[off_lanes]
     width = road.slot_width(scene.slot, scene.s_main)
-    width[off_lanes] = road.slip_width
+    width[off_lanes] = ramp_width[off_lanes]
     out[:, 0] = lateral
     theta = _path_heading(scene)
     cos_t, sin_t = np.cos(theta), np.sin(theta)

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from povl.features.config import FeatureConfig
-from povl.road import PATH_SLIP
+from povl.road import PATH_MAIN
 
 
 def sample_index(segment: NDArray[np.int64], config: FeatureConfig) -> tuple[NDArray[np.int64], NDArray[np.int8]]:
@@ -52,7 +52,7 @@ class Batch:
         future: ``(B, H, 2)`` float32 displacements ``(ds, dd)`` [m] of the next ``H`` steps from
             the current position, in the frame of the target's path at the current step.
         origin: ``(B, 2)`` float64 current ``(s, d)`` [m] in that frame.
-        path: ``(B,)`` int8 that frame (0 main carriageway, 1 slip road).
+        path: ``(B,)`` int8 that frame (0 main carriageway, ``r + 1`` ramp ``r``'s path).
     """
 
     observation: NDArray[np.float32]
@@ -93,7 +93,7 @@ def observation_batch(
     """
     observation, padded = observation_window(features, rows, lengths, config.max_observation)
     current_path = np.asarray(path[rows])
-    column = np.where(current_path == PATH_SLIP, 2, 0)
+    column = np.where(current_path != PATH_MAIN, 2, 0)
     now = np.asarray(frenet[rows])
     index = np.arange(len(rows))
     origin = np.stack([now[index, column], now[index, column + 1]], axis=1)
@@ -113,12 +113,12 @@ def make_batch(
 
     Args:
         features: ``(N, 28)`` per-row features.
-        frenet: ``(N, 4)`` per-row ``s_main, d_main, s_slip, d_slip`` [m].
+        frenet: ``(N, 4)`` per-row ``s_main, d_main, s_ramp, d_ramp`` [m] (ramp: see ``Scene.s_slip``).
         path: ``(N,)`` per-row associated path.
     """
     batch = observation_batch(features, frenet, path, rows, lengths, config)
     horizon = config.horizon
-    column = np.where(batch.path == PATH_SLIP, 2, 0)
+    column = np.where(batch.path != PATH_MAIN, 2, 0)
     future_rows = rows[:, None] + np.arange(1, horizon + 1)[None, :]
     fut = np.asarray(frenet[future_rows.ravel()]).reshape(len(rows), horizon, 4)
     s_f = np.take_along_axis(fut, column[:, None, None].repeat(horizon, 1), axis=2)[..., 0]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -13,13 +13,14 @@ from povl.errors import PovlInputError
 from povl.features.config import FeatureConfig
 from povl.road import (
     MERGE_SLOT,
+    NO_RAMP,
     PATH_MAIN,
-    PATH_SLIP,
     RoadModel,
-    road_from_lanelets,
+    SiteLanelets,
+    derive_site_lanelets,
     road_from_markings,
+    road_from_site,
     site_lanelets_from_description,
-    site_lanelets_from_map,
 )
 from povl.trackops import cumulative_max, track_bounds
 
@@ -32,7 +33,7 @@ class Scene:
 
     Attributes:
         road: the road model.
-        direction: highD driving direction (1, 2) or 0 for exiD.
+        direction: the road's key: highD driving direction (1, 2), exiD carriageway index (0..).
         track_id: ``(N,)`` source track id.
         segment: ``(N,)`` segment index (0..).
         step: ``(N,)`` sample step (source frame // frame step).
@@ -42,8 +43,11 @@ class Scene:
         length, width: ``(N,)`` vehicle size [m].
         s_main, d_main: ``(N,)`` main-frame coordinates [m].
         slot: ``(N,)`` lane slot (0 merge lane or slip road, 1.. main lanes).
-        path: ``(N,)`` associated path (0 main, 1 slip road).
-        s_slip, d_slip: ``(N,)`` slip-frame coordinates [m] for segments that use the slip path, else NaN.
+        path: ``(N,)`` associated path (0 main carriageway, ``r + 1`` ramp ``r``'s path).
+        s_slip, d_slip: ``(N,)`` coordinates [m] in the frame of the ramp path that the row's segment
+            uses (the last one it used, or the first before it used any), NaN for segments that use none.
+        ramp: ``(N,)`` the ramp each row belongs to: the ramp of its lanelet, or for main-lane rows
+            the ramp whose stretch beside the carriageway is nearest (-1 without ramps).
     """
 
     road: RoadModel
@@ -66,77 +70,190 @@ class Scene:
     path: NDArray[np.int8]
     s_slip: NDArray[np.float64]
     d_slip: NDArray[np.float64]
+    ramp: NDArray[np.int8]
 
     def __len__(self) -> int:
         return len(self.step)
 
     def path_coordinates(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(s, d)`` [m] of every row in its associated path's frame."""
-        slip = self.path == PATH_SLIP
-        return np.where(slip, self.s_slip, self.s_main), np.where(slip, self.d_slip, self.d_main)
+        ramp = self.path != PATH_MAIN
+        return np.where(ramp, self.s_slip, self.s_main), np.where(ramp, self.d_slip, self.d_main)
+
+
+@dataclass(frozen=True)
+class SiteRoads:
+    """The road models of a recording and which lanelet belongs to which of them.
+
+    Attributes:
+        roads: road model per key: the carriageway index (exiD) or the driving direction (highD).
+        site: the lanelet roles (exiD), else ``None``.
+        lanelet_road: lanelet id -> road key, for every modelled lanelet (exiD).
+        lanelet_ramp: lanelet id -> ramp index within its carriageway (-1 for main lanes).
+    """
+
+    roads: dict[int, RoadModel]
+    site: SiteLanelets | None = None
+    lanelet_road: dict[int, int] = field(default_factory=dict)
+    lanelet_ramp: dict[int, int] = field(default_factory=dict)
+
+    def lookup(self, lanelet_id: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Road key (-1: not modelled) and ramp index (-1: main lane) of each of ``lanelet_id``."""
+        ids = np.asarray(lanelet_id, np.int64)
+        known = np.array(sorted(self.lanelet_road), dtype=np.int64)
+        if len(known) == 0:
+            return np.full(ids.shape, -1, np.int64), np.full(ids.shape, NO_RAMP, np.int64)
+        road = np.array([self.lanelet_road[i] for i in known], dtype=np.int64)
+        ramp = np.array([self.lanelet_ramp[i] for i in known], dtype=np.int64)
+        pos = np.clip(np.searchsorted(known, ids), 0, len(known) - 1)
+        hit = known[pos] == ids
+        return np.where(hit, road[pos], -1), np.where(hit, ramp[pos], NO_RAMP)
+
+
+def site_lanelets(road: ExidRoad) -> SiteLanelets:
+    """The lanelet roles of an exiD road: its site file where one exists, else derived from the map."""
+    if road.site is not None:
+        return site_lanelets_from_description(road.site)
+    return derive_site_lanelets(road.lanelet_map, str(road.map_path))
+
+
+def site_roads(recording: Recording) -> SiteRoads:
+    """The road models of a recording with the lanelets they cover."""
+    road = recording.road
+    if isinstance(road, HighdRoad):
+        return SiteRoads({direction: road_from_markings(m) for direction, m in sorted(road.lane_markings.items())})
+    assert isinstance(road, ExidRoad)
+    site = site_lanelets(road)
+    roads = road_from_site(road.lanelet_map, site)
+    lanelet_road: dict[int, int] = {}
+    lanelet_ramp: dict[int, int] = {}
+    for key, carriageway in enumerate(site.carriageways):
+        for lane in carriageway.main_lanes:
+            lanelet_road.update(dict.fromkeys(lane, key))
+            lanelet_ramp.update(dict.fromkeys(lane, NO_RAMP))
+        for index, ramp in enumerate(carriageway.ramps):
+            lanelet_road.update(dict.fromkeys(ramp.lanelets, key))
+            lanelet_ramp.update(dict.fromkeys(ramp.lanelets, index))
+    return SiteRoads(dict(enumerate(roads)), site, lanelet_road, lanelet_ramp)
 
 
 def road_of(recording: Recording) -> dict[int, RoadModel]:
-    """The road model(s) of a recording, keyed by driving direction (exiD: a single key 0)."""
-    road = recording.road
-    if isinstance(road, HighdRoad):
-        return {direction: road_from_markings(m) for direction, m in sorted(road.lane_markings.items())}
-    assert isinstance(road, ExidRoad)
-    lanelets = (
-        site_lanelets_from_description(road.site) if road.site is not None
-        else site_lanelets_from_map(road.lanelet_map)
-    )
-    return {0: road_from_lanelets(road.lanelet_map, lanelets)}
+    """The road model(s) of a recording: per carriageway (exiD, keys 0..) or driving direction (highD)."""
+    return site_roads(recording).roads
 
 
-def build_scenes(recording: Recording, config: FeatureConfig) -> list[Scene]:
-    """Downsample a recording to the sample rate and place every vehicle on its road."""
+def build_scenes(recording: Recording, config: FeatureConfig, report: dict[str, int] | None = None) -> list[Scene]:
+    """Downsample a recording to the sample rate and place every vehicle on its road.
+
+    exiD rows on a lanelet that no carriageway or ramp models are dropped (neither target nor
+    surrounding vehicle); ``report``, where given, receives their count as ``off_road_rows``.
+    """
     step_frames = config.frame_step(recording.frame_rate)
     tracks = recording.tracks
     classes = recording.track_meta.set_index("track_id")["vehicle_class"]
     keep_class = classes.reindex(tracks["track_id"].to_numpy()).isin(config.vehicle_classes).to_numpy()
     keep = keep_class & (tracks["frame"].to_numpy() % step_frames == 0)
     sampled = tracks[keep]
+    roads = site_roads(recording)
+    if roads.site is not None:
+        key, ramp = roads.lookup(sampled["lanelet_id"].to_numpy())
+    else:
+        key = sampled["direction"].to_numpy().astype(np.int64)
+        ramp = np.full(len(sampled), NO_RAMP, np.int64)
+    if report is not None:
+        report["off_road_rows"] = int(np.sum(~np.isin(key, list(roads.roads))))
     scenes = []
-    for direction, road in road_of(recording).items():
-        rows = sampled[sampled["direction"].to_numpy() == direction] if direction else sampled
-        if len(rows) == 0:
+    for road_key, road in roads.roads.items():
+        mine = key == road_key
+        if not mine.any():
             continue
-        scenes.append(_scene(rows, road, direction, step_frames))
+        scenes.append(_scene(sampled[mine], ramp[mine], road, road_key, step_frames))
     if not scenes:
-        raise PovlInputError(f"recording {recording.recording_id}: no vehicles of classes {config.vehicle_classes}")
+        raise PovlInputError(f"recording {recording.recording_id}: no vehicles of classes {config.vehicle_classes}"
+                             " on a modelled road")
     return scenes
 
 
-def _scene(rows: pd.DataFrame, road: RoadModel, direction: int, step_frames: int) -> Scene:
+def _segments(track_id: NDArray[np.int64], step: NDArray[np.int64], split: NDArray[np.bool_] | None = None
+              ) -> NDArray[np.int64]:
+    new_segment = np.concatenate([[True], (track_id[1:] != track_id[:-1]) | (np.diff(step) != 1)])
+    if split is not None:
+        new_segment |= split
+    return np.cumsum(new_segment) - 1
+
+
+def _nearest_ramp(road: RoadModel, s: NDArray[np.float64], candidates: list[int]) -> NDArray[np.int64]:
+    """Of ``candidates`` (ramp indices), the one whose stretch beside the carriageway is nearest to ``s`` [m]."""
+    lo = np.array([road.ramps[r].beside_range[0] for r in candidates])
+    hi = np.array([road.ramps[r].beside_range[1] for r in candidates])
+    gap = np.maximum(np.maximum(lo[None, :] - s[:, None], s[:, None] - hi[None, :]), 0.0)
+    return np.asarray(candidates, np.int64)[np.argmin(gap, axis=1)]
+
+
+def _ramp_paths(road: RoadModel, segment: NDArray[np.int64], slot_main: NDArray[np.int64],
+                s_main: NDArray[np.float64], lanelet_ramp: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Ramp (index, or -1) whose path each row follows: a vehicle that starts right of the main lanes
+    follows its on-ramp's path until it first reaches a main lane; a vehicle on an off-ramp's lanelets
+    right of the main lanes follows that off-ramp's path."""
+    out = np.full(len(segment), NO_RAMP, np.int64)
+    first, _ = track_bounds(segment)
+    on_main_lane = ((slot_main >= 1) & (slot_main < road.n_slots)).astype(np.float64)
+    joining = [r for r, ramp in enumerate(road.ramps) if ramp.joins]
+    if joining:
+        crossed = cumulative_max(on_main_lane, first) > 0
+        starts_right = slot_main[first] <= MERGE_SLOT
+        own = lanelet_ramp[first]
+        named = np.isin(own, joining)
+        entry_ramp = np.where(named, own, _nearest_ramp(road, s_main[first], joining))
+        rows = starts_right & ~crossed
+        out[rows] = entry_ramp[rows]
+    for r, ramp in enumerate(road.ramps):
+        if ramp.leaves:
+            leaving = (out == NO_RAMP) & (lanelet_ramp == r) & (slot_main <= MERGE_SLOT)
+            out[leaving] = r
+    return out
+
+
+def _scene(rows: pd.DataFrame, lanelet_ramp: NDArray[np.int64], road: RoadModel, key: int,
+           step_frames: int) -> Scene:
     track_id = rows["track_id"].to_numpy()
     step = rows["frame"].to_numpy() // step_frames
-    new_segment = np.concatenate([[True], (track_id[1:] != track_id[:-1]) | (np.diff(step) != 1)])
-    segment = np.cumsum(new_segment) - 1
+    segment = _segments(track_id, step)
     x, y = rows["x"].to_numpy(), rows["y"].to_numpy()
     s_main, d_main = road.main_path.to_frenet(x, y)
     slot_main = road.slot_of(s_main, d_main)
     path = np.full(len(rows), PATH_MAIN, dtype=np.int8)
     s_slip = np.full(len(rows), np.nan)
     d_slip = np.full(len(rows), np.nan)
-    if road.slip_path is not None:
+    ramp = np.full(len(rows), NO_RAMP, dtype=np.int64)
+    if road.ramps:
+        on_path = _ramp_paths(road, segment, slot_main, s_main, lanelet_ramp)
+        # each row's ramp coordinates are in the frame of the last ramp path its segment used (the
+        # first one before it used any); a segment is cut where that frame changes
         first, _ = track_bounds(segment)
-        on_main_lane = ((slot_main >= 1) & (slot_main < road.n_slots)).astype(np.float64)
-        crossed = cumulative_max(on_main_lane, first) > 0
-        starts_right = slot_main[first] <= MERGE_SLOT
-        slip_rows = starts_right & ~crossed
-        path[slip_rows] = PATH_SLIP
-        uses_slip = np.zeros(segment[-1] + 1, dtype=bool)
-        uses_slip[segment[slip_rows]] = True
-        need = uses_slip[segment]
-        s_slip[need], d_slip[need] = road.slip_path.to_frenet(x[need], y[need])
+        index = np.where(on_path >= 0, np.arange(len(rows)), -1)
+        latest = cumulative_max(index.astype(np.float64), first).astype(np.int64)
+        seg_first_ramp_row = np.full(segment[-1] + 1, -1, np.int64)
+        used = np.flatnonzero(on_path >= 0)[::-1]
+        seg_first_ramp_row[segment[used]] = used
+        latest = np.where(latest >= 0, latest, seg_first_ramp_row[segment])
+        frame = np.where(latest >= 0, on_path[np.maximum(latest, 0)], NO_RAMP)
+        cut = np.concatenate([[False], (frame[1:] != frame[:-1]) & (segment[1:] == segment[:-1])])
+        if cut.any():
+            segment = _segments(track_id, step, cut)
+        path[on_path >= 0] = on_path[on_path >= 0] + 1
+        for r, ramp_model in enumerate(road.ramps):
+            need = frame == r
+            if need.any():
+                s_slip[need], d_slip[need] = ramp_model.path.to_frenet(x[need], y[need])
+        ramp = np.where(lanelet_ramp >= 0, lanelet_ramp, _nearest_ramp(road, s_main, list(range(len(road.ramps)))))
     lowest = np.where(road.slot_exists(np.zeros_like(slot_main), s_main), 0, 1)
     slot = np.clip(slot_main, lowest, road.n_slots - 1)
-    slot[path == PATH_SLIP] = MERGE_SLOT
+    slot[path != PATH_MAIN] = MERGE_SLOT
     return Scene(
-        road=road, direction=direction, track_id=track_id, segment=segment, step=step, x=x, y=y,
+        road=road, direction=key, track_id=track_id, segment=segment, step=step, x=x, y=y,
         heading=rows["heading"].to_numpy(), vx=rows["vx"].to_numpy(), vy=rows["vy"].to_numpy(),
         ax=rows["ax"].to_numpy(), ay=rows["ay"].to_numpy(), length=rows["length"].to_numpy(),
         width=rows["width"].to_numpy(), s_main=s_main, d_main=d_main, slot=slot, path=path,
-        s_slip=s_slip, d_slip=d_slip,
+        s_slip=s_slip, d_slip=d_slip, ramp=ramp.astype(np.int8),
     )

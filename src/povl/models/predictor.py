@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 from povl.features.samples import Batch
 from povl.models.baselines import constant_acceleration, constant_velocity
 from povl.models.povl import POVL
-from povl.road import PATH_MAIN, PATH_SLIP, RoadModel
+from povl.road import RoadModel
 
 
 @dataclass
@@ -40,9 +40,10 @@ class Prediction:
         s = batch.origin[:, None, 0] + self.mean[..., 0]
         d = batch.origin[:, None, 1] + self.mean[..., 1]
         for key, road in roads.items():
-            for path_id, path in ((PATH_MAIN, road.main_path), (PATH_SLIP, road.slip_path)):
+            for path_id in range(len(road.ramps) + 1):
                 rows = (np.asarray(direction) == key) & (batch.path == path_id)
-                if rows.any() and path is not None:
+                if rows.any():
+                    path = road.path(path_id)
                     xy[rows, :, 0], xy[rows, :, 1] = path.to_cartesian(s[rows], d[rows])
                     heading[rows] = path.heading_at(s[rows])
         c, sn = np.cos(heading), np.sin(heading)

@@ -16,7 +16,6 @@ from povl.features.config import FeatureConfig
 from povl.features.samples import Batch, observation_batch
 from povl.models import KinematicPredictor, Predictor
 from povl.plan.scenarios import RecordingScene
-from povl.road import PATH_SLIP
 
 
 class Forecaster(Protocol):
@@ -87,8 +86,9 @@ class ModelForecaster:
         """Displacements in each vehicle's path frame -> main-frame positions ``(M, H, 2)`` [m]."""
         s = batch.origin[:, None, 0] + mean[..., 0]
         d = batch.origin[:, None, 1] + mean[..., 1]
-        slip = batch.path == PATH_SLIP
-        if slip.any() and scene.road.slip_path is not None:
-            x, y = scene.road.slip_path.to_cartesian(s[slip], d[slip])
-            s[slip], d[slip] = scene.road.main_path.to_frenet(x, y)
+        for path_id in range(1, len(scene.road.ramps) + 1):
+            rows = batch.path == path_id
+            if rows.any():
+                x, y = scene.road.path(path_id).to_cartesian(s[rows], d[rows])
+                s[rows], d[rows] = scene.road.main_path.to_frenet(x, y)
         return np.stack([s, d], axis=2)

@@ -16,11 +16,11 @@ def road_from_markings(markings: np.ndarray) -> RoadModel:
     Args:
         markings: ``(n + 1,)`` lane-marking ``y`` [m], ascending (right road edge to left).
 
-    ``s`` is ``x`` [m]; ``d`` [m] is measured from the right road edge. There is no merge lane.
+    ``s`` is ``x`` [m]; ``d`` [m] is measured from the right road edge. There is no ramp.
     """
     y0 = float(markings[0])
     main = ReferencePath([[-EXTENT_M, y0], [EXTENT_M, y0]], s_origin=EXTENT_M)
     grid = np.array([-EXTENT_M, EXTENT_M])
     offsets = np.asarray(markings, dtype=np.float64) - y0
     boundaries = np.repeat(np.concatenate([[0.0], offsets])[:, None], 2, axis=1)
-    return RoadModel(main, None, grid, boundaries, None)
+    return RoadModel(main, grid, boundaries)

@@ -1,107 +1,28 @@
-"""Deriving the road model of a merge site from its lanelet2 map.
+"""Building the road model of each carriageway from its lanelet2 map and its lanelet roles.
 
-The lanelets of each role (main-carriageway lanes right to left, merge lane, slip road) come from
-the site description where one exists, otherwise from the map itself through lanelet2's routing
-graph: the merge lane is a lane that ends while the lane on its left (reachable across a dashed
-line) goes on; the slip road is what leads into it with no neighbour; the main lanes are the
-merge lane's left neighbours, followed upstream and downstream.
+The roles (:class:`~povl.road.site.SiteLanelets`) come from the site file where one exists,
+otherwise from the map itself (:func:`povl.road.derive.derive_site_lanelets`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
-import lanelet2
 import numpy as np
 
 from povl.errors import PovlInputError
 from povl.road.frenet import ReferencePath
-from povl.road.model import RoadModel
+from povl.road.model import Ramp, RoadModel
+from povl.road.site import CarriagewayLanelets, RampLanelets, SiteLanelets, check_lanelets_in_map
 
 GRID_SPACING_M = 1.0
 SLIP_CONTINUATION_M = 400.0
+BESIDE_MAX_OFFSET_M = 100.0  # a ramp runs beside the carriageway while it is this close to its right edge
+LANE_PRESENCE_MARGIN_M = 5.0  # a main lane exists this far beyond the ends of its lanelets' bounds
+FULL_LENGTH_SHARE = 0.9  # the reference lane runs at least this share of the longest main lane
 
 
-@dataclass(frozen=True)
-class SiteLanelets:
-    """Lanelet ids of a merge site, each list in driving order.
-
-    Attributes:
-        main_lanes: one list per main-carriageway lane, rightmost first.
-        merge_lane: the acceleration lane.
-        slip_road: the slip road before the merge lane.
-    """
-
-    main_lanes: list[list[int]]
-    merge_lane: list[int]
-    slip_road: list[int]
-
-
-def site_lanelets_from_description(site: dict[str, Any]) -> SiteLanelets:
-    """Lanelet ids from a site description (the YAML written beside generated maps)."""
-    try:
-        main = site["main_carriageway"]
-        lanes = [list(map(int, main[key])) for key in sorted(main, key=lambda k: int(str(k).split("_")[-1]))]
-        return SiteLanelets(lanes, list(map(int, site["merge_lane"])), list(map(int, site["slip_road"])))
-    except (KeyError, TypeError, ValueError) as exc:
-        raise PovlInputError(f"site description lacks main_carriageway/merge_lane/slip_road ({exc})") from None
-
-
-def _routing_graph(lanelet_map: Any) -> Any:
-    rules = lanelet2.traffic_rules.create(
-        lanelet2.traffic_rules.Locations.Germany, lanelet2.traffic_rules.Participants.Vehicle
-    )
-    return lanelet2.routing.RoutingGraph(lanelet_map, rules)
-
-
-def _chain(graph: Any, start: Any, step: str, limit: int = 1000) -> list[Any]:
-    """Lanelets reached from ``start`` through ``graph.following``/``previous`` while unambiguous."""
-    out, current = [], start
-    for _ in range(limit):
-        nxt = list(getattr(graph, step)(current))
-        if len(nxt) != 1 or nxt[0].id in {ll.id for ll in out} | {start.id}:
-            break
-        current = nxt[0]
-        out.append(current)
-    return out
-
-
-def site_lanelets_from_map(lanelet_map: Any) -> SiteLanelets:
-    """Find the merge lane, slip road and main lanes of a single-on-ramp map by its routing graph."""
-    graph = _routing_graph(lanelet_map)
-    ends = [
-        ll for ll in lanelet_map.laneletLayer
-        if not list(graph.following(ll)) and graph.left(ll) is not None and list(graph.following(graph.left(ll)))
-    ]
-    if len(ends) != 1:
-        raise PovlInputError(
-            f"cannot derive the merge site from the map: {len(ends)} ending lanes found (write a site file)"
-        )
-    merge = [ends[0]]
-    while True:
-        prev = list(graph.previous(merge[0]))
-        if len(prev) != 1 or graph.left(prev[0]) is None:
-            break
-        merge.insert(0, prev[0])
-    slip_rev = _chain(graph, merge[0], "previous")
-    if not slip_rev:
-        raise PovlInputError("cannot derive the merge site from the map: no slip road leads into the merge lane")
-    lanes: list[list[Any]] = []
-    beside = [graph.left(ll) for ll in merge]
-    while all(b is not None for b in beside):
-        first, last = beside[0], beside[-1]
-        lane = [*reversed(_chain(graph, first, "previous")), *beside, *_chain(graph, last, "following")]
-        lanes.append(lane)
-        beside = [graph.left(ll) for ll in beside]
-    if not lanes:
-        raise PovlInputError("cannot derive the merge site from the map: the merge lane has no left neighbour")
-    return SiteLanelets(
-        [[ll.id for ll in lane] for lane in lanes], [ll.id for ll in merge], [ll.id for ll in reversed(slip_rev)]
-    )
-
-
-def _bound(lanelet_map: Any, ids: list[int], side: str) -> np.ndarray:
+def bound_points(lanelet_map: Any, ids: list[int], side: str) -> np.ndarray:
     """Concatenated left/right bound (or centre line) points ``(K, 2)`` [m] of consecutive lanelets."""
     parts = []
     for lanelet_id in ids:
@@ -111,54 +32,139 @@ def _bound(lanelet_map: Any, ids: list[int], side: str) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def _sampled(path: ReferencePath, pts: np.ndarray, grid: np.ndarray) -> np.ndarray:
+def _polyline_length(points: np.ndarray) -> float:
+    return float(np.sum(np.hypot(*np.diff(points, axis=0).T))) if len(points) > 1 else 0.0
+
+
+def _sampled(path: ReferencePath, pts: np.ndarray, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``d`` [m] of a polyline on ``grid`` (held constant beyond its ends) and where it exists."""
     s, d = path.to_frenet(pts[:, 0], pts[:, 1])
     order = np.argsort(s)
-    return np.interp(grid, s[order], d[order])
+    present = (grid >= s.min() - LANE_PRESENCE_MARGIN_M) & (grid <= s.max() + LANE_PRESENCE_MARGIN_M)
+    return np.interp(grid, s[order], d[order]), present
 
 
-def road_from_lanelets(lanelet_map: Any, lanelets: SiteLanelets) -> RoadModel:
-    """Build the :class:`RoadModel` of a merge site from its map and its lanelet roles."""
-    try:
-        for ids in [*lanelets.main_lanes, lanelets.merge_lane, lanelets.slip_road]:
-            for lanelet_id in ids:
-                lanelet_map.laneletLayer[lanelet_id]
-    except (KeyError, IndexError, RuntimeError) as exc:
-        raise PovlInputError(f"the site names a lanelet that is not in the map ({exc})") from None
-    reference = _bound(lanelet_map, lanelets.main_lanes[0], "rightBound")
-    merge_start = _bound(lanelet_map, lanelets.merge_lane[:1], "leftBound")[0]
-    provisional = ReferencePath(reference)
-    s0, _ = provisional.to_frenet(merge_start[0], merge_start[1])
-    main = ReferencePath(reference, s_origin=float(s0) - provisional.s_start)
-    grid = np.arange(main.s_start, main.s_end + GRID_SPACING_M, GRID_SPACING_M)
-
-    rows = [_sampled(main, _bound(lanelet_map, lanelets.main_lanes[0], "rightBound"), grid)]
-    for lane in lanelets.main_lanes:
-        rows.append(_sampled(main, _bound(lanelet_map, lane, "leftBound"), grid))
-    merge_right = _bound(lanelet_map, lanelets.merge_lane, "rightBound")
-    ms, md = main.to_frenet(merge_right[:, 0], merge_right[:, 1])
-    merge_range = (float(ms.min()), float(ms.max()))
-    inside = (grid >= merge_range[0]) & (grid <= merge_range[1])
-    merge_row = np.where(inside, np.interp(grid, ms, md), rows[0])
-    boundaries = np.vstack([np.minimum(merge_row, rows[0]), *rows])
-
-    slip_centre = _bound(lanelet_map, [*lanelets.slip_road, *lanelets.merge_lane], "centerline")
-    end_s, end_d = main.to_frenet(slip_centre[-1, 0], slip_centre[-1, 1])
-    extra_s = float(end_s) + np.arange(GRID_SPACING_M * 2, SLIP_CONTINUATION_M, GRID_SPACING_M * 2)
-    ex, ey = main.to_cartesian(extra_s, float(end_d))
-    slip_pts = np.vstack([slip_centre, np.stack([ex, ey], axis=1)])
-    slip_only = _bound(lanelet_map, lanelets.slip_road, "centerline")
-    slip_length_before_merge = float(np.sum(np.hypot(*np.diff(slip_only, axis=0).T)))
-    slip = ReferencePath(slip_pts, s_origin=slip_length_before_merge)
-    ramp_start, _ = main.to_frenet(slip_centre[0, 0], slip_centre[0, 1])
-    return RoadModel(main, slip, grid, boundaries, merge_range, float(ramp_start), _slip_width(lanelet_map, lanelets))
+def _reference_lane(lanelet_map: Any, main_lanes: list[list[int]]) -> int:
+    """The rightmost main lane that runs (nearly) the carriageway's whole length."""
+    lengths = [_polyline_length(bound_points(lanelet_map, lane, "centerline")) for lane in main_lanes]
+    return next(k for k, length in enumerate(lengths) if length >= FULL_LENGTH_SHARE * max(lengths))
 
 
-def _slip_width(lanelet_map: Any, lanelets: SiteLanelets) -> float:
-    """Median width [m] of the slip road, from its bounds' distance to its centre line."""
-    left = _bound(lanelet_map, lanelets.slip_road, "leftBound")
-    right = _bound(lanelet_map, lanelets.slip_road, "rightBound")
-    centre = ReferencePath(_bound(lanelet_map, lanelets.slip_road, "centerline"))
+def _main_boundaries(lanelet_map: Any, main: ReferencePath, lanes: list[list[int]], grid: np.ndarray) -> np.ndarray:
+    """``(n_lanes + 1, K)`` boundaries of the main lanes; an absent lane collapses onto its right boundary."""
+    lower, upper, present = [], [], []
+    for lane in lanes:
+        right, has = _sampled(main, bound_points(lanelet_map, lane, "rightBound"), grid)
+        left, _ = _sampled(main, bound_points(lanelet_map, lane, "leftBound"), grid)
+        lower.append(right)
+        upper.append(left)
+        present.append(has)
+    rows = [np.full(len(grid), np.nan)]
+    for k in range(len(lanes)):  # the right edge where no lane to its right is left to define it
+        rows[0] = np.where(np.isnan(rows[0]) & present[k], lower[k], rows[0])
+    rows[0] = np.where(np.isnan(rows[0]), lower[0], rows[0])
+    for k in range(len(lanes)):
+        rows.append(np.where(present[k], upper[k], rows[-1]))
+    return np.vstack(rows)
+
+
+def _beside_span(main: ReferencePath, points: np.ndarray, edge_d: np.ndarray, grid: np.ndarray,
+                 at_end: bool) -> float:
+    """Main-frame ``s`` [m] where a ramp road that meets the carriageway starts running beside it.
+
+    ``points`` is the road's centre line in driving order; it meets the carriageway at its end
+    (``at_end``, a slip road) or at its start (an off-ramp). The road runs beside the carriageway
+    over its stretch, contiguous with the meeting point, within ``BESIDE_MAX_OFFSET_M`` of the
+    carriageway's right edge; the ``s`` of that stretch's far end is returned.
+    """
+    s, d = main.to_frenet(points[:, 0], points[:, 1])
+    far = np.interp(s, grid, edge_d) - d > BESIDE_MAX_OFFSET_M
+    if at_end:
+        hits = np.flatnonzero(far)
+        return float(s[min(int(hits[-1]) + 1, len(s) - 1)] if len(hits) else s[0])
+    hits = np.flatnonzero(far)
+    return float(s[max(int(hits[0]) - 1, 0)] if len(hits) else s[-1])
+
+
+def _ramp_model(
+    lanelet_map: Any, main: ReferencePath, ramp: RampLanelets, grid: np.ndarray, edge_d: np.ndarray
+) -> tuple[Ramp, np.ndarray | None]:
+    """The :class:`Ramp` and its auxiliary lane's right boundary on ``grid`` (NaN where absent)."""
+    lane_range = None
+    lane_right = None
+    if ramp.lane:
+        right = bound_points(lanelet_map, ramp.lane, "rightBound")
+        ms, md = main.to_frenet(right[:, 0], right[:, 1])
+        lane_range = (float(ms.min()), float(ms.max()))
+        inside = (grid >= lane_range[0]) & (grid <= lane_range[1])
+        lane_right = np.where(inside, np.interp(grid, ms, md), np.nan)
+    centre = bound_points(lanelet_map, [*ramp.slip_road, *ramp.lane, *ramp.exit_road], "centerline")
+    if ramp.slip_road:
+        slip = bound_points(lanelet_map, ramp.slip_road, "centerline")
+        start = _beside_span(main, slip, edge_d, grid, at_end=True)
+        width = _road_width(lanelet_map, ramp.slip_road)
+        origin = _polyline_length(slip)
+    else:
+        start = lane_range[0] if lane_range is not None else float(main.to_frenet(*centre[0])[0])
+        width = _road_width(lanelet_map, ramp.exit_road)
+        origin = 0.0
+    if ramp.exit_road:
+        exit_road = bound_points(lanelet_map, ramp.exit_road, "centerline")
+        end = _beside_span(main, exit_road, edge_d, grid, at_end=False)
+    else:
+        end = lane_range[1] if lane_range is not None else float(main.to_frenet(*centre[-1])[0])
+        end_s, end_d = main.to_frenet(centre[-1, 0], centre[-1, 1])
+        extra_s = float(end_s) + np.arange(GRID_SPACING_M * 2, SLIP_CONTINUATION_M, GRID_SPACING_M * 2)
+        ex, ey = main.to_cartesian(extra_s, float(end_d))
+        centre = np.vstack([centre, np.stack([ex, ey], axis=1)])
+    path = ReferencePath(centre, s_origin=origin)
+    return Ramp(ramp.name, ramp.kind, path, lane_range, (start, end), width), lane_right
+
+
+def _road_width(lanelet_map: Any, ids: list[int]) -> float:
+    """Median width [m] of a single-lane road, from its bounds' distance to its centre line."""
+    left = bound_points(lanelet_map, ids, "leftBound")
+    right = bound_points(lanelet_map, ids, "rightBound")
+    centre = ReferencePath(bound_points(lanelet_map, ids, "centerline"))
     _, dl = centre.to_frenet(left[:, 0], left[:, 1])
     _, dr = centre.to_frenet(right[:, 0], right[:, 1])
     return float(np.median(dl) - np.median(dr))
+
+
+def road_from_carriageway(lanelet_map: Any, carriageway: CarriagewayLanelets) -> RoadModel:
+    """Build the :class:`RoadModel` of one carriageway from the map and its lanelet roles."""
+    lanes = carriageway.main_lanes
+    reference = bound_points(lanelet_map, lanes[_reference_lane(lanelet_map, lanes)], "rightBound")
+    provisional = ReferencePath(reference)
+    origin = 0.0
+    first = carriageway.ramps[0] if carriageway.ramps else None
+    if first is not None:
+        anchor = (bound_points(lanelet_map, first.lane[:1], "leftBound")[0] if first.lane
+                  else bound_points(lanelet_map, first.slip_road[-1:] or first.exit_road[:1], "centerline")[0])
+        s0, _ = provisional.to_frenet(anchor[0], anchor[1])
+        origin = float(s0) - provisional.s_start
+    main = ReferencePath(reference, s_origin=origin)
+    grid = np.arange(main.s_start, main.s_end + GRID_SPACING_M, GRID_SPACING_M)
+    rows = _main_boundaries(lanelet_map, main, lanes, grid)
+    aux_right = rows[0].copy()
+    ramps = []
+    for ramp_lanelets in carriageway.ramps:
+        ramp, lane_right = _ramp_model(lanelet_map, main, ramp_lanelets, grid, rows[0])
+        if lane_right is not None:
+            aux_right = np.where(np.isnan(lane_right), aux_right, lane_right)
+        ramps.append(ramp)
+    boundaries = np.vstack([np.minimum(aux_right, rows[0]), *rows])
+    return RoadModel(main, grid, boundaries, ramps, carriageway.name)
+
+
+def road_from_site(lanelet_map: Any, site: SiteLanelets) -> list[RoadModel]:
+    """One :class:`RoadModel` per carriageway of ``site``, in its order.
+
+    Raises:
+        PovlInputError: where the site names a lanelet that is not in the map.
+    """
+    check_lanelets_in_map(site, lanelet_map)
+    try:
+        return [road_from_carriageway(lanelet_map, c) for c in site.carriageways]
+    except (ValueError, IndexError) as exc:
+        raise PovlInputError(f"site file: the named lanelets do not form a road ({exc})") from None

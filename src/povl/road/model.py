@@ -1,20 +1,31 @@
-"""The road model of one carriageway: lanes, their types and reference paths, in one Frenet frame.
+"""The road model of one carriageway: lanes, their types, its ramps and reference paths, in one Frenet frame.
 
-Lanes are numbered by *slot*, from right to left: slot 0 is the merge (acceleration) lane, which
-continues upstream as the slip road, and slots 1..n are the main-carriageway lanes (slot 1 the
-rightmost). A road without an on-ramp (highD) has an empty slot 0. Boundaries are sampled on a
-common grid of the main path's ``s``; where the merge lane does not exist its right boundary
-coincides with slot 1's, so slot 0 has zero width there.
+Lanes are numbered by *slot*, from right to left: slot 0 is the auxiliary slot beside the rightmost
+main lane, which holds every ramp's auxiliary lane (acceleration, weaving or deceleration lane) and
+counts a ramp's slip road or off-ramp while it runs beside the carriageway; slots 1..n are the main
+lanes (slot 1 the rightmost lane of the widest cross-section). A road without ramps (highD) has an
+empty slot 0. Boundaries are sampled on a common grid of the main path's ``s``; where a lane does
+not exist its boundaries coincide, so it has zero width there (a lane drop narrows a main slot to
+zero width).
 
-Lane types (the environment features): 0 no lane, 1 normal lane, 2 "expect merging" lane
-(crossings are expected into it: the rightmost main lane alongside the slip road and the merge
-lane), 3 merge lane (crossings are expected out of it: the acceleration lane and, upstream, the
-slip road, which counts as slot 0 while it runs beside the carriageway).
+Lane types (the environment features): 0 no lane, 1 normal lane, 2 "expect merging" lane (crossings
+are expected into it), 3 merge lane (crossings are expected out of it), painted per ramp over the
+stretch of the carriageway it runs beside:
+
+| ramp | slot 0 | the rightmost main lane beside it |
+|---|---|---|
+| entry (acceleration lane; slip road upstream) | 3 | 2 |
+| weaving (auxiliary lane from on-ramp to off-ramp) | 3 | 2 |
+| exit (deceleration lane; off-ramp downstream) | 2 | 3 |
+
+A weaving section sees crossings both ways; it is typed as an entry because every vehicle that
+joined on its on-ramp and does not leave again must cross out of the auxiliary lane. A lane drop
+that is not a ramp keeps type 1 until the lane ends.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,38 +35,91 @@ from povl.road.frenet import ReferencePath
 LANE_NONE, LANE_NORMAL, LANE_EXPECT_MERGING, LANE_MERGE = 0, 1, 2, 3
 MERGE_SLOT = 0
 PATH_MAIN, PATH_SLIP = 0, 1
+NO_RAMP = -1
+MIN_LANE_WIDTH_M = 0.5  # a main slot narrower than this does not exist there (after a lane drop)
+
+
+@dataclass(frozen=True)
+class Ramp:
+    """One ramp of a carriageway and the reference path of the vehicles that use it.
+
+    Attributes:
+        name: e.g. ``entry-1``.
+        kind: ``entry``, ``weaving`` or ``exit``.
+        path: entry: the slip road's centre line, continued along the acceleration lane's and beyond
+            it parallel to the carriageway, ``s = 0`` [m] where the slip road becomes the
+            acceleration lane; weaving: slip road, auxiliary lane and off-ramp, ``s = 0`` where the
+            auxiliary lane starts; exit: deceleration lane and off-ramp, ``s = 0`` where it starts.
+        lane_range: ``(s_start, s_end)`` [m] of the auxiliary lane in the main frame, or ``None``
+            where the ramp joins or leaves a main lane directly.
+        beside_range: ``(s_start, s_end)`` [m], main frame, over which the ramp (its slip road,
+            auxiliary lane and off-ramp) runs beside the carriageway.
+        width: lane width [m] of its slip road (entry, weaving) or off-ramp (exit).
+    """
+
+    name: str
+    kind: str
+    path: ReferencePath
+    lane_range: tuple[float, float] | None
+    beside_range: tuple[float, float]
+    width: float
+
+    @property
+    def joins(self) -> bool:
+        """Whether vehicles join the carriageway from it (entry, weaving)."""
+        return self.kind in ("entry", "weaving")
+
+    @property
+    def leaves(self) -> bool:
+        """Whether vehicles leave the carriageway onto it (exit, weaving)."""
+        return self.kind in ("exit", "weaving")
 
 
 @dataclass
 class RoadModel:
-    """Lanes of one carriageway in the main path's Frenet frame.
+    """Lanes of one carriageway in the main path's Frenet frame, and its ramps.
 
     Attributes:
-        main_path: reference along the main carriageway: the right boundary of the rightmost main
-            lane, ``s = 0`` [m] level with the start of the merge lane (or the path's start).
-        slip_path: reference along the slip road's centre line, continued along the merge lane's
-            centre and beyond it parallel to the main carriageway; ``s = 0`` [m] where the slip
-            road becomes the merge lane. ``None`` without an on-ramp.
+        main_path: reference along the carriageway: the right boundary of its rightmost main lane
+            that runs its whole length; ``s = 0`` [m] level with the start of its first ramp's
+            auxiliary lane (or the path's start).
         grid_s: ``(K,)`` main-frame ``s`` [m] at which boundaries are sampled, increasing.
         boundaries: ``(n_slots + 1, K)`` main-frame ``d`` [m] of the slot boundaries, right to left.
-        merge_range: ``(s_start, s_end)`` [m] of the merge lane in the main frame, or ``None``.
-        ramp_start: main-frame ``s`` [m] where the slip road starts (slot 0 exists from there to
-            the end of the merge lane).
-        slip_width: lane width [m] of the slip road.
+        ramps: the carriageway's ramps in driving order; ramp ``r`` is path ``r + 1``.
+        name: the carriageway's name.
     """
 
     main_path: ReferencePath
-    slip_path: ReferencePath | None
     grid_s: NDArray[np.float64]
     boundaries: NDArray[np.float64]
-    merge_range: tuple[float, float] | None
-    ramp_start: float = 0.0
-    slip_width: float = 3.5
+    ramps: list[Ramp] = field(default_factory=list)
+    name: str = "carriageway-0"
 
     @property
     def n_slots(self) -> int:
-        """Lane slots including the (possibly empty) merge slot 0."""
+        """Lane slots including the (possibly empty) auxiliary slot 0."""
         return len(self.boundaries) - 1
+
+    def path(self, index: int) -> ReferencePath:
+        """Reference path ``index``: 0 the main path, ``r + 1`` ramp ``r``'s path."""
+        return self.main_path if index == PATH_MAIN else self.ramps[index - 1].path
+
+    @property
+    def first_entry(self) -> Ramp | None:
+        """The first ramp vehicles join from (entry or weaving), or ``None``."""
+        return next((r for r in self.ramps if r.joins), None)
+
+    @property
+    def slip_path(self) -> ReferencePath | None:
+        """The first joining ramp's path, or ``None`` (see :attr:`first_entry`)."""
+        ramp = self.first_entry
+        return ramp.path if ramp is not None else None
+
+    @property
+    def merge_range(self) -> tuple[float, float] | None:
+        """Main-frame ``(s_start, s_end)`` [m] of the first joining ramp's auxiliary lane, or ``None``."""
+        ramp = self.first_entry
+        return ramp.lane_range if ramp is not None else None
 
     def boundary_d(self, index: int, s: NDArray[np.float64]) -> NDArray[np.float64]:
         """Main-frame ``d`` [m] of slot boundary ``index`` (0 = right of slot 0) at ``s`` [m]."""
@@ -68,22 +132,44 @@ class RoadModel:
             slot += d >= self.boundary_d(index, s)
         return slot
 
+    def _main_slot_exists(self, slot: int, s: NDArray[np.float64]) -> NDArray[np.bool_]:
+        width = self.boundary_d(slot + 1, s) - self.boundary_d(slot, s)
+        return width > MIN_LANE_WIDTH_M
+
+    def rightmost_main_slot(self, s: NDArray[np.float64]) -> NDArray[np.int64]:
+        """The rightmost main slot that exists at main-frame ``s`` [m] (1 unless a lane has dropped)."""
+        s = np.asarray(s, np.float64)
+        out = np.full(s.shape, 1, dtype=np.int64)
+        found = np.zeros(s.shape, dtype=bool)
+        for slot in range(1, self.n_slots):
+            here = ~found & self._main_slot_exists(slot, s)
+            out[here] = slot
+            found |= here
+        return out
+
     def slot_exists(self, slot: NDArray[np.int64], s: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """Whether lane ``slot`` exists at main-frame ``s`` [m] (slot 0: slip road or merge lane)."""
-        slot = np.asarray(slot)
-        exists = (slot >= 1) & (slot < self.n_slots)
-        if self.merge_range is not None:
-            exists |= (slot == MERGE_SLOT) & (s >= self.ramp_start) & (s <= self.merge_range[1])
+        """Whether lane ``slot`` exists at main-frame ``s`` [m] (slot 0: beside a ramp)."""
+        slot, s = np.broadcast_arrays(np.asarray(slot), np.asarray(s, np.float64))
+        exists = np.zeros(slot.shape, dtype=bool)
+        for index in range(1, self.n_slots):
+            rows = slot == index
+            if rows.any():
+                exists[rows] = self._main_slot_exists(index, s[rows])
+        for ramp in self.ramps:
+            exists |= (slot == MERGE_SLOT) & (s >= ramp.beside_range[0]) & (s <= ramp.beside_range[1])
         return exists
 
     def slot_type(self, slot: NDArray[np.int64], s: NDArray[np.float64]) -> NDArray[np.int8]:
         """Type (0-3) of lane ``slot`` at main-frame ``s`` [m]; 0 where it does not exist."""
-        slot = np.asarray(slot)
+        slot, s = np.broadcast_arrays(np.asarray(slot), np.asarray(s, np.float64))
         out = np.where(self.slot_exists(slot, s), LANE_NORMAL, LANE_NONE).astype(np.int8)
-        if self.merge_range is not None:
-            beside_ramp = (s >= self.ramp_start) & (s <= self.merge_range[1])
-            out[(slot == 1) & beside_ramp] = LANE_EXPECT_MERGING
-            out[(slot == MERGE_SLOT) & beside_ramp] = LANE_MERGE
+        if self.ramps:
+            beside_main = self.rightmost_main_slot(s)
+            for ramp in self.ramps:
+                inside = (s >= ramp.beside_range[0]) & (s <= ramp.beside_range[1])
+                aux, main = (LANE_MERGE, LANE_EXPECT_MERGING) if ramp.joins else (LANE_EXPECT_MERGING, LANE_MERGE)
+                out[(slot == beside_main) & inside] = main
+                out[(slot == MERGE_SLOT) & inside] = aux
         return out
 
     def slot_width(self, slot: NDArray[np.int64], s: NDArray[np.float64]) -> NDArray[np.float64]:

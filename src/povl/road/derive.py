@@ -1,0 +1,352 @@
+"""Deriving a site's lanelet roles (carriageways, main lanes, ramps) from its lanelet2 map alone.
+
+How (every step on the map's geometry and lanelet2's routing graph, Germany, vehicles):
+
+1. **Carriageway lanelets.** Every passable lanelet's centre line is sampled every
+   ``SAMPLE_SPACING_M``; a lanelet lies *beside* another where a sample of the other, heading the
+   same way, is 1-6 m to its side. Geometry rather than the routing graph's ``left``/``right``, so
+   that lanelets cut at different places (no shared boundary) are still found side by side. A
+   lanelet beside another over at least half its length is a carriageway lanelet; single-lane
+   roads (slip roads, off-ramps, connectors) are not.
+2. **Carriageways** are the connected groups of carriageway lanelets (joined by ``following`` and
+   by lying beside each other); both carriageways of a motorway are two groups, as their lanelets
+   head opposite ways. Groups shorter than ``MIN_CARRIAGEWAY_M`` are ignored.
+3. **Lanes.** The longest chain of ``following`` lanelets of a group is its spine; every lanelet of
+   the group gets a lateral *column* (its median offset from the spine in lane widths).
+4. **Ramps.** The lanelets of one column joined by ``following`` form a run. A run whose
+   predecessors are all single-lane roads is fed by an on-ramp; one whose successors all are
+   leads into an off-ramp: fed only → ``entry`` (acceleration lane), leading only → ``exit``
+   (deceleration lane), both → ``weaving``. Every other run is part of a main lane (a main lane
+   that ends without a ramp is a lane drop). The auxiliary lane is where crossing into the main
+   lane is allowed: lanelets at its start (end) behind a solid line belong to the slip road
+   (off-ramp). A main-lane lanelet with a single-lane road among its successors (predecessors) is
+   an exit (entry) with no auxiliary lane.
+5. **Ramp roads.** The slip road is the chain of single-lane lanelets before the auxiliary lane,
+   back to a junction or the map's edge; the off-ramp the chain after it. A chain that links two
+   ramps (a connector) is split between them: a lanelet goes to the ramp whose auxiliary lane is
+   nearer along the chain, measured to the lanelet's midpoint.
+
+Order and names (so that a derived site compares equal to a written one): lanelet lists in driving
+order, main lanes rightmost first, ramps in driving order named ``<kind>-<n>`` per kind, carriageways
+by their smallest main-lane lanelet id, named ``carriageway-<i>``.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from itertools import pairwise
+from typing import Any
+
+import lanelet2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from povl.errors import PovlInputError
+from povl.road.frenet import ReferencePath
+from povl.road.site import CarriagewayLanelets, RampLanelets, SiteLanelets
+
+SAMPLE_SPACING_M = 2.0
+BESIDE_MIN_M, BESIDE_MAX_M = 1.0, 6.0
+BESIDE_SHARE = 0.5
+SAME_HEADING_COS = 0.9
+MIN_CARRIAGEWAY_M = 100.0
+
+
+def _routing(lanelet_map: Any) -> tuple[Any, Any]:
+    rules = lanelet2.traffic_rules.create(
+        lanelet2.traffic_rules.Locations.Germany, lanelet2.traffic_rules.Participants.Vehicle
+    )
+    return rules, lanelet2.routing.RoutingGraph(lanelet_map, rules)
+
+
+def _resample(points: np.ndarray, spacing: float) -> np.ndarray:
+    """A polyline ``(K, 2)`` resampled every ``spacing`` [m] (at least its two ends)."""
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(points, axis=0).T))])
+    n = max(2, int(np.ceil(arc[-1] / spacing)) + 1)
+    at = np.linspace(0.0, arc[-1], n)
+    return np.stack([np.interp(at, arc, points[:, 0]), np.interp(at, arc, points[:, 1])], axis=1)
+
+
+def _points(line: Any) -> np.ndarray:
+    return np.array([[p.x, p.y] for p in line], dtype=np.float64)
+
+
+def _crossable(line: Any) -> bool:
+    """Whether a boundary line allows a lane change (dashed or virtual, as lanelet2 reads it)."""
+    kind = line.attributes["type"] if "type" in line.attributes else ""
+    subtype = line.attributes["subtype"] if "subtype" in line.attributes else ""
+    return kind == "virtual" or "dashed" in subtype
+
+
+class _MapGeometry:
+    """Centre lines, lengths, widths and who lies beside whom, for the passable lanelets of a map."""
+
+    def __init__(self, lanelet_map: Any, rules: Any) -> None:
+        self.lanelets = {ll.id: ll for ll in lanelet_map.laneletLayer if rules.canPass(ll)}
+        self.ids = sorted(self.lanelets)
+        self.centre = {i: _points(self.lanelets[i].centerline) for i in self.ids}
+        self.length = {i: _arc_length(self.centre[i]) for i in self.ids}
+        self.width = {i: self._width(self.lanelets[i]) for i in self.ids}
+        self.beside_share, self.open_share, self.beside_pairs = self._beside()
+
+    @staticmethod
+    def _width(lanelet: Any) -> float:
+        """Distance [m] between the midpoints (by arc length) of the lanelet's two bounds."""
+        left, right = _points(lanelet.leftBound), _points(lanelet.rightBound)
+        return float(np.hypot(*(_midpoint(left) - _midpoint(right))))
+
+    def _beside(self) -> tuple[dict[int, float], dict[int, float], set[tuple[int, int]]]:
+        """Per lanelet, the share of its length beside another lanelet (across any line, and across a
+        line that allows a lane change), and the pairs of lanelets found beside each other."""
+        samples = [_resample(self.centre[i], SAMPLE_SPACING_M) for i in self.ids]
+        owner = np.concatenate([np.full(len(p), k) for k, p in enumerate(samples)])
+        pts = np.concatenate(samples)
+        tangent = np.concatenate([np.gradient(p, axis=0) for p in samples])
+        tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
+        left_open = np.array([_crossable(self.lanelets[i].leftBound) for i in self.ids])
+        right_open = np.array([_crossable(self.lanelets[i].rightBound) for i in self.ids])
+        pairs = cKDTree(pts).query_pairs(BESIDE_MAX_M, output_type="ndarray")
+        i, j = pairs[:, 0], pairs[:, 1]
+        rel = pts[j] - pts[i]
+        along = np.einsum("ij,ij->i", rel, tangent[i])
+        cross = tangent[i, 0] * rel[:, 1] - tangent[i, 1] * rel[:, 0]  # > 0: j lies left of i
+        ok = (
+            (owner[i] != owner[j])
+            & (np.einsum("ij,ij->i", tangent[i], tangent[j]) > SAME_HEADING_COS)
+            & (np.abs(along) <= SAMPLE_SPACING_M)
+            & (np.abs(cross) >= BESIDE_MIN_M)
+            & (np.abs(cross) <= BESIDE_MAX_M)
+        )
+        i, j, left = i[ok], j[ok], cross[ok] > 0
+        beside = np.zeros(len(pts), dtype=bool)
+        beside[i] = beside[j] = True
+        crossing = np.zeros(len(pts), dtype=bool)
+        crossing[i[np.where(left, left_open[owner[i]], right_open[owner[i]])]] = True
+        crossing[j[np.where(left, right_open[owner[j]], left_open[owner[j]])]] = True
+        count = np.bincount(owner, minlength=len(self.ids))
+        share_any = np.bincount(owner, weights=beside, minlength=len(self.ids)) / count
+        share_open = np.bincount(owner, weights=crossing, minlength=len(self.ids)) / count
+        ids = np.asarray(self.ids)
+        beside_pairs = {tuple(sorted((int(a), int(b)))) for a, b in zip(ids[owner[i]], ids[owner[j]], strict=True)}
+        return (dict(zip(self.ids, share_any.tolist(), strict=True)),
+                dict(zip(self.ids, share_open.tolist(), strict=True)), beside_pairs)
+
+
+def _midpoint(points: np.ndarray) -> np.ndarray:
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(points, axis=0).T))])
+    half = 0.5 * arc[-1]
+    return np.array([np.interp(half, arc, points[:, 0]), np.interp(half, arc, points[:, 1])])
+
+
+def _components(nodes: set[int], edges: list[tuple[int, int]]) -> list[set[int]]:
+    parent = {n: n for n in nodes}
+
+    def find(n: int) -> int:
+        while parent[n] != n:
+            parent[n] = parent[parent[n]]
+            n = parent[n]
+        return n
+
+    for a, b in edges:
+        if a in parent and b in parent:
+            parent[find(a)] = find(b)
+    groups: dict[int, set[int]] = defaultdict(set)
+    for n in nodes:
+        groups[find(n)].add(n)
+    return list(groups.values())
+
+
+class _Deriver:
+    def __init__(self, lanelet_map: Any, source: str) -> None:
+        rules, self.graph = _routing(lanelet_map)
+        self.geo = _MapGeometry(lanelet_map, rules)
+        self.source = source
+        ll = self.geo.lanelets
+        self.succ = {i: [f.id for f in self.graph.following(ll[i]) if f.id in ll] for i in self.geo.ids}
+        self.pred = {i: [p.id for p in self.graph.previous(ll[i]) if p.id in ll] for i in self.geo.ids}
+        self.carriageway = self._carriageway_lanelets()
+
+    def _carriageway_lanelets(self) -> set[int]:
+        """Lanelets beside another across a lane-change line, plus stretches beside others behind solid
+        lines that lie between such lanelets (or the map's edge) at both ends."""
+        geo = self.geo
+        strict = {i for i in geo.ids if geo.open_share[i] >= BESIDE_SHARE}
+        weak = {i for i in geo.ids if geo.beside_share[i] >= BESIDE_SHARE and i not in strict}
+        out = set(strict)
+        for chain in _components(weak, [(a, b) for a in weak for b in self.succ[a] if b in weak]):
+            before = {p for i in chain for p in self.pred[i]} - chain
+            after = {n for i in chain for n in self.succ[i]} - chain
+            if (before or after) and before <= strict and after <= strict:
+                out |= chain
+        return out
+
+    def fail(self, reason: str) -> PovlInputError:
+        return PovlInputError(
+            f"cannot derive the road model from the map: {reason}; run `povl sites {self.source} --write SITE.yaml`, "
+            "check it and save it beside the map as maps/sites/<map name>.yaml"
+        )
+
+    def derive(self) -> SiteLanelets:
+        edges = [(a, b) for a in self.carriageway for b in self.succ[a] if b in self.carriageway]
+        edges += [(a, b) for a, b in self.geo.beside_pairs if a in self.carriageway and b in self.carriageway]
+        groups = [g for g in _components(self.carriageway, edges)
+                  if self._longest_chain(g)[1] >= MIN_CARRIAGEWAY_M]
+        if not groups:
+            raise self.fail("no multi-lane carriageway found")
+        derived = [self._carriageway(g) for g in groups]
+        derived.sort(key=lambda c: min(i for lane in c[0] for i in lane))
+        claims = self._split_shared_roads([ramps for _, ramps in derived])
+        out = []
+        for index, ((lanes, _), ramps) in enumerate(zip(derived, claims, strict=True)):
+            out.append(CarriagewayLanelets(f"carriageway-{index}", lanes, _named(ramps)))
+        return SiteLanelets(out)
+
+    def _longest_chain(self, group: set[int]) -> tuple[list[int], float]:
+        """The longest ``following`` chain inside ``group`` and its length [m]."""
+        indegree = {i: sum(p in group for p in self.pred[i]) for i in group}
+        order, ready = [], sorted(i for i, d in indegree.items() if d == 0)
+        while ready:
+            node = ready.pop()
+            order.append(node)
+            for nxt in self.succ[node]:
+                if nxt in group:
+                    indegree[nxt] -= 1
+                    if indegree[nxt] == 0:
+                        ready.append(nxt)
+        if len(order) != len(group):
+            raise self.fail("its lanelets form a loop")
+        best: dict[int, tuple[float, int | None]] = {}
+        for node in reversed(order):
+            tail = max(((best[n][0], n) for n in self.succ[node] if n in group), default=(0.0, None))
+            best[node] = (self.geo.length[node] + tail[0], tail[1])
+        start = max(order, key=lambda n: (best[n][0], -n))
+        chain, node = [], start
+        while node is not None:
+            chain.append(node)
+            node = best[node][1]
+        return chain, best[start][0]
+
+    def _carriageway(self, group: set[int]) -> tuple[list[list[int]], list[tuple[float, RampLanelets]]]:
+        spine, _ = self._longest_chain(group)
+        frame = ReferencePath(np.concatenate([self.geo.centre[i] if k == 0 else self.geo.centre[i][1:]
+                                              for k, i in enumerate(spine)]))
+        width = float(np.median([self.geo.width[i] for i in group]))
+        start_s, column = {}, {}
+        for i in group:
+            s, d = frame.to_frenet(self.geo.centre[i][:, 0], self.geo.centre[i][:, 1])
+            start_s[i] = float(s[0])
+            column[i] = int(np.rint(np.median(d) / width))
+        runs = _components(group, [(a, b) for a in group for b in self.succ[a] if b in group
+                                   and column[a] == column[b]])
+        main_runs: dict[int, list[int]] = defaultdict(list)
+        ramps: list[tuple[float, RampLanelets]] = []
+        for run in runs:
+            ordered = sorted(run, key=lambda i: start_s[i])
+            head, tail = ordered[0], ordered[-1]
+            before = [p for p in self.pred[head] if p not in run]
+            after = [n for n in self.succ[tail] if n not in run]
+            fed = bool(before) and all(p not in self.carriageway for p in before)
+            leads = bool(after) and all(n not in self.carriageway for n in after)
+            if not fed and not leads:
+                main_runs[column[head]].extend(ordered)
+                continue
+            ramps.append((start_s[head], self._ramp(ordered, fed, leads)))
+        if not main_runs:
+            raise self.fail("a carriageway has no main lane")
+        lanes = [sorted(main_runs[c], key=lambda i: start_s[i]) for c in sorted(main_runs)]
+        for lane in lanes:  # ramps that join or leave a main lane with no auxiliary lane
+            for i in lane:
+                for n in self.succ[i]:
+                    if n not in self.carriageway:
+                        ramps.append((start_s[i], RampLanelets("", "exit", [], [], self._chain(n, forward=True))))
+                for p in self.pred[i]:
+                    if p not in self.carriageway:
+                        ramps.append((start_s[i], RampLanelets("", "entry", self._chain(p, forward=False), [], [])))
+        lane_ramps = sorted((r for _, r in ramps if r.lane), key=lambda r: start_s[r.lane[0]])
+        for a, b in pairwise(lane_ramps):
+            if start_s[b.lane[0]] < start_s[a.lane[-1]]:
+                raise self.fail(f"auxiliary lanes {a.lane[0]} and {b.lane[0]} lie side by side")
+        ramps.sort(key=lambda item: item[0])
+        return lanes, ramps
+
+    def _ramp(self, lane: list[int], fed: bool, leads: bool) -> RampLanelets:
+        lane = list(lane)
+        slip_extra: list[int] = []
+        exit_extra: list[int] = []
+        ll = self.geo.lanelets
+        while fed and len(lane) > 1 and not _crossable(ll[lane[0]].leftBound):
+            slip_extra.append(lane.pop(0))
+        while leads and len(lane) > 1 and not _crossable(ll[lane[-1]].leftBound):
+            exit_extra.insert(0, lane.pop())
+        head = slip_extra[0] if slip_extra else lane[0]
+        tail = exit_extra[-1] if exit_extra else lane[-1]
+        slip = [*self._chain(self._single(self.pred[head], head), forward=False), *slip_extra] if fed else []
+        exit_road = [*exit_extra, *self._chain(self._single(self.succ[tail], tail), forward=True)] if leads else []
+        kind = "weaving" if fed and leads else "entry" if fed else "exit"
+        return RampLanelets("", kind, slip, lane, exit_road)
+
+    def _single(self, candidates: list[int], at: int) -> int:
+        roads = sorted(c for c in candidates if c not in self.carriageway)
+        if len(roads) != 1:
+            raise self.fail(f"lanelet {at} meets {len(roads)} single-lane roads")
+        return roads[0]
+
+    def _chain(self, start: int, forward: bool) -> list[int]:
+        """Single-lane lanelets from ``start`` onwards (or backwards) while the road neither splits nor joins."""
+        step, back = (self.succ, self.pred) if forward else (self.pred, self.succ)
+        chain = [start]
+        while True:
+            nxt = step[chain[-1]]
+            if len(nxt) != 1 or nxt[0] in self.carriageway or nxt[0] in chain or len(back[nxt[0]]) != 1:
+                break
+            chain.append(nxt[0])
+        return chain if forward else chain[::-1]
+
+    def _split_shared_roads(self, per_carriageway: list[list[tuple[float, RampLanelets]]]) -> list[list[RampLanelets]]:
+        """Give each single-lane lanelet claimed by two ramps (a connector) to the nearer one."""
+        distance: dict[int, list[tuple[float, int, int]]] = defaultdict(list)
+        for c, ramps in enumerate(per_carriageway):
+            for k, (_, ramp) in enumerate(ramps):
+                for road in (ramp.slip_road[::-1], ramp.exit_road):
+                    travelled = 0.0
+                    for lanelet_id in road:
+                        distance[lanelet_id].append((travelled + 0.5 * self.geo.length[lanelet_id], c, k))
+                        travelled += self.geo.length[lanelet_id]
+        owner = {i: min(claims)[1:] for i, claims in distance.items()}
+        out = []
+        for c, ramps in enumerate(per_carriageway):
+            kept = []
+            for k, (_, ramp) in enumerate(ramps):
+                slip = [i for i in ramp.slip_road if owner[i] == (c, k)]
+                exit_road = [i for i in ramp.exit_road if owner[i] == (c, k)]
+                kept.append(RampLanelets("", ramp.kind, slip, ramp.lane, exit_road))
+            out.append(kept)
+        return out
+
+
+def _named(ramps: list[RampLanelets]) -> list[RampLanelets]:
+    counts: dict[str, int] = defaultdict(int)
+    out = []
+    for ramp in ramps:
+        counts[ramp.kind] += 1
+        out.append(RampLanelets(f"{ramp.kind}-{counts[ramp.kind]}", ramp.kind, ramp.slip_road, ramp.lane,
+                                ramp.exit_road))
+    return out
+
+
+def derive_site_lanelets(lanelet_map: Any, source: str = "MAP.osm") -> SiteLanelets:
+    """The lanelet roles of every carriageway of ``lanelet_map``, derived from the map alone.
+
+    Args:
+        lanelet_map: a lanelet2 ``LaneletMap`` in a metric frame.
+        source: the map's file name, for the error message.
+
+    Raises:
+        PovlInputError: where the map is ambiguous; the message says which ``povl sites`` command
+            writes a site file to check and edit.
+    """
+    return _Deriver(lanelet_map, source).derive()
+
+
+def _arc_length(points: np.ndarray) -> float:
+    return float(np.sum(np.hypot(*np.diff(points, axis=0).T)))
