@@ -9,7 +9,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from povl.data import read_recording
+from povl.data import Recording, read_recording
+from povl.data.exid import map_extent
 from povl.errors import RecordingError
 from tests.conftest import run_povl
 from tests.test_highd_reader import write_highd
@@ -95,19 +96,68 @@ def test_duplicate_track_frame_rows(dataset: Path, tmp_path: Path) -> None:
     assert_clean_failure(tracks_csv(dataset), tmp_path, "duplicate row", "line 13")
 
 
-def test_frames_out_of_order(dataset: Path, tmp_path: Path) -> None:
+def assert_same_recording(a: Recording, b: Recording) -> None:
+    pd.testing.assert_frame_equal(a.tracks, b.tracks)
+    pd.testing.assert_frame_equal(a.track_meta, b.track_meta)
+
+
+def test_rows_out_of_order_are_sorted(dataset: Path) -> None:
+    in_order = read_recording(tracks_csv(dataset))
+
     def swap(df: pd.DataFrame) -> pd.DataFrame:
         df.iloc[[5, 6]] = df.iloc[[6, 5]].to_numpy()
         return df
 
     rewrite(tracks_csv(dataset), swap)
-    assert_clean_failure(tracks_csv(dataset), tmp_path, "not increasing", "column 'frame'")
+    assert_same_recording(read_recording(tracks_csv(dataset)), in_order)
+    rewrite(tracks_csv(dataset), lambda df: df.sample(frac=1.0, random_state=0))
+    assert_same_recording(read_recording(tracks_csv(dataset)), in_order)
 
 
 def test_track_missing_from_tracks_meta(dataset: Path, tmp_path: Path) -> None:
     meta = dataset / "data" / f"{RECORDING:02d}_tracksMeta.csv"
     rewrite(meta, lambda df: df[df["trackId"] != "4"])
     assert_clean_failure(tracks_csv(dataset), tmp_path, "track 4 is not in the tracks meta file")
+
+
+def test_track_of_tracks_meta_without_rows(dataset: Path, tmp_path: Path) -> None:
+    rewrite(tracks_csv(dataset), lambda df: df[df["trackId"] != "4"])
+    assert_clean_failure(tracks_csv(dataset), tmp_path, "03_tracksMeta.csv", "track 4 has no rows in 03_tracks.csv",
+                         "column 'trackId'")
+
+
+@pytest.mark.parametrize("file", ["tracks", "tracksMeta"])
+@pytest.mark.parametrize(("column", "value"), [("length", "0"), ("width", "-1.8")])
+def test_vehicle_size_not_positive(dataset: Path, tmp_path: Path, file: str, column: str, value: str) -> None:
+    def put(df: pd.DataFrame) -> pd.DataFrame:
+        df.loc[3, column] = value
+        return df
+
+    rewrite(dataset / "data" / f"{RECORDING:02d}_{file}.csv", put)
+    assert_clean_failure(tracks_csv(dataset), tmp_path, f"03_{file}.csv", "line 5", f"column '{column}'",
+                         f"vehicle {column} must be positive")
+
+
+@pytest.mark.parametrize(("column", "value"), [("xCenter", "1e12"), ("yCenter", "-5000")])
+def test_position_far_outside_the_map(dataset: Path, tmp_path: Path, column: str, value: str) -> None:
+    def put(df: pd.DataFrame) -> pd.DataFrame:
+        df.loc[30, column] = value
+        return df
+
+    rewrite(tracks_csv(dataset), put)
+    assert_clean_failure(tracks_csv(dataset), tmp_path, "03_tracks.csv", "line 32", f"column '{column}'",
+                         "more than 1000 m outside the extent", ".osm")
+
+
+def test_position_just_outside_the_map_is_accepted(dataset: Path) -> None:
+    x_extent, _ = map_extent(read_recording(tracks_csv(dataset)).road.lanelet_map)
+
+    def put(df: pd.DataFrame) -> pd.DataFrame:
+        df.loc[30, "xCenter"] = f"{x_extent[1] + 900.0:.3f}"
+        return df
+
+    rewrite(tracks_csv(dataset), put)
+    assert read_recording(tracks_csv(dataset)).tracks["x"].max() == pytest.approx(x_extent[1] + 900.0)
 
 
 def test_unknown_lanelet(dataset: Path, tmp_path: Path) -> None:
@@ -140,6 +190,53 @@ def test_highd_nan_and_missing_meta(tmp_path: Path) -> None:
     lines[2] = lines[2].replace(",10.00,", ",nan,", 1)
     tracks.write_text("\n".join(lines) + "\n")
     assert_clean_failure(tracks, tmp_path, "01_tracks.csv", "line 3", "column 'y'")
+
+
+def highd_folder(tmp_path: Path) -> Path:
+    folder = tmp_path / "highd"
+    folder.mkdir()
+    write_highd(folder)
+    return folder
+
+
+@pytest.mark.parametrize(("row", "column", "value"), [(1, "y", "-2000"), (3, "y", "1e9"), (4, "x", "1e12")])
+def test_highd_position_far_off_the_road(tmp_path: Path, row: int, column: str, value: str) -> None:
+    tracks = highd_folder(tmp_path) / "01_tracks.csv"
+
+    def put(df: pd.DataFrame) -> pd.DataFrame:
+        df.loc[row, column] = value
+        return df
+
+    rewrite(tracks, put)
+    assert_clean_failure(tracks, tmp_path, "01_tracks.csv", f"line {row + 2}", f"column '{column}'",
+                         "more than 1000 m outside")
+
+
+@pytest.mark.parametrize("file", ["tracks", "tracksMeta"])
+@pytest.mark.parametrize("column", ["width", "height"])
+def test_highd_box_size_not_positive(tmp_path: Path, file: str, column: str) -> None:
+    folder = highd_folder(tmp_path)
+
+    def put(df: pd.DataFrame) -> pd.DataFrame:
+        df.loc[1, column] = "0.00"
+        return df
+
+    rewrite(folder / f"01_{file}.csv", put)
+    assert_clean_failure(folder / "01_tracks.csv", tmp_path, f"01_{file}.csv", "line 3", f"column '{column}'",
+                         "must be positive")
+
+
+def test_highd_meta_track_without_rows(tmp_path: Path) -> None:
+    tracks = highd_folder(tmp_path) / "01_tracks.csv"
+    rewrite(tracks, lambda df: df[df["id"] != "2"])
+    assert_clean_failure(tracks, tmp_path, "01_tracksMeta.csv", "line 3", "track 2 has no rows in 01_tracks.csv")
+
+
+def test_highd_rows_out_of_order_are_sorted(tmp_path: Path) -> None:
+    tracks = highd_folder(tmp_path) / "01_tracks.csv"
+    in_order = read_recording(tracks)
+    rewrite(tracks, lambda df: df.iloc[::-1])
+    assert_same_recording(read_recording(tracks), in_order)
 
 
 def test_not_a_recording(tmp_path: Path) -> None:

@@ -119,8 +119,8 @@ def test_lane_types_and_neighbours_at_the_merge(merge_site) -> None:
 
     slip = feats[4]
     np.testing.assert_allclose(slip[[names["right_lane_type"], names["left_lane_type"]]], [0, 2])
-    np.testing.assert_allclose(slip[names["lateral_position_in_lane"]], road.slip_width / 2, atol=0.01)
-    np.testing.assert_allclose(slip[names["lane_width"]], road.slip_width, atol=0.01)
+    np.testing.assert_allclose(slip[names["lateral_position_in_lane"]], road.ramps[0].width / 2, atol=0.01)
+    np.testing.assert_allclose(slip[names["lane_width"]], road.ramps[0].width, atol=0.01)
     np.testing.assert_allclose(slip[names["longitudinal_velocity"]], 25.0, atol=0.01)
     np.testing.assert_allclose(slip[names["lateral_velocity"]], 0.0, atol=0.01)
     np.testing.assert_allclose(slip[names["preceding_ds"]], 400.0)  # 1 is 200 m ahead: beyond perception

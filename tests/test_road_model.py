@@ -13,10 +13,10 @@ from povl.road import (
     LANE_MERGE,
     LANE_NONE,
     LANE_NORMAL,
-    road_from_lanelets,
+    derive_site_lanelets,
     road_from_markings,
+    road_from_site,
     site_lanelets_from_description,
-    site_lanelets_from_map,
 )
 from povl.sim import SITES
 from tests.conftest import SHORT_SPECS
@@ -27,9 +27,10 @@ def test_road_model_of_every_generated_site(short_dataset: Path, spec) -> None:
     recording = read_exid(short_dataset / "data" / f"{spec.recording_id:02d}_tracks.csv")
     site = SITES[spec.site]
     named = site_lanelets_from_description(recording.road.site)
-    derived = site_lanelets_from_map(recording.road.lanelet_map)
-    assert derived == named, "the routing graph finds the same lanes as the site file names"
-    road = road_from_lanelets(recording.road.lanelet_map, named)
+    derived = derive_site_lanelets(recording.road.lanelet_map)
+    assert derived == named, "the map alone gives the same lanes as the site file names"
+    (road,) = road_from_site(recording.road.lanelet_map, named)
+    assert [r.kind for r in road.ramps] == ["entry"]
     assert road.n_slots == site.n_main_lanes + 1
     # lanes are the site's widths wherever they exist; boundaries ordered right to left
     assert np.all(np.diff(road.boundaries, axis=0) >= -1e-9)
@@ -48,7 +49,7 @@ def test_road_model_of_every_generated_site(short_dataset: Path, spec) -> None:
     x0, y0 = road.slip_path.to_cartesian(0.0, 0.0)
     s0, d0 = road.main_path.to_frenet(x0, y0)
     np.testing.assert_allclose([s0, d0], [0.0, -site.lane_width / 2], atol=0.05)
-    np.testing.assert_allclose(road.slip_width, site.lane_width, atol=0.01)
+    np.testing.assert_allclose(road.ramps[0].width, site.lane_width, atol=0.01)
 
 
 def test_highd_road_from_markings() -> None:
@@ -58,4 +59,4 @@ def test_highd_road_from_markings() -> None:
     np.testing.assert_allclose(d, [2.0, 11.0])
     assert road.slot_of(s, d).tolist() == [1, 3]
     assert road.slot_type(np.array([0, 1, 4]), s[:1].repeat(3)).tolist() == [LANE_NONE, LANE_NORMAL, LANE_NONE]
-    assert road.slip_path is None and road.merge_range is None
+    assert road.slip_path is None and road.merge_range is None and road.ramps == []

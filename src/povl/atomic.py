@@ -1,7 +1,9 @@
 """Write outputs so that a failure never leaves a half-written file behind.
 
 Everything is written to a temporary sibling first and renamed into place; a rename within one
-directory is atomic on POSIX file systems.
+directory is atomic on POSIX file systems. ``tempfile`` creates its files 0600 and its folders 0700
+whatever the umask, so the temporaries are given the modes any other tool's output would have
+(0666 or 0777 less the umask) before they are renamed into place.
 """
 
 from __future__ import annotations
@@ -12,19 +14,79 @@ import json
 import os
 import shutil
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+_UMASK_LOCK = threading.Lock()
+
+
+def _umask_from_proc() -> int | None:
+    try:
+        with open("/proc/self/status", encoding="ascii") as handle:
+            for line in handle:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def current_umask() -> int:
+    """The process's file-mode creation mask, read anew on every call (it may change at run time).
+
+    Linux (4.7 and later) reports it in ``/proc/self/status``, which reads it without changing it.
+    Elsewhere it can only be read by setting it and restoring it; that is done under a lock so that
+    two threads reading it here never see each other's stand-in value. A thread that creates a file
+    in the instant between can still get a wider mode than its umask asks for, which is why the
+    ``/proc`` route comes first.
+    """
+    mask = _umask_from_proc()
+    if mask is not None:
+        return mask
+    with _UMASK_LOCK:
+        mask = os.umask(0o022)
+        os.umask(mask)
+    return mask
+
+
+def file_mode() -> int:
+    """Permission bits of a new regular file under the current umask (0644 under umask 022)."""
+    return 0o666 & ~current_umask()
+
+
+def directory_mode() -> int:
+    """Permission bits of a new folder under the current umask (0755 under umask 022)."""
+    return 0o777 & ~current_umask()
+
+
+def temporary_file_beside(target: str | os.PathLike[str]) -> Path:
+    """Create an empty hidden file beside ``target`` with the mode of an ordinary new file."""
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        os.fchmod(fd, file_mode())
+    finally:
+        os.close(fd)
+    return Path(tmp_name)
+
+
+def temporary_directory_beside(target: str | os.PathLike[str]) -> Path:
+    """Create an empty hidden folder beside ``target`` with the mode of an ordinary new folder."""
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    os.chmod(tmp, directory_mode())
+    return tmp
 
 
 @contextlib.contextmanager
 def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path beside ``target``; rename it onto ``target`` only on success."""
     target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
+    tmp = temporary_file_beside(target)
     try:
         yield tmp
         os.replace(tmp, target)
@@ -48,8 +110,7 @@ def write_json_atomic(target: str | os.PathLike[str], payload: Any) -> None:
 def atomic_directory(target: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary directory beside ``target``; it replaces ``target`` only on success."""
     target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    tmp = temporary_directory_beside(target)
     try:
         yield tmp
         if target.exists():

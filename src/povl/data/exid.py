@@ -10,6 +10,7 @@ Layout (as the dataset ships, and as ``povl simulate`` writes it)::
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -20,7 +21,10 @@ from povl.data.recording import ExidRoad, Recording
 from povl.data.validation import (
     fail,
     first_of_multi,
+    meta_in_tracks,
+    near_extent,
     numeric,
+    positive,
     read_csv,
     require_columns,
     tracks_in_meta,
@@ -35,6 +39,7 @@ TRACK_FLOATS = (
 TRACK_INTS = ("trackId", "frame")
 META_COLUMNS = ("trackId", "initialFrame", "finalFrame", "numFrames", "width", "length", "class")
 RECORDING_META_COLUMNS = ("recordingId", "locationId", "frameRate", "xUtmOrigin", "yUtmOrigin")
+SIZES = {"length": "vehicle length", "width": "vehicle width"}
 
 
 def sibling(tracks_path: Path, suffix: str) -> Path:
@@ -65,6 +70,20 @@ def _read_site(map_path: Path) -> dict | None:
     return site
 
 
+def map_extent(lanelet_map: Any) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``((x_min, x_max), (y_min, y_max))`` [m] of the map's points, in the recording's local frame."""
+    layer = lanelet_map.pointLayer
+    points = np.fromiter(((p.x, p.y) for p in layer), dtype=np.dtype((np.float64, 2)), count=len(layer))
+    low, high = points.min(axis=0), points.max(axis=0)
+    return (float(low[0]), float(high[0])), (float(low[1]), float(high[1]))
+
+
+def _check_positions(tracks: pd.DataFrame, lanelet_map: Any, map_file: Path, tracks_path: Path) -> None:
+    x_extent, y_extent = map_extent(lanelet_map)
+    near_extent(tracks["xCenter"].to_numpy(), x_extent, tracks_path, "xCenter", f"the extent in x of {map_file.name}")
+    near_extent(tracks["yCenter"].to_numpy(), y_extent, tracks_path, "yCenter", f"the extent in y of {map_file.name}")
+
+
 def read_exid(tracks_path: str | Path, map_path: str | Path | None = None) -> Recording:
     """Read one exiD-format recording and its lanelet2 map.
 
@@ -72,9 +91,13 @@ def read_exid(tracks_path: str | Path, map_path: str | Path | None = None) -> Re
         tracks_path: the ``NN_tracks.csv`` file; the meta files are found beside it.
         map_path: the lanelet2 map; by default ``<locationId>_*.osm`` in ``../maps/lanelet2``.
 
+    Rows may come in any order; they are sorted by track, then frame.
+
     Raises:
-        RecordingError: for any missing file or column, unparsable value, NaN, duplicate or
-            out-of-order frame, track without meta data, or lanelet that is not in the map.
+        RecordingError: for any missing file or column, unparsable value, NaN, duplicate
+            ``(trackId, frame)`` row, zero or negative vehicle length or width (tracks or meta),
+            track without meta data, meta row without track rows, lanelet that is not in the map,
+            or position more than 1 km outside the extent of the map's points.
     """
     tracks_path = Path(tracks_path)
     meta_path = sibling(tracks_path, "tracksMeta.csv")
@@ -94,6 +117,7 @@ def read_exid(tracks_path: str | Path, map_path: str | Path | None = None) -> Re
     require_columns(meta, META_COLUMNS, meta_path)
     numeric(meta, ("trackId", "initialFrame", "finalFrame", "numFrames"), meta_path, integer=True)
     numeric(meta, ("width", "length"), meta_path)
+    positive(meta, SIZES, meta_path)
     dup = meta["trackId"].duplicated().to_numpy()
     if dup.any():
         raise fail(meta_path, f"duplicate trackId {meta['trackId'].iloc[int(np.argmax(dup))]}", int(np.argmax(dup)))
@@ -102,10 +126,12 @@ def read_exid(tracks_path: str | Path, map_path: str | Path | None = None) -> Re
     require_columns(tracks, (*TRACK_INTS, *TRACK_FLOATS, "laneletId"), tracks_path)
     numeric(tracks, TRACK_INTS, tracks_path, integer=True)
     numeric(tracks, TRACK_FLOATS, tracks_path)
+    positive(tracks, SIZES, tracks_path)
     lanelet_id = first_of_multi(tracks, "laneletId", tracks_path)
     unique_track_frames(tracks, "trackId", "frame", tracks_path)
     track_ids = tracks["trackId"].to_numpy()
     tracks_in_meta(track_ids, meta["trackId"].to_numpy(), tracks_path, "trackId")
+    meta_in_tracks(meta["trackId"].to_numpy(), track_ids, meta_path, "trackId", tracks_path)
 
     map_file = Path(map_path) if map_path is not None else find_map(tracks_path, location_id)
     lanelet_map = load_lanelet_map(map_file, origin)
@@ -114,6 +140,7 @@ def read_exid(tracks_path: str | Path, map_path: str | Path | None = None) -> Re
     if unknown.any():
         row = int(np.argmax(unknown))
         raise fail(tracks_path, f"lanelet {lanelet_id[row]} is not in map {map_file.name}", row, "laneletId")
+    _check_positions(tracks, lanelet_map, map_file, tracks_path)
 
     order = np.lexsort((tracks["frame"].to_numpy(), track_ids))
     out = pd.DataFrame(
@@ -150,7 +177,6 @@ def read_exid(tracks_path: str | Path, map_path: str | Path | None = None) -> Re
             "direction": np.zeros(len(meta), np.int64),
         }
     )
-    track_meta = track_meta[track_meta["track_id"].isin(np.unique(track_ids))].reset_index(drop=True)
     road = ExidRoad(lanelet_map, map_file, origin, _read_site(map_file))
     return Recording(
         recording_id=int(rec["recordingId"].iloc[0]),

@@ -6,6 +6,12 @@ towards +x. Both are brought into one right-handed frame (y up) in which all tra
 towards +x: the lower carriageway by flipping y, the upper one by turning it half a turn
 (``x' = x_span - x``, ``y' = y``), which mirrors it into the lower one's driving direction while
 keeping left and right. Boxes become centres.
+
+highD ships no map, so positions are checked against what the files do say about the road: a
+box's corner ``y`` may be at most 1 km (:data:`~povl.data.validation.POSITION_MARGIN_M`) outside the
+span of both carriageways' lane markings, and its corner ``x`` at most 1 km outside the recorded
+section, which starts at the image's left edge (``x = 0``) and is taken to be
+:data:`SECTION_LENGTH_M` long (highD's images show about 420 m of road).
 """
 
 from __future__ import annotations
@@ -17,13 +23,25 @@ import pandas as pd
 
 from povl.data.exid import sibling
 from povl.data.recording import HighdRoad, Recording
-from povl.data.validation import fail, numeric, read_csv, require_columns, tracks_in_meta, unique_track_frames
+from povl.data.validation import (
+    fail,
+    meta_in_tracks,
+    near_extent,
+    numeric,
+    positive,
+    read_csv,
+    require_columns,
+    tracks_in_meta,
+    unique_track_frames,
+)
 
 TRACK_FLOATS = ("x", "y", "width", "height", "xVelocity", "yVelocity", "xAcceleration", "yAcceleration")
 TRACK_INTS = ("frame", "id", "laneId")
 META_COLUMNS = ("id", "width", "height", "initialFrame", "finalFrame", "numFrames", "class", "drivingDirection")
 RECORDING_META_COLUMNS = ("id", "frameRate", "locationId", "upperLaneMarkings", "lowerLaneMarkings")
 UPPER, LOWER = 1, 2
+SIZES = {"width": "vehicle length (box extent along x)", "height": "vehicle width (box extent along y)"}
+SECTION_LENGTH_M = 500.0  # assumed length [m] of the recorded section in x, from the image's left edge
 
 
 def _markings(rec: pd.DataFrame, column: str, path: Path) -> np.ndarray:
@@ -37,12 +55,24 @@ def _markings(rec: pd.DataFrame, column: str, path: Path) -> np.ndarray:
     return np.sort(values)
 
 
+def _check_positions(tracks: pd.DataFrame, markings: np.ndarray, path: Path) -> None:
+    near_extent(tracks["x"].to_numpy(), (0.0, SECTION_LENGTH_M), path, "x", "the recorded section in x")
+    near_extent(
+        tracks["y"].to_numpy(), (float(markings.min()), float(markings.max())), path, "y",
+        "the lane markings' span in y",
+    )
+
+
 def read_highd(tracks_path: str | Path) -> Recording:
     """Read one highD-format recording, both driving directions, into one +x-driving frame.
 
+    Rows may come in any order; they are sorted by track, then frame.
+
     Raises:
-        RecordingError: for any missing file or column, unparsable value, NaN, duplicate or
-            out-of-order frame, track without meta data or unknown driving direction.
+        RecordingError: for any missing file or column, unparsable value, NaN, duplicate
+            ``(id, frame)`` row, zero or negative box size (tracks or meta), track without meta
+            data, meta row without track rows, unknown driving direction, or position far off the
+            road (see the module docstring).
     """
     tracks_path = Path(tracks_path)
     meta_path = sibling(tracks_path, "tracksMeta.csv")
@@ -62,6 +92,7 @@ def read_highd(tracks_path: str | Path) -> Recording:
     require_columns(meta, META_COLUMNS, meta_path)
     numeric(meta, ("id", "initialFrame", "finalFrame", "numFrames", "drivingDirection"), meta_path, integer=True)
     numeric(meta, ("width", "height"), meta_path)
+    positive(meta, SIZES, meta_path)
     bad_dir = ~meta["drivingDirection"].isin([UPPER, LOWER]).to_numpy()
     if bad_dir.any():
         row = int(np.argmax(bad_dir))
@@ -74,9 +105,12 @@ def read_highd(tracks_path: str | Path) -> Recording:
     require_columns(tracks, (*TRACK_INTS, *TRACK_FLOATS), tracks_path)
     numeric(tracks, TRACK_INTS, tracks_path, integer=True)
     numeric(tracks, TRACK_FLOATS, tracks_path)
+    positive(tracks, SIZES, tracks_path)
     unique_track_frames(tracks, "id", "frame", tracks_path)
     ids = tracks["id"].to_numpy()
     tracks_in_meta(ids, meta["id"].to_numpy(), tracks_path, "id")
+    meta_in_tracks(meta["id"].to_numpy(), ids, meta_path, "id", tracks_path)
+    _check_positions(tracks, np.concatenate([upper, lower]), tracks_path)
 
     direction_of = pd.Series(meta["drivingDirection"].to_numpy(), index=meta["id"].to_numpy())
     direction = direction_of.reindex(ids).to_numpy()
@@ -130,7 +164,6 @@ def read_highd(tracks_path: str | Path) -> Recording:
             "direction": meta["drivingDirection"].to_numpy(),
         }
     )
-    track_meta = track_meta[track_meta["track_id"].isin(np.unique(ids))].reset_index(drop=True)
     # lane markings in the new frame, ascending = from the right road edge to the left one
     road = HighdRoad({UPPER: upper, LOWER: np.sort(-lower)})
     return Recording(

@@ -5,7 +5,7 @@ Line numbers are those of the CSV file (the header is line 1, the first data row
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +14,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from povl.errors import RecordingError
+
+POSITION_MARGIN_M = 1000.0  # how far [m] a vehicle may be outside the road's extent before it is an error
 
 
 def fail(path: Path, message: str, row: int | None = None, column: str | None = None) -> RecordingError:
@@ -90,19 +92,11 @@ def first_of_multi(df: pd.DataFrame, column: str, path: Path) -> np.ndarray:
 
 
 def unique_track_frames(df: pd.DataFrame, track: str, frame: str, path: Path) -> None:
-    """No duplicate ``(track, frame)`` rows, and frames strictly increasing within each track."""
+    """No duplicate ``(track, frame)`` rows; rows may come in any order (the readers sort them)."""
     dup = df.duplicated(subset=[track, frame], keep="first").to_numpy()
     if dup.any():
         row = int(np.argmax(dup))
         raise fail(path, f"duplicate row for {track} {df[track].iloc[row]}, {frame} {df[frame].iloc[row]}", row)
-    order = np.argsort(df[track].to_numpy(), kind="stable")
-    tracks = df[track].to_numpy()[order]
-    frames = df[frame].to_numpy()[order]
-    same = tracks[1:] == tracks[:-1]
-    back = same & (frames[1:] <= frames[:-1])
-    if back.any():
-        row = int(order[1:][np.argmax(back)])
-        raise fail(path, f"frames not increasing within {track} {tracks[1:][np.argmax(back)]}", row, frame)
 
 
 def tracks_in_meta(track_ids: np.ndarray, meta_ids: np.ndarray, path: Path, column: str) -> None:
@@ -111,3 +105,41 @@ def tracks_in_meta(track_ids: np.ndarray, meta_ids: np.ndarray, path: Path, colu
     if not known.all():
         row = int(np.argmax(~known))
         raise fail(path, f"track {track_ids[row]} is not in the tracks meta file", row, column)
+
+
+def meta_in_tracks(
+    meta_ids: np.ndarray, track_ids: np.ndarray, meta_path: Path, column: str, tracks_path: Path
+) -> None:
+    """Every track of the meta file ``meta_path`` must have at least one row in ``tracks_path``."""
+    present = np.isin(meta_ids, track_ids)
+    if not present.all():
+        row = int(np.argmax(~present))
+        raise fail(meta_path, f"track {meta_ids[row]} has no rows in {tracks_path.name}", row, column)
+
+
+def positive(df: pd.DataFrame, columns: Mapping[str, str], path: Path) -> None:
+    """Every value of each column must be above zero; ``columns`` maps a column to what it measures."""
+    for column, what in columns.items():
+        values = df[column].to_numpy()
+        bad = ~(values > 0)
+        if bad.any():
+            row = int(np.argmax(bad))
+            raise fail(path, f"{what} must be positive, got {values[row]:g}", row, column)
+
+
+def near_extent(
+    values: np.ndarray, extent: tuple[float, float], path: Path, column: str, what: str,
+    margin: float = POSITION_MARGIN_M,
+) -> None:
+    """Every position [m] must lie within ``extent`` (low, high) [m] enlarged by ``margin`` [m] on each side.
+
+    ``what`` names the extent in the message, e.g. ``"the map's extent in x"``.
+    """
+    low, high = extent
+    outside = (values < low - margin) | (values > high + margin)
+    if outside.any():
+        row = int(np.argmax(outside))
+        raise fail(
+            path, f"position {values[row]:g} m is more than {margin:g} m outside {what} ({low:.1f} to {high:.1f} m)",
+            row, column,
+        )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -22,6 +23,7 @@ from povl.road import (
     road_from_site,
     site_lanelets_from_description,
 )
+from povl.road.lanelet_road import LaneletLocator
 from povl.trackops import cumulative_max, track_bounds
 
 
@@ -96,6 +98,17 @@ class SiteRoads:
     site: SiteLanelets | None = None
     lanelet_road: dict[int, int] = field(default_factory=dict)
     lanelet_ramp: dict[int, int] = field(default_factory=dict)
+    lanelet_map: Any = None
+
+    def locate(self, lanelet_id: NDArray[np.int64], x: NDArray[np.float64], y: NDArray[np.float64]
+               ) -> NDArray[np.int64]:
+        """``lanelet_id`` where known (>= 0), else the modelled lanelet that ``(x, y)`` [m] lies on (-1: none)."""
+        ids = np.asarray(lanelet_id, np.int64).copy()
+        unknown = ids < 0
+        if unknown.any() and self.lanelet_map is not None:
+            locator = LaneletLocator(self.lanelet_map, sorted(self.lanelet_road))
+            ids[unknown] = locator.locate(np.asarray(x)[unknown], np.asarray(y)[unknown])
+        return ids
 
     def lookup(self, lanelet_id: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """Road key (-1: not modelled) and ramp index (-1: main lane) of each of ``lanelet_id``."""
@@ -134,7 +147,7 @@ def site_roads(recording: Recording) -> SiteRoads:
         for index, ramp in enumerate(carriageway.ramps):
             lanelet_road.update(dict.fromkeys(ramp.lanelets, key))
             lanelet_ramp.update(dict.fromkeys(ramp.lanelets, index))
-    return SiteRoads(dict(enumerate(roads)), site, lanelet_road, lanelet_ramp)
+    return SiteRoads(dict(enumerate(roads)), site, lanelet_road, lanelet_ramp, road.lanelet_map)
 
 
 def road_of(recording: Recording) -> dict[int, RoadModel]:
@@ -145,7 +158,8 @@ def road_of(recording: Recording) -> dict[int, RoadModel]:
 def build_scenes(recording: Recording, config: FeatureConfig, report: dict[str, int] | None = None) -> list[Scene]:
     """Downsample a recording to the sample rate and place every vehicle on its road.
 
-    exiD rows on a lanelet that no carriageway or ramp models are dropped (neither target nor
+    exiD rows are placed by their lanelet (located from ``x, y`` where the lanelet is unknown, -1);
+    rows on a lanelet that no carriageway or ramp models are dropped (neither target nor
     surrounding vehicle); ``report``, where given, receives their count as ``off_road_rows``.
     """
     step_frames = config.frame_step(recording.frame_rate)
@@ -156,7 +170,8 @@ def build_scenes(recording: Recording, config: FeatureConfig, report: dict[str, 
     sampled = tracks[keep]
     roads = site_roads(recording)
     if roads.site is not None:
-        key, ramp = roads.lookup(sampled["lanelet_id"].to_numpy())
+        lanelet = roads.locate(sampled["lanelet_id"].to_numpy(), sampled["x"].to_numpy(), sampled["y"].to_numpy())
+        key, ramp = roads.lookup(lanelet)
     else:
         key = sampled["direction"].to_numpy().astype(np.int64)
         ramp = np.full(len(sampled), NO_RAMP, np.int64)

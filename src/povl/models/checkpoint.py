@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file, save
 
+from povl.atomic import atomic_directory
 from povl.errors import PovlInputError
 from povl.models.config import ModelConfig
 from povl.models.povl import POVL
@@ -26,21 +25,19 @@ def save_checkpoint(
     folder: Path, model: POVL, meta: dict[str, Any], optimizer: torch.optim.Optimizer | None = None
 ) -> None:
     """Write ``folder`` (weights, JSON metadata and optionally Adam's state) atomically."""
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
-    try:
-        save_file({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, str(tmp / WEIGHTS))
+    with atomic_directory(folder) as tmp:
+        _write_tensors({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, tmp / WEIGHTS)
         payload = {**meta, "model": model.config.to_json()}
         if optimizer is not None:
             tensors, layout = _flatten_optimizer(optimizer)
-            save_file(tensors, str(tmp / OPTIMIZER))
+            _write_tensors(tensors, tmp / OPTIMIZER)
             payload["optimizer_layout"] = layout
         (tmp / META).write_text(json.dumps(payload, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-        if folder.exists():
-            shutil.rmtree(folder)
-        os.replace(tmp, folder)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _write_tensors(tensors: dict[str, torch.Tensor], path: Path) -> None:
+    """Write ``tensors`` as safetensors; ``save_file`` would create the file 0600 whatever the umask."""
+    path.write_bytes(save(tensors))
 
 
 def _flatten_optimizer(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:

@@ -168,3 +168,40 @@ def road_from_site(lanelet_map: Any, site: SiteLanelets) -> list[RoadModel]:
         return [road_from_carriageway(lanelet_map, c) for c in site.carriageways]
     except (ValueError, IndexError) as exc:
         raise PovlInputError(f"site file: the named lanelets do not form a road ({exc})") from None
+
+
+class LaneletLocator:
+    """Which lanelet a point lies on, vectorised: the nearest centre-line sample of a set of lanelets.
+
+    A point more than half the lanelet's width plus ``margin_m`` from every centre line is on none.
+    """
+
+    SPACING_M = 1.0
+
+    def __init__(self, lanelet_map: Any, lanelet_ids: list[int], margin_m: float = 0.5) -> None:
+        from scipy.spatial import cKDTree
+
+        samples, owners, reach = [], [], []
+        for lanelet_id in lanelet_ids:
+            centre = bound_points(lanelet_map, [lanelet_id], "centerline")
+            arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(centre, axis=0).T))])
+            at = np.linspace(0.0, arc[-1], max(2, int(np.ceil(arc[-1] / self.SPACING_M)) + 1))
+            samples.append(np.stack([np.interp(at, arc, centre[:, 0]), np.interp(at, arc, centre[:, 1])], axis=1))
+            owners.append(np.full(len(at), lanelet_id, np.int64))
+            reach.append(np.full(len(at), 0.5 * _lanelet_width(lanelet_map, lanelet_id) + margin_m))
+        self._tree = cKDTree(np.concatenate(samples)) if samples else None
+        self._owner = np.concatenate(owners) if owners else np.zeros(0, np.int64)
+        self._reach = np.concatenate(reach) if reach else np.zeros(0)
+
+    def locate(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Lanelet id ``(N,)`` of each point, -1 where it is on none."""
+        if self._tree is None or len(x) == 0:
+            return np.full(len(x), -1, np.int64)
+        dist, nearest = self._tree.query(np.stack([x, y], axis=1), k=1)
+        return np.where(dist <= self._reach[nearest], self._owner[nearest], -1)
+
+
+def _lanelet_width(lanelet_map: Any, lanelet_id: int) -> float:
+    left = bound_points(lanelet_map, [lanelet_id], "leftBound")
+    right = bound_points(lanelet_map, [lanelet_id], "rightBound")
+    return float(np.hypot(*(left[len(left) // 2] - right[len(right) // 2])))
