@@ -104,11 +104,15 @@ def prepare(
     config = FeatureConfig(perception_range_m=perception_range)
     manifest, cached = run_prepare(data_dir, out_dir, config, splits_file, workers, progress=not as_json)
     if as_json:
-        click.echo(json.dumps({"out": str(out_dir), "cached": cached, "totals": manifest["totals"]}, indent=2))
+        click.echo(json.dumps({"out": str(out_dir), "cached": cached, "totals": manifest["totals"],
+                               "off_road_rows": sum(r.get("off_road_rows", 0) for r in manifest["recordings"])},
+                              indent=2))
         return
     click.echo(f"{'cached' if cached else 'prepared'}: {out_dir}")
     rows = [{"split": split, **counts} for split, counts in manifest["totals"].items()]
     click.echo(_table(rows))
+    off_road = sum(r.get("off_road_rows", 0) for r in manifest["recordings"])
+    click.echo(f"rows on no modelled carriageway or ramp, dropped: {off_road:,}")
 
 
 @cli.command()
@@ -233,6 +237,66 @@ def demo(out_dir: Path, data_dir: Path | None, splits: Path | None, preset: str,
     result = run_demo(config)
     click.echo((out_dir / "report.md").read_text(encoding="utf-8").split("## Figures")[0])
     click.echo(f"report: {result['report']}")
+
+
+@cli.command()
+@click.argument("map_path", metavar="MAP.osm", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--site", "site_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Check this site file against the map instead of deriving the roles.")
+@click.option("--write", "write_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Site file to write for editing [default: <map name>.yaml in the current folder].")
+@click.option("--png", "png_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Picture of the lane roles [default: <map name>.png in the current folder].")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def sites(map_path: Path, site_file: Path | None, write_path: Path | None, png_path: Path | None,
+          as_json: bool) -> None:
+    """Derive the carriageways, lanes and ramps of a lanelet2 map; draw them and write the site file.
+
+    Prints what was derived (carriageways, ramps by kind, lane counts, lengths), draws the lane
+    roles on the map as a PNG to check by eye, and writes the site file (schema in
+    docs/site-file.md) to edit and save as maps/sites/<map name>.yaml beside the map's folder.
+    A map that does not derive gets a skeleton site file listing its lanelets, and exit status 2.
+    """
+    import yaml
+
+    from povl.data.lanelet_io import load_lanelet_map_centred
+    from povl.road import derive_site_lanelets, site_lanelets_from_description
+    from povl.road.site_report import (
+        plot_site,
+        site_summary,
+        summary_text,
+        write_site_file,
+        write_skeleton_site_file,
+    )
+
+    lanelet_map = load_lanelet_map_centred(map_path)
+    write_path = write_path or Path(f"{map_path.stem}.yaml")
+    png_path = png_path or Path(f"{map_path.stem}.png")
+    if site_file is not None:
+        try:
+            raw = yaml.safe_load(site_file.read_text(encoding="utf-8"))
+        except (OSError, yaml.YAMLError) as exc:
+            raise PovlInputError(f"{site_file}: not a readable site file ({str(exc).splitlines()[0]})") from None
+        try:
+            site = site_lanelets_from_description(raw)
+        except PovlInputError as exc:
+            raise PovlInputError(f"{site_file}: {exc}") from None
+    else:
+        try:
+            site = derive_site_lanelets(lanelet_map, str(map_path))
+        except PovlInputError as exc:
+            write_skeleton_site_file(lanelet_map, write_path, map_path.name, str(exc).split(";")[0])
+            plot_site(lanelet_map, None, png_path, f"{map_path.name}: lanelet ids")
+            raise PovlInputError(f"{exc} (wrote a skeleton {write_path} and {png_path})") from None
+    summary = site_summary(lanelet_map, site)
+    if site_file is None:
+        write_site_file(site, write_path, map_path.name)
+    plot_site(lanelet_map, site, png_path, map_path.name)
+    if as_json:
+        click.echo(json.dumps({**summary, "site_file": str(write_path), "png": str(png_path)}, indent=2))
+        return
+    click.echo(summary_text(summary))
+    click.echo(f"wrote {png_path}" + ("" if site_file is not None else f" and {write_path}"))
 
 
 @cli.command()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
+from xml.etree import ElementTree
 
 import lanelet2
 from lanelet2.core import BasicPoint3d
@@ -37,8 +38,38 @@ def load_lanelet_map(path: Path, utm_origin: tuple[float, float]) -> Any:
     """
     if not path.is_file():
         raise RecordingError(f"{path}: map file not found")
+    return _load(path, local_projector(*utm_origin))
+
+
+def map_centre(path: Path) -> tuple[float, float]:
+    """Mean latitude, longitude [deg] of the nodes of an ``.osm`` file."""
+    if not path.is_file():
+        raise RecordingError(f"{path}: map file not found")
+    lat = lon = 0.0
+    count = 0
     try:
-        lanelet_map, _errors = lanelet2.io.loadRobust(str(path), local_projector(*utm_origin))
+        for _, element in ElementTree.iterparse(path):
+            if element.tag == "node" and "lat" in element.attrib:
+                lat += float(element.attrib["lat"])
+                lon += float(element.attrib["lon"])
+                count += 1
+            element.clear()
+    except (ElementTree.ParseError, ValueError) as exc:
+        raise RecordingError(f"{path}: not a readable lanelet2 map ({exc})") from None
+    if count == 0:
+        raise RecordingError(f"{path}: the map holds no nodes")
+    return lat / count, lon / count
+
+
+def load_lanelet_map_centred(path: Path) -> Any:
+    """Read a lanelet2 map into a metric frame centred on its own nodes (for a map without recording)."""
+    lat, lon = map_centre(path)
+    return _load(path, lanelet2.projection.UtmProjector(lanelet2.io.Origin(lat, lon)))
+
+
+def _load(path: Path, projector: Any) -> Any:
+    try:
+        lanelet_map, _errors = lanelet2.io.loadRobust(str(path), projector)
     except RuntimeError as exc:
         message = str(exc).strip().splitlines()[0] if str(exc).strip() else "unreadable"
         raise RecordingError(f"{path}: not a readable lanelet2 map ({message})") from None

@@ -12,10 +12,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from tqdm import tqdm
 
 from povl.atomic import atomic_path, write_json_atomic, write_text_atomic
-from povl.data import read_recording
+from povl.data import ExidRoad, Recording, read_recording
 from povl.errors import PovlInputError
 from povl.eval.metrics import ade_fde, gaussian_nll, rmse_at_step, rmse_cumulative
 from povl.features import FeatureConfig, make_batch, open_prepared, road_of
@@ -42,8 +43,27 @@ def _test_data(manifest: dict[str, Any], recordings, config: FeatureConfig, max_
         local = chosen[(chosen >= offsets[position]) & (chosen < offsets[position + 1])] - offsets[position]
         if len(local) == 0:
             continue
-        roads = road_of(read_recording(record["tracks_file"]))
-        yield record, rec, local, roads
+        recording = read_recording(record["tracks_file"])
+        yield record, rec, local, road_of(recording), _site_name(recording)
+
+
+def _site_name(recording: Recording) -> str:
+    """The location's name: the map's file stem (exiD), ``highD-<locationId>`` (highD)."""
+    if isinstance(recording.road, ExidRoad):
+        return Path(recording.road.map_path).stem
+    return f"highD-{recording.location_id}"
+
+
+def sample_sites(record: dict[str, Any], site: str, direction: NDArray[np.int64], ramp: NDArray[np.int64]
+                 ) -> NDArray[np.object_]:
+    """``site/carriageway/ramp`` of each sample from its road key and ramp index (``main`` without ramps)."""
+    roads = record.get("roads", {})
+    pairs, inverse = np.unique(np.stack([direction, ramp], axis=1), axis=0, return_inverse=True)
+    labels = []
+    for key, r in pairs.tolist():
+        road = roads.get(str(key), {"name": f"road-{key}", "ramps": []})
+        labels.append(f"{site}/{road['name']}/{road['ramps'][r] if 0 <= r < len(road['ramps']) else 'main'}")
+    return np.asarray(labels, dtype=object)[inverse.ravel()]
 
 
 def evaluate(
@@ -75,11 +95,13 @@ def evaluate(
     nll_parts: dict[str, list[tuple[float, int]]] = {n: [] for n in names}
     lengths_all: list[np.ndarray] = []
     examples: list[dict[str, Any]] = []
+    sites_all: list[np.ndarray] = []
     jobs = list(_test_data(manifest, recordings, config, max_samples, seed))
     bar = tqdm(total=sum(len(j[2]) for j in jobs), desc="evaluate", unit="sample", disable=not progress)
-    for record, rec, local, roads in jobs:
+    for record, rec, local, roads, site in jobs:
         a = rec.arrays
         direction = np.asarray(a["direction"])
+        ramp = np.asarray(a["ramp"]).astype(np.int64)
         for i in range(0, len(local), CHUNK):
             rows = np.asarray(a["sample_row"][local[i : i + CHUNK]])
             lengths = np.asarray(a["sample_len"][local[i : i + CHUNK]]).astype(np.int64)
@@ -99,9 +121,11 @@ def evaluate(
                                      "cov": cov_xy[0].tolist(), "origin": batch.origin[0].tolist(),
                                      "path": int(batch.path[0]), "length": int(lengths[0])})
             lengths_all.append(lengths)
+            sites_all.append(sample_sites(record, site, sample_direction.astype(np.int64), ramp[rows]))
             bar.update(len(rows))
     bar.close()
     lengths = np.concatenate(lengths_all)
+    sites = np.concatenate(sites_all)
     horizon_steps = [round(t * config.sample_rate_hz) for t in (1, 2, 3, 4, 5)]
     results: dict[str, Any] = {
         "samples": len(lengths),
@@ -125,14 +149,20 @@ def evaluate(
                 by_length[str(length)] = {"samples": len(sel),
                                           "at_step": rmse_at_step(sel, horizon_steps),
                                           "cumulative": rmse_cumulative(sel, horizon_steps)}
+        by_site = {}
+        for label in sorted(set(sites.tolist())):
+            sel = se[sites == label]
+            by_site[label] = {"samples": len(sel), "at_step": rmse_at_step(sel, horizon_steps),
+                              "cumulative": rmse_cumulative(sel, horizon_steps)}
         results["models"][name] = {
             "rmse_at_step": rmse_at_step(se, horizon_steps),
             "rmse_cumulative": rmse_cumulative(se, horizon_steps),
-            "ade": ade, "fde": fde, "nll": nll, "by_observation_length": by_length,
+            "ade": ade, "fde": fde, "nll": nll, "by_observation_length": by_length, "by_site": by_site,
         }
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "metrics.json", results)
     write_text_atomic(out / "table.md", markdown_table(results))
+    write_text_atomic(out / "table_sites.md", site_table(results))
     _write_csvs(results, out)
     from povl.eval.figures import plot_examples, plot_rmse_vs_horizon, plot_rmse_vs_observation_length
 
@@ -156,6 +186,23 @@ def markdown_table(results: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def site_table(results: dict[str, Any]) -> str:
+    """Cumulative RMSE at 1 and 5 s per site, carriageway and ramp (``site/carriageway/ramp``), per model."""
+    names = list(results["models"])
+    labels = list(next(iter(results["models"].values()))["by_site"]) if names else []
+    lines = ["**cumulative RMSE [m] per site/carriageway/ramp** (a main-lane sample belongs to the nearest ramp)",
+             "", "| site/carriageway/ramp | samples | " + " | ".join(f"{n} 1 s | {n} 5 s" for n in names) + " |",
+             "|---|---|" + "---|---|" * len(names)]
+    for label in labels:
+        cells = []
+        for name in names:
+            v = results["models"][name]["by_site"][label]["cumulative"]
+            cells += [f"{v[0]:.2f}", f"{v[-1]:.2f}"]
+        samples = results["models"][names[0]]["by_site"][label]["samples"]
+        lines.append(f"| {label} | {samples:,} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def _write_csvs(results: dict[str, Any], out: Path) -> None:
     with atomic_path(out / "metrics_horizon.csv") as tmp, open(tmp, "w", newline="") as handle:
         w = csv.writer(handle)
@@ -164,6 +211,14 @@ def _write_csvs(results: dict[str, Any], out: Path) -> None:
             for key in ("rmse_at_step", "rmse_cumulative"):
                 for t, v in zip(results["horizons_s"], m[key], strict=True):
                     w.writerow([name, key.removeprefix("rmse_"), t, f"{v:.5f}"])
+    with atomic_path(out / "metrics_site.csv") as tmp, open(tmp, "w", newline="") as handle:
+        w = csv.writer(handle)
+        w.writerow(["model", "site", "samples", "definition", "horizon_s", "rmse_m"])
+        for name, m in results["models"].items():
+            for label, v in m["by_site"].items():
+                for key in ("at_step", "cumulative"):
+                    for t, r in zip(results["horizons_s"], v[key], strict=True):
+                        w.writerow([name, label, v["samples"], key, t, f"{r:.5f}"])
     with atomic_path(out / "metrics_observation_length.csv") as tmp, open(tmp, "w", newline="") as handle:
         w = csv.writer(handle)
         w.writerow(["model", "observation_steps", "samples", "definition", "horizon_s", "rmse_m"])

@@ -60,7 +60,7 @@ def plot_examples(examples: list[dict[str, Any]], jobs: list[Any], path: Path) -
     for ex in examples:
         by_case.setdefault((ex["recording"], ex["row"]), []).append(ex)
     cases = list(by_case.items())[:4]
-    roads = {record["recording_id"]: roads for record, _, _, roads in jobs}
+    roads = {job[0]["recording_id"]: job[3] for job in jobs}
     fig, axes = plt.subplots(len(cases), 1, figsize=(11, 3.2 * max(len(cases), 1)), squeeze=False)
     for ax, ((rid, _), preds) in zip(axes[:, 0], cases, strict=False):
         truth = np.array(preds[0]["truth"])

@@ -46,7 +46,7 @@ def plot_study_figures(prepared_dir: Path, checkpoint: Path | None, scenarios: S
     scenario = pick_scenario(scenarios, outcomes)
     records = {r["recording_id"]: r for r in manifest["recordings"]}
     prepared = next(r for r in recordings if r.recording_id == scenario.recording_id)
-    scene = load_scene(prepared, records[scenario.recording_id], 1.0 / config.sample_rate_hz)
+    scene = load_scene(prepared, records[scenario.recording_id], 1.0 / config.sample_rate_hz, scenario.road_key)
     loop = ClosedLoop(params)
     traces = {f.name: loop.run(scene, scenario, f, record=True) for f in make_forecasters(checkpoint, config)}
     plot_scenario(scene, scenario, traces, out_dir / "plan_scenario.png")

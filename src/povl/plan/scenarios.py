@@ -67,20 +67,32 @@ class RecordingScene:
 
 @dataclass(frozen=True)
 class Scenario:
-    """The EV replaces ``track_id`` of recording ``recording_id`` from ``start_step`` (its row ``start_row``)."""
+    """The EV replaces ``track_id`` of recording ``recording_id`` from ``start_step`` (its row ``start_row``
+    of the scene of carriageway ``road_key``), merging from on-ramp ``ramp``."""
 
     recording_id: int
     track_id: int
     start_step: int
     start_row: int
     start_offset: int
+    road_key: int = 0
+    ramp: str = ""
 
 
-def load_scene(prepared: PreparedRecording, record: dict[str, Any], dt: float) -> RecordingScene:
-    """A :class:`RecordingScene` of one prepared recording (its source is read for the road and sizes)."""
-    a = prepared.arrays
+def road_keys(prepared: PreparedRecording) -> list[int]:
+    """The keys of the roads (carriageways) that hold rows of a prepared recording."""
+    return [int(k) for k in np.unique(np.asarray(prepared.arrays["direction"]))]
+
+
+def load_scene(prepared: PreparedRecording, record: dict[str, Any], dt: float, road_key: int = 0) -> RecordingScene:
+    """A :class:`RecordingScene` of one carriageway of a prepared recording (its source is read for the
+    road and sizes); its rows are that carriageway's, numbered from 0."""
+    direction = np.asarray(prepared.arrays["direction"])
+    mine = np.flatnonzero(direction == road_key)
+    lo, hi = (int(mine[0]), int(mine[-1]) + 1) if len(mine) else (0, 0)
+    a = {name: values[lo:hi] for name, values in prepared.arrays.items() if len(values) == len(direction)}
     recording = read_recording(Path(record["tracks_file"]))
-    road = road_of(recording)[0]
+    road = road_of(recording)[road_key]
     frenet = np.asarray(a["frenet"])
     s, d = frenet[:, 0].copy(), frenet[:, 1].copy()
     segment = np.asarray(a["segment"]).astype(np.int64)
@@ -102,19 +114,31 @@ def load_scene(prepared: PreparedRecording, record: dict[str, Any], dt: float) -
 
 
 def find_scenarios(scene: RecordingScene, start_offsets: tuple[int, ...] = (0, 5, 10),
-                   min_lane_left: float = 30.0) -> list[Scenario]:
-    """Every vehicle that drives on the acceleration lane and then enters main lane 1, at each start offset.
+                   min_lane_left: float = 30.0, road_key: int = 0) -> list[Scenario]:
+    """Every vehicle that drives on an on-ramp's auxiliary lane and then enters a main lane, at each start
+    offset, for every on-ramp (entry or weaving) of the scene's carriageway.
 
-    The first start is the vehicle's first step on the acceleration lane (``s >= merge_range[0]``,
-    slot 0); each offset (in steps) after it is a further scenario, provided the vehicle is then still on
-    the acceleration lane with at least ``min_lane_left`` [m] of it ahead.
+    The first start is the vehicle's first step on the auxiliary lane (``s >= lane_range[0]``, slot 0);
+    each offset (in steps) after it is a further scenario, provided the vehicle is then still on the
+    lane with at least ``min_lane_left`` [m] of it ahead. Exits are not planned for: the planner merges.
     """
-    road = scene.road
-    if road.merge_range is None or len(scene.s) == 0:
-        return []
-    start_s, end_s = road.merge_range
-    slot = road.slot_of(scene.s, scene.d)
-    on_lane = (slot == MERGE_SLOT) & (scene.s >= start_s) & (scene.s <= end_s - min_lane_left)
+    out: list[Scenario] = []
+    if len(scene.s) == 0:
+        return out
+    ramp_of_row = np.asarray(scene.arrays["ramp"]).astype(np.int64)
+    for index, ramp in enumerate(scene.road.ramps):
+        if ramp.joins and ramp.lane_range is not None:
+            out += _ramp_scenarios(scene, ramp.lane_range, ramp_of_row == index, start_offsets, min_lane_left,
+                                   road_key, ramp.name)
+    return out
+
+
+def _ramp_scenarios(scene: RecordingScene, lane_range: tuple[float, float], on_ramp: NDArray[np.bool_],
+                    start_offsets: tuple[int, ...], min_lane_left: float, road_key: int, ramp: str
+                    ) -> list[Scenario]:
+    start_s, end_s = lane_range
+    slot = scene.road.slot_of(scene.s, scene.d)
+    on_lane = on_ramp & (slot == MERGE_SLOT) & (scene.s >= start_s) & (scene.s <= end_s - min_lane_left)
     segment = np.asarray(scene.arrays["segment"]).astype(np.int64)
     track_id = np.asarray(scene.arrays["track_id"])
     step = np.asarray(scene.arrays["step"]).astype(np.int64)
@@ -128,5 +152,6 @@ def find_scenarios(scene: RecordingScene, start_offsets: tuple[int, ...] = (0, 5
         for offset in start_offsets:
             row = int(first) + int(offset)
             if row < len(segment) and segment[row] == segment[first] and on_lane[row]:
-                out.append(Scenario(scene.recording_id, int(track_id[row]), int(step[row]), row, int(offset)))
+                out.append(Scenario(scene.recording_id, int(track_id[row]), int(step[row]), row, int(offset),
+                                    road_key, ramp))
     return out

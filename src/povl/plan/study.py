@@ -29,7 +29,7 @@ from povl.errors import PovlInputError
 from povl.features import FeatureConfig, open_prepared
 from povl.plan.closed_loop import ClosedLoop, ClosedLoopParams, ScenarioTrace
 from povl.plan.forecast import Forecaster, GroundTruthForecaster, ModelForecaster
-from povl.plan.scenarios import RecordingScene, Scenario, find_scenarios, load_scene
+from povl.plan.scenarios import RecordingScene, Scenario, find_scenarios, load_scene, road_keys
 
 DISTANCE_BINS_M = (3.0, 5.0, 7.0, 10.0, 20.0, 30.0, 50.0)
 METRICS = (("ittc", "iTTC [1/s]"), ("jerk", "jerk [m/s³]"), ("force_kN", "force [kN]"))
@@ -66,17 +66,17 @@ def _init_worker(prepared_dir: str, checkpoint: str | None, params: ClosedLoopPa
     )
 
 
-def _scene(recording_id: int) -> RecordingScene:
-    scenes: dict[int, RecordingScene] = _WORKER["scenes"]
-    if recording_id not in scenes:
-        scenes.clear()  # scenarios arrive grouped by recording: keep one in memory
-        scenes[recording_id] = load_scene(_WORKER["prepared"][recording_id], _WORKER["records"][recording_id],
-                                          _WORKER["dt"])
-    return scenes[recording_id]
+def _scene(recording_id: int, road_key: int) -> RecordingScene:
+    scenes: dict[tuple[int, int], RecordingScene] = _WORKER["scenes"]
+    if (recording_id, road_key) not in scenes:
+        scenes.clear()  # scenarios arrive grouped by recording and carriageway: keep one in memory
+        scenes[recording_id, road_key] = load_scene(_WORKER["prepared"][recording_id],
+                                                    _WORKER["records"][recording_id], _WORKER["dt"], road_key)
+    return scenes[recording_id, road_key]
 
 
 def _run_scenario(scenario: Scenario) -> list[dict[str, Any]]:
-    scene = _scene(scenario.recording_id)
+    scene = _scene(scenario.recording_id, scenario.road_key)
     loop: ClosedLoop = _WORKER["loop"]
     return [summarise_trace(loop.run(scene, scenario, f)) for f in _WORKER["forecasters"]]
 
@@ -86,7 +86,7 @@ def summarise_trace(trace: ScenarioTrace) -> dict[str, Any]:
     s = trace.scenario
     return {
         "forecaster": trace.forecaster, "recording_id": s.recording_id, "track_id": s.track_id,
-        "start_step": s.start_step, "start_offset": s.start_offset,
+        "start_step": s.start_step, "start_offset": s.start_offset, "road": s.road_key, "ramp": s.ramp,
         "clearance_m": trace.clearance, "ittc": trace.ittc, "jerk": trace.jerk,
         "force_kN": np.abs(trace.controls[:, 0]) / 1000.0, "steer_rad": trace.controls[:, 1],
         "solved": trace.solved, "solve_ms": trace.solve_time_s * 1000.0, "collision": trace.collision,
@@ -103,8 +103,9 @@ def scenarios_of(prepared_dir: Path, start_offsets: Sequence[int], max_scenarios
     out: list[Scenario] = []
     for prepared in recordings:
         if prepared.split == split:
-            scene = load_scene(prepared, records[prepared.recording_id], 1.0 / config.sample_rate_hz)
-            out += find_scenarios(scene, tuple(start_offsets))
+            for key in road_keys(prepared):
+                scene = load_scene(prepared, records[prepared.recording_id], 1.0 / config.sample_rate_hz, key)
+                out += find_scenarios(scene, tuple(start_offsets), road_key=key)
     if max_scenarios is not None and len(out) > max_scenarios:
         keep = np.unique(np.linspace(0, len(out) - 1, max_scenarios).round().astype(int))
         out = [out[i] for i in keep]
@@ -194,6 +195,7 @@ def scenario_table(results: list[dict[str, Any]]) -> pd.DataFrame:
     """One row per trace: its outcome."""
     return pd.DataFrame([{
         "forecaster": r["forecaster"], "recording_id": r["recording_id"], "track_id": r["track_id"],
+        "road": r["road"], "ramp": r["ramp"],
         "start_step": r["start_step"], "start_offset": r["start_offset"], "steps": len(r["ittc"]),
         "merged": r["merged"], "collided": bool(np.any(r["collision"])),
         "struck_from_behind": _first_collision_from_behind(r),

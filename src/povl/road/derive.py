@@ -72,10 +72,11 @@ def _points(line: Any) -> np.ndarray:
 
 
 def _crossable(line: Any) -> bool:
-    """Whether a boundary line allows a lane change (dashed or virtual, as lanelet2 reads it)."""
-    kind = line.attributes["type"] if "type" in line.attributes else ""
+    """Whether a boundary line allows a lane change: a dashed line (``dashed``, and in one direction
+    ``solid_dashed``/``dashed_solid``), as lanelet2's German rules read it; solid, virtual and road
+    border lines do not."""
     subtype = line.attributes["subtype"] if "subtype" in line.attributes else ""
-    return kind == "virtual" or "dashed" in subtype
+    return "dashed" in subtype
 
 
 class _MapGeometry:

@@ -1,0 +1,182 @@
+"""Deriving the lanelet roles of a site from its lanelet2 map, on hand-built maps with known truth.
+
+The maps (``tests/lanelet_maps.py``) follow the habits of real maps: ramps of every kind, two
+carriageways, lanes cut at different places, ids shared by a node and a way, exiD line types, a
+connector between two ramps, lane drops, and a map that cannot be derived. The first tests check
+the maps themselves (through lanelet2's routing graph) so that the truth can be trusted.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from itertools import pairwise
+from typing import Any
+
+import lanelet2
+import pytest
+
+from povl.errors import PovlInputError
+from povl.road.site import SiteLanelets
+from tests.lanelet_maps import MAPS, MapCase
+
+DERIVABLE = [name for name in MAPS if name != "ambiguous"]
+SEPARATE_BOUNDARIES = {"odd_splits"}  # adjacent lanes share no linestring: no left/right relation
+
+
+def build(name: str) -> MapCase:
+    """The named map and its truth (built once per test session)."""
+    return MAPS[name]()
+
+
+def truth_of(case: MapCase) -> SiteLanelets:
+    """The truth of a derivable map."""
+    assert case.truth is not None
+    return case.truth
+
+
+def routing_graph(lanelet_map: Any) -> Any:
+    """lanelet2's routing graph for German vehicles."""
+    rules = lanelet2.traffic_rules.create(
+        lanelet2.traffic_rules.Locations.Germany, lanelet2.traffic_rules.Participants.Vehicle
+    )
+    return lanelet2.routing.RoutingGraph(lanelet_map, rules)
+
+
+def ids(lanelets: Iterable[Any]) -> list[int]:
+    """Ids of lanelets."""
+    return [ll.id for ll in lanelets]
+
+
+def neighbour(graph: Any, lanelet: Any, side: str) -> int | None:
+    """Id of the lanelet reachable by a lane change to ``side`` (``left``/``right``), if any."""
+    other = getattr(graph, side)(lanelet)
+    return None if other is None else other.id
+
+
+def assert_chain(graph: Any, layer: Any, chain: list[int]) -> None:
+    """Each lanelet of ``chain`` is followed by the next one and by nothing else."""
+    for a, b in pairwise(chain):
+        assert ids(graph.following(layer[a])) == [b], f"{a} -> {b}"
+
+
+# --------------------------------------------------------------------------------------------
+# The maps themselves
+
+
+@pytest.mark.parametrize("name", DERIVABLE)
+def test_truth_names_every_lanelet_once(name: str) -> None:
+    case = build(name)
+    named = truth_of(case).to_json()  # plain lists
+    listed = [i for c in truth_of(case).carriageways for i in c.lanelets]
+    assert len(listed) == len(set(listed)), named
+    assert set(listed) == {ll.id for ll in case.lanelet_map.laneletLayer}
+
+
+@pytest.mark.parametrize("name", DERIVABLE)
+def test_routing_graph_follows_the_truth(name: str) -> None:
+    case = build(name)
+    graph, layer = routing_graph(case.lanelet_map), case.lanelet_map.laneletLayer
+    for carriageway in truth_of(case).carriageways:
+        for lane in carriageway.main_lanes:
+            assert_chain(graph, layer, lane)
+            assert not list(graph.previous(layer[lane[0]])) and not list(graph.following(layer[lane[-1]]))
+        for ramp in carriageway.ramps:
+            chain = [*ramp.slip_road, *ramp.lane, *ramp.exit_road]
+            assert_chain(graph, layer, chain)
+            if ramp.kind == "entry":
+                assert not list(graph.following(layer[ramp.lane[-1]])), "an acceleration lane ends"
+            if ramp.kind == "exit":
+                assert not list(graph.previous(layer[ramp.lane[0]])), "a deceleration lane starts"
+
+
+@pytest.mark.parametrize("name", sorted(set(DERIVABLE) - SEPARATE_BOUNDARIES))
+def test_lane_changes_where_boundaries_are_shared(name: str) -> None:
+    case = build(name)
+    graph, layer = routing_graph(case.lanelet_map), case.lanelet_map.laneletLayer
+    for carriageway in truth_of(case).carriageways:
+        lanes = carriageway.main_lanes
+        for k, (lane, left_lane) in enumerate(pairwise(lanes)):
+            lefts = [neighbour(graph, layer[i], "left") for i in lane]
+            assert {n for n in lefts if n is not None} <= set(left_lane), f"lane {k}"
+            assert sum(n is not None for n in lefts) == min(len(lane), len(left_lane)), f"lane {k}"
+            for i, n in zip(lane, lefts, strict=True):
+                assert n is None or neighbour(graph, layer[n], "right") == i
+        for ramp in carriageway.ramps:
+            for i in ramp.lane:
+                left = neighbour(graph, layer[i], "left")
+                assert left in lanes[0] and neighbour(graph, layer[left], "right") == i, ramp.name
+            for i in [*ramp.slip_road, *ramp.exit_road]:
+                assert neighbour(graph, layer[i], "left") is None and neighbour(graph, layer[i], "right") is None
+
+
+def test_separately_drawn_lanes_have_no_lane_change_relation() -> None:
+    case = build("odd_splits")
+    graph = routing_graph(case.lanelet_map)
+    for lanelet in case.lanelet_map.laneletLayer:
+        for side in ("left", "right", "adjacentLeft", "adjacentRight"):
+            assert getattr(graph, side)(lanelet) is None, (lanelet.id, side)
+
+
+def test_ramp_connector_is_split_by_path_length() -> None:
+    case = build("ramp_connector")
+    exit_ramp, entry_ramp = truth_of(case).carriageways[0].ramps
+    chain = [*exit_ramp.exit_road, *entry_ramp.slip_road]
+    layer = case.lanelet_map.laneletLayer
+    assert_chain(routing_graph(case.lanelet_map), layer, [exit_ramp.lane[-1], *chain, entry_ramp.lane[0]])
+    lengths = [lanelet2.geometry.length2d(layer[i]) for i in chain]
+    total, done, nearer_exit = sum(lengths), 0.0, []
+    for length in lengths:
+        midpoint = done + 0.5 * length
+        assert abs(midpoint - 0.5 * total) > 20.0, "a midpoint too close to call"
+        nearer_exit.append(midpoint < total - midpoint)
+        done += length
+    n_exit = len(exit_ramp.exit_road)
+    assert nearer_exit == [True] * n_exit + [False] * (len(chain) - n_exit)
+    assert n_exit != len(chain) // 2, "the split by length differs from a split by count"
+
+
+def test_shared_ids_survive_reading() -> None:
+    lanelet_map = build("node_way_shared_ids").lanelet_map
+    points = {p.id for p in lanelet_map.pointLayer}
+    lines = {ls.id for ls in lanelet_map.lineStringLayer}
+    lanelets = {ll.id for ll in lanelet_map.laneletLayer}
+    assert points & lines and lines & lanelets and min(lanelets) == 1
+
+
+def test_exid_tagging_has_the_plain_truth() -> None:
+    assert build("exid_line_types").truth == build("entry_exit").truth
+    types = {ls.attributes["type"] for ls in build("exid_line_types").lanelet_map.lineStringLayer}
+    assert {"line_thin", "line_thick", "road_border", "curbstone", "virtual"} <= types
+
+
+# --------------------------------------------------------------------------------------------
+# The derivation
+
+
+@pytest.mark.parametrize("name", DERIVABLE)
+def test_derived_site_matches_the_truth(name: str) -> None:
+    from povl.road import derive_site_lanelets
+
+    case = build(name)
+    assert derive_site_lanelets(case.lanelet_map) == case.truth
+
+
+def test_ambiguous_map_is_refused() -> None:
+    from povl.road import derive_site_lanelets
+
+    with pytest.raises(PovlInputError, match="povl sites") as raised:
+        derive_site_lanelets(build("ambiguous").lanelet_map)
+    assert "\n" not in str(raised.value)
+
+
+@pytest.mark.parametrize("name", DERIVABLE)
+def test_road_model_has_a_slot_per_main_lane_and_one_for_ramps(name: str) -> None:
+    from povl.road import road_from_site
+
+    case = build(name)
+    truth = truth_of(case)
+    roads = road_from_site(case.lanelet_map, truth)
+    models = list(roads.values()) if isinstance(roads, dict) else list(roads)
+    assert len(models) == len(truth.carriageways)
+    for road, carriageway in zip(models, truth.carriageways, strict=True):
+        assert road.n_slots == len(carriageway.main_lanes) + 1, carriageway.name
