@@ -261,6 +261,7 @@ def sites(map_path: Path, site_file: Path | None, write_path: Path | None, png_p
 
     from povl.data.lanelet_io import load_lanelet_map_centred
     from povl.road import derive_site_lanelets, site_lanelets_from_description
+    from povl.road.site import check_lanelets_in_map
     from povl.road.site_report import (
         plot_site,
         site_summary,
@@ -279,6 +280,7 @@ def sites(map_path: Path, site_file: Path | None, write_path: Path | None, png_p
             raise PovlInputError(f"{site_file}: not a readable site file ({str(exc).splitlines()[0]})") from None
         try:
             site = site_lanelets_from_description(raw)
+            check_lanelets_in_map(site, lanelet_map)
         except PovlInputError as exc:
             raise PovlInputError(f"{site_file}: {exc}") from None
     else:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -24,6 +25,7 @@ from povl.road import (
     site_lanelets_from_description,
 )
 from povl.road.lanelet_road import LaneletLocator
+from povl.road.site import check_lanelets_in_map
 from povl.trackops import cumulative_max, track_bounds
 
 
@@ -126,7 +128,13 @@ class SiteRoads:
 def site_lanelets(road: ExidRoad) -> SiteLanelets:
     """The lanelet roles of an exiD road: its site file where one exists, else derived from the map."""
     if road.site is not None:
-        return site_lanelets_from_description(road.site)
+        site_file = Path(road.map_path).parent.parent / "sites" / f"{Path(road.map_path).stem}.yaml"
+        try:
+            site = site_lanelets_from_description(road.site)
+            check_lanelets_in_map(site, road.lanelet_map)
+        except PovlInputError as exc:
+            raise PovlInputError(f"{site_file}: {exc}") from None
+        return site
     return derive_site_lanelets(road.lanelet_map, str(road.map_path))
 
 
