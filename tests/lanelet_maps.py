@@ -6,7 +6,9 @@ lanelets. As in real maps, adjacent lanelets cut at the same ``s`` share their b
 consecutive lanelets share their end and start points, lines between lanes are dashed and road
 edges are solid (or a road border), so lanelet2's routing graph links them. Ramps are single-lane
 roads that leave or join the carriageway at an angle; acceleration lanes end with a taper and
-deceleration lanes start with one.
+deceleration lanes start with one (a lane gain, an on-ramp that goes on as a new main lane, has
+none). Roads beyond the ramps (a connector, an off-ramp that splits into two lanes) are drawn from
+the lines of a ramp in each map's own function.
 
 Each map is written to an ``.osm`` file with lanelet2's writer (UTM projection, as the levelX
 maps), read back with ``lanelet2.io.loadRobust`` and returned as the reader gives it, together
@@ -52,10 +54,12 @@ VIRTUAL: Tags = {"type": "virtual"}
 
 
 class MapCase(NamedTuple):
-    """A map as the reader gives it, and the lanelet roles it was built with (``None``: ambiguous)."""
+    """A map as the reader gives it, the lanelet roles it was built with (``None``: ambiguous) and
+    the ids of the lanelets that are deliberately in no role."""
 
     lanelet_map: Any
     truth: SiteLanelets | None
+    no_role: frozenset[int] = frozenset()
 
 
 # --------------------------------------------------------------------------------------------
@@ -256,20 +260,29 @@ class RampRoad:
         offset: lateral distance [m] it moves away from the auxiliary lane.
         smooth: ``True``: it ends parallel to the carriageway (to continue into a connector);
             ``False``: it leaves at an angle (quadratic ``d(s)``).
+        span: extent along ``s`` [m] over which it moves ``offset`` away (``None``: its length);
+            beyond it a smooth road runs on parallel to the carriageway.
     """
 
     pieces: tuple[float, ...] = (75.0, 75.0)
     offset: float = RAMP_OFFSET_M
     smooth: bool = False
+    span: float | None = None
 
     @property
     def length(self) -> float:
         """Extent [m] along ``s``."""
         return sum(self.pieces)
 
+    @property
+    def departure(self) -> float:
+        """Extent [m] along ``s`` over which it moves ``offset`` away."""
+        return self.length if self.span is None else self.span
+
     def shape(self, u: float) -> tuple[float, float]:
-        """Lateral departure as a fraction of ``offset`` and its derivative at ``u = distance / length``."""
+        """Lateral departure as a fraction of ``offset`` and its derivative at ``u = distance / departure``."""
         if self.smooth:
+            u = min(u, 1.0)
             return 3.0 * u * u - 2.0 * u**3, 6.0 * u - 6.0 * u * u
         return u * u, 2.0 * u
 
@@ -286,6 +299,7 @@ class RampPlan:
         slip: the on-ramp (entry, weaving).
         exit: the off-ramp (exit, weaving).
         lane_cuts: where its auxiliary lane is cut (``None``: where the main lanes are).
+        tapered: ``False``: its auxiliary lane has no taper (a new lane that runs on to the map's edge).
     """
 
     kind: RampKind
@@ -294,16 +308,17 @@ class RampPlan:
     slip: RampRoad | None = None
     exit: RampRoad | None = None
     lane_cuts: tuple[float, ...] | None = None
+    tapered: bool = True
 
     @property
     def taper_in(self) -> float:
         """Length [m] of the taper at the start (deceleration lane)."""
-        return TAPER_M if self.kind == "exit" else 0.0
+        return TAPER_M if self.kind == "exit" and self.tapered else 0.0
 
     @property
     def taper_out(self) -> float:
         """Length [m] of the taper at the end (acceleration lane)."""
-        return TAPER_M if self.kind == "entry" else 0.0
+        return TAPER_M if self.kind == "entry" and self.tapered else 0.0
 
     def events(self) -> list[float]:
         """Where the main lanes must be cut [m] to share their boundary with the auxiliary lane."""
@@ -313,6 +328,12 @@ class RampPlan:
 def entry(join: float, accel: float = 250.0, slip: RampRoad | None = None) -> RampPlan:
     """An on-ramp joining at ``join`` [m] into an acceleration lane of ``accel`` [m] plus its taper."""
     return RampPlan("entry", join, join + accel + TAPER_M, slip=slip or RampRoad())
+
+
+def lane_gain(join: float, end: float, slip: RampRoad | None = None) -> RampPlan:
+    """An on-ramp joining at ``join`` [m] into a new lane with no taper that runs on to ``end`` [m]
+    (the map's edge); the map's truth makes that lane the rightmost main lane."""
+    return RampPlan("entry", join, end, slip=slip or RampRoad(), tapered=False)
 
 
 def weaving(join: float, leave: float, slip: RampRoad | None = None, exit: RampRoad | None = None) -> RampPlan:
@@ -459,17 +480,6 @@ class Carriageway:
         """
         half = 0.5 * self.width
 
-        def centre(s: float) -> tuple[float, float]:
-            u = direction * (s - s_junction) / road.length
-            f, df = road.shape(u)
-            return -half - road.offset * f, road.offset * df / road.length
-
-        def edge(sign: float) -> Callable[[float], float]:
-            def d(s: float) -> float:
-                c, slope = centre(s)
-                return c + sign * half * math.sqrt(1.0 + slope * slope)
-            return d
-
         def left_tags(s0: float, s1: float) -> Tags:
             at_junction = min(abs(s0 - s_junction), abs(s1 - s_junction)) < 1e-6
             return self.style.gore_tip if at_junction and self.style.gore_tip else self.style.ramp_left
@@ -482,9 +492,22 @@ class Carriageway:
             stations.append(stations[-1] + direction * piece)
         if direction < 0:
             stations.reverse()
-        left = Line(f"{key}-left", edge(1.0), left_tags)
-        right = Line(f"{key}-right", edge(-1.0), fixed(right_tags))
+        left = self.ramp_line(f"{key}-left", road, s_junction, direction, constant(half), left_tags)
+        right = self.ramp_line(f"{key}-right", road, s_junction, direction, constant(-half), fixed(right_tags))
         return builder.strip(self.frame, left, right, stations, drawing)
+
+    def ramp_line(self, key: str, road: RampRoad, s_junction: float, direction: float,
+                  lateral: Callable[[float], float], tags: Callable[[float, float], Tags]) -> Line:
+        """The line ``lateral(s)`` [m] left of the centre of a ramp road meeting the auxiliary lane at
+        ``s_junction`` [m], measured across the road (``direction`` as for :meth:`_ramp_road`)."""
+        half = 0.5 * self.width
+
+        def d(s: float) -> float:
+            f, df = road.shape(direction * (s - s_junction) / road.departure)
+            slope = road.offset * df / road.departure
+            return -half - road.offset * f + lateral(s) * math.sqrt(1.0 + slope * slope)
+
+        return Line(key, d, tags)
 
 
 # --------------------------------------------------------------------------------------------
@@ -673,6 +696,64 @@ def lane_drop_left() -> MapCase:
 
 
 @cache
+def two_lane_exit() -> MapCase:
+    """Three lanes and an exit whose off-ramp splits, after one single-lane lanelet of 60 m, into two
+    lanes side by side (a dashed line between them) that move 30 m away from the carriageway within
+    150 m of the deceleration lane's end and run on, parallel to it, to the map's edge.
+
+    The split is a fork: both lanes' first lanelets follow the single-lane lanelet, widening over
+    30 m (no marking between them) until they share the dashed line. The off-ramp's chain stops
+    where it splits, so the truth's ``exit_road`` is the single-lane lanelet only; the two-lane part
+    (the fork and the two lanes) is deliberately in no role: it is neither part of the carriageway
+    nor a carriageway of its own.
+    """
+    width, leave, length = 3.75, 500.0, 750.0
+    half, fork, lane_cuts = 0.5 * width, (560.0, 590.0), [590.0, 670.0, 750.0]
+    road = RampRoad((fork[0] - leave,), smooth=True, span=150.0)
+    frame = Frame("main", origin=(-80.0, 30.0), heading=0.7)
+    cw = Carriageway(frame, n_lanes=3, width=width, length=length, ramps=[exit_ramp(300.0, leave, exit=road)])
+    builder = MapBuilder(lanelet_id_seed=10)
+    built = cw.build(builder)
+    style = cw.style
+    right_edge = style.ramp_right_exit or style.ramp_right
+
+    def line(key: str, lateral: Callable[[float], float], tags: Tags) -> Line:
+        return cw.ramp_line(f"split-{key}", road, leave, 1.0, lateral, fixed(tags))
+
+    def widening(start: float, end: float) -> Callable[[float], float]:
+        return lambda s: start + (end - start) * (s - fork[0]) / (fork[1] - fork[0])
+
+    forks = [
+        *builder.strip(frame, line("fork-left-left", widening(half, width), style.ramp_left),
+                       line("fork-left-right", widening(-half, 0.0), VIRTUAL), list(fork)),
+        *builder.strip(frame, line("fork-right-left", widening(half, 0.0), VIRTUAL),
+                       line("fork-right-right", widening(-half, -width), right_edge), list(fork)),
+    ]
+    middle = line("middle", constant(0.0), style.between_lanes)
+    two_lanes = [
+        *builder.strip(frame, line("left", constant(width), style.ramp_left), middle, lane_cuts),
+        *builder.strip(frame, middle, line("right", constant(-width), right_edge), lane_cuts),
+    ]
+    return MapCase(builder.load(), site_truth([built]), frozenset([*forks, *two_lanes]))
+
+
+@cache
+def lane_gain_entry() -> MapCase:
+    """Two lanes on a left curve (R = 1500 m); at 250 m a slip road joins as a new rightmost lane
+    that runs on to the map's edge (a lane gain: three lanes downstream, no acceleration lane).
+    The entry joins that main lane directly, so its ``lane`` is empty."""
+    length = 650.0
+    cw = Carriageway(Frame("main", origin=(30.0, -60.0), heading=-1.9, curvature=1.0 / 1500.0), n_lanes=2,
+                     width=3.5, length=length, ramps=[lane_gain(250.0, length)])
+    builder = MapBuilder(lanelet_id_seed=11)
+    built = cw.build(builder)
+    ((kind, slip, new_lane, _),) = built.ramps
+    built.main_lanes.insert(0, new_lane)
+    built.ramps = [(kind, slip, [], [])]
+    return MapCase(builder.load(), site_truth([built]))
+
+
+@cache
 def ambiguous() -> MapCase:
     """Two single-lane roads, 40 m apart at an angle: no multi-lane carriageway to derive."""
     builder = MapBuilder(lanelet_id_seed=9)
@@ -692,5 +773,7 @@ MAPS: dict[str, Callable[[], MapCase]] = {
     "ramp_connector": ramp_connector,
     "lane_drop": lane_drop,
     "lane_drop_left": lane_drop_left,
+    "two_lane_exit": two_lane_exit,
+    "lane_gain_entry": lane_gain_entry,
     "ambiguous": ambiguous,
 }

@@ -31,6 +31,7 @@ def test_scenarios_start_on_the_acceleration_lane_and_the_vehicle_merges_later(t
     road = test_scene.road
     track_id = np.asarray(test_scene.arrays["track_id"])
     for sc in scenarios:
+        assert (sc.road_key, sc.ramp) == (0, "entry-1")
         assert track_id[sc.start_row] == sc.track_id
         assert road.slot_of(test_scene.s[sc.start_row : sc.start_row + 1],
                             test_scene.d[sc.start_row : sc.start_row + 1])[0] == 0

@@ -2,8 +2,9 @@
 
 The maps (``tests/lanelet_maps.py``) follow the habits of real maps: ramps of every kind, two
 carriageways, lanes cut at different places, ids shared by a node and a way, exiD line types, a
-connector between two ramps, lane drops, and a map that cannot be derived. The first tests check
-the maps themselves (through lanelet2's routing graph) so that the truth can be trusted.
+connector between two ramps, lane drops, an off-ramp that splits into two lanes, a lane gain at an
+entry, and a map that cannot be derived. The first tests check the maps themselves (through
+lanelet2's routing graph) so that the truth can be trusted.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from tests.lanelet_maps import MAPS, MapCase
 
 DERIVABLE = [name for name in MAPS if name != "ambiguous"]
 SEPARATE_BOUNDARIES = {"odd_splits"}  # adjacent lanes share no linestring: no left/right relation
+# the two-lane part of this map's off-ramp (after it splits) is deliberately in no role
+WITH_LANELETS_IN_NO_ROLE = {"two_lane_exit"}
 
 
 def build(name: str) -> MapCase:
@@ -69,7 +72,9 @@ def test_truth_names_every_lanelet_once(name: str) -> None:
     named = truth_of(case).to_json()  # plain lists
     listed = [i for c in truth_of(case).carriageways for i in c.lanelets]
     assert len(listed) == len(set(listed)), named
-    assert set(listed) == {ll.id for ll in case.lanelet_map.laneletLayer}
+    assert bool(case.no_role) == (name in WITH_LANELETS_IN_NO_ROLE)
+    assert not case.no_role & set(listed), named
+    assert set(listed) == {ll.id for ll in case.lanelet_map.laneletLayer} - case.no_role
 
 
 @pytest.mark.parametrize("name", DERIVABLE)
@@ -77,16 +82,27 @@ def test_routing_graph_follows_the_truth(name: str) -> None:
     case = build(name)
     graph, layer = routing_graph(case.lanelet_map), case.lanelet_map.laneletLayer
     for carriageway in truth_of(case).carriageways:
+        main = {i for lane in carriageway.main_lanes for i in lane}
+        # ramps with no auxiliary lane join (leave) a main lane directly
+        joins = {r.slip_road[-1] for r in carriageway.ramps if not r.lane and r.slip_road}
+        leaves = {r.exit_road[0] for r in carriageway.ramps if not r.lane and r.exit_road}
         for lane in carriageway.main_lanes:
             assert_chain(graph, layer, lane)
-            assert not list(graph.previous(layer[lane[0]])) and not list(graph.following(layer[lane[-1]]))
+            assert set(ids(graph.previous(layer[lane[0]]))) <= joins
+            assert set(ids(graph.following(layer[lane[-1]]))) <= leaves
         for ramp in carriageway.ramps:
             chain = [*ramp.slip_road, *ramp.lane, *ramp.exit_road]
             assert_chain(graph, layer, chain)
-            if ramp.kind == "entry":
+            if ramp.kind == "entry" and ramp.lane:
                 assert not list(graph.following(layer[ramp.lane[-1]])), "an acceleration lane ends"
-            if ramp.kind == "exit":
+            if ramp.kind == "exit" and ramp.lane:
                 assert not list(graph.previous(layer[ramp.lane[0]])), "a deceleration lane starts"
+            if not ramp.lane and ramp.slip_road:
+                (joined,) = ids(graph.following(layer[ramp.slip_road[-1]]))
+                assert joined in main, ramp.name
+            if not ramp.lane and ramp.exit_road:
+                (left_from,) = ids(graph.previous(layer[ramp.exit_road[0]]))
+                assert left_from in main, ramp.name
 
 
 @pytest.mark.parametrize("name", sorted(set(DERIVABLE) - SEPARATE_BOUNDARIES))
@@ -133,6 +149,28 @@ def test_ramp_connector_is_split_by_path_length() -> None:
     n_exit = len(exit_ramp.exit_road)
     assert nearer_exit == [True] * n_exit + [False] * (len(chain) - n_exit)
     assert n_exit != len(chain) // 2, "the split by length differs from a split by count"
+
+
+def test_two_lane_exit_splits_into_two_lanes_after_one_lanelet() -> None:
+    case = build("two_lane_exit")
+    graph, layer = routing_graph(case.lanelet_map), case.lanelet_map.laneletLayer
+    carriageway = truth_of(case).carriageways[0]
+    (ramp,) = carriageway.ramps
+    (single,) = ramp.exit_road
+    assert 55.0 < lanelet2.geometry.length2d(layer[single]) < 65.0
+    forks = ids(graph.following(layer[single]))
+    assert len(forks) == 2 and set(forks) <= case.no_role
+    (left_lane,), (right_lane,) = sorted((ids(graph.following(layer[f])) for f in forks),
+                                         key=lambda lane: neighbour(graph, layer[lane[0]], "right") is None)
+    assert neighbour(graph, layer[left_lane], "right") == right_lane
+    assert neighbour(graph, layer[right_lane], "left") == left_lane
+    lanes = [left_lane, right_lane]
+    while any(graph.following(layer[lanes[-1]])):  # on to the map's edge
+        lanes += [ids(graph.following(layer[i]))[0] for i in lanes[-2:]]
+    assert set(forks) | set(lanes) == case.no_role
+    inner_edge_end = lanelet2.geometry.to2D(layer[lanes[-2]].leftBound[-1])
+    carriageway_edge = lanelet2.geometry.to2D(layer[carriageway.main_lanes[0][-1]].rightBound)
+    assert 20.0 < lanelet2.geometry.distance(inner_edge_end, carriageway_edge) < 40.0
 
 
 def test_shared_ids_survive_reading() -> None:

@@ -10,17 +10,22 @@ How (every step on the map's geometry and lanelet2's routing graph, Germany, veh
    roads (slip roads, off-ramps, connectors) are not.
 2. **Carriageways** are the connected groups of carriageway lanelets (joined by ``following`` and
    by lying beside each other); both carriageways of a motorway are two groups, as their lanelets
-   head opposite ways. Groups shorter than ``MIN_CARRIAGEWAY_M`` are ignored.
+   head opposite ways. Groups shorter than ``MIN_CARRIAGEWAY_M``, and groups whose longest chain is
+   fed by or leads into a single-lane road (a two-lane off-ramp), are not carriageways.
 3. **Lanes.** The longest chain of ``following`` lanelets of a group is its spine; every lanelet of
-   the group gets a lateral *column* (its median offset from the spine in lane widths).
+   the group gets a lateral *column* (its median offset from the spine in lane widths). The
+   cross-section grows from the spine along ``following`` within a column and to lanelets beside,
+   one column over; what it does not reach (a two-lane off-ramp diverging from the carriageway) is
+   treated as a ramp road.
 4. **Ramps.** The lanelets of one column joined by ``following`` form a run. A run whose
    predecessors are all single-lane roads is fed by an on-ramp; one whose successors all are
    leads into an off-ramp: fed only → ``entry`` (acceleration lane), leading only → ``exit``
    (deceleration lane), both → ``weaving``. Every other run is part of a main lane (a main lane
    that ends without a ramp is a lane drop). The auxiliary lane is where crossing into the main
    lane is allowed: lanelets at its start (end) behind a solid line belong to the slip road
-   (off-ramp). A main-lane lanelet with a single-lane road among its successors (predecessors) is
-   an exit (entry) with no auxiliary lane.
+   (off-ramp). A run that goes on to the map's edge is a main lane even where a ramp feeds it (a
+   lane gain) or it leads into one (a lane drop into an exit). A main-lane lanelet with a
+   single-lane road among its successors (predecessors) is an exit (entry) with no auxiliary lane.
 5. **Ramp roads.** The slip road is the chain of single-lane lanelets before the auxiliary lane,
    back to a junction or the map's edge; the off-ramp the chain after it. A chain that links two
    ramps (a connector) is split between them: a lanelet goes to the ramp whose auxiliary lane is
@@ -50,6 +55,7 @@ BESIDE_MIN_M, BESIDE_MAX_M = 1.0, 6.0
 BESIDE_SHARE = 0.5
 SAME_HEADING_COS = 0.9
 MIN_CARRIAGEWAY_M = 100.0
+MAP_EDGE_M = 30.0
 
 
 def _routing(lanelet_map: Any) -> tuple[Any, Any]:
@@ -190,17 +196,28 @@ class _Deriver:
     def derive(self) -> SiteLanelets:
         edges = [(a, b) for a in self.carriageway for b in self.succ[a] if b in self.carriageway]
         edges += [(a, b) for a, b in self.geo.beside_pairs if a in self.carriageway and b in self.carriageway]
-        groups = [g for g in _components(self.carriageway, edges)
-                  if self._longest_chain(g)[1] >= MIN_CARRIAGEWAY_M]
+        groups = [g for g in _components(self.carriageway, edges) if self._is_carriageway(g)]
+        self.carriageway = set().union(*groups)
         if not groups:
             raise self.fail("no multi-lane carriageway found")
-        derived = [self._carriageway(g) for g in groups]
+        layouts = [self._layout(g) for g in groups]
+        for group, (kept, _, _) in zip(groups, layouts, strict=True):
+            self.carriageway -= group - kept  # lanelets off the carriageway's cross-section are ramp roads
+        derived = [self._carriageway(*layout) for layout in layouts]
         derived.sort(key=lambda c: min(i for lane in c[0] for i in lane))
         claims = self._split_shared_roads([ramps for _, ramps in derived])
         out = []
         for index, ((lanes, _), ramps) in enumerate(zip(derived, claims, strict=True)):
             out.append(CarriagewayLanelets(f"carriageway-{index}", lanes, _named(ramps)))
         return SiteLanelets(out)
+
+    def _is_carriageway(self, group: set[int]) -> bool:
+        """Long enough, and its spine is not fed by or leading into a single-lane road (a multi-lane
+        road reached from a ramp, such as a two-lane off-ramp, is a ramp road)."""
+        spine, length = self._longest_chain(group)
+        fed = any(p not in self.carriageway for p in self.pred[spine[0]])
+        leads = any(n not in self.carriageway for n in self.succ[spine[-1]])
+        return length >= MIN_CARRIAGEWAY_M and not fed and not leads
 
     def _longest_chain(self, group: set[int]) -> tuple[list[int], float]:
         """The longest ``following`` chain inside ``group`` and its length [m]."""
@@ -227,16 +244,41 @@ class _Deriver:
             node = best[node][1]
         return chain, best[start][0]
 
-    def _carriageway(self, group: set[int]) -> tuple[list[list[int]], list[tuple[float, RampLanelets]]]:
+    def _layout(self, group: set[int]) -> tuple[set[int], dict[int, int], dict[int, tuple[float, float]]]:
+        """The lanelets of a group's cross-section, each one's lateral column and ``(s_start, s_end)`` [m].
+
+        The cross-section grows from the spine lane by lane: along ``following`` within a column and
+        to a lanelet beside, one column over. A multi-lane road that diverges from the carriageway
+        (a two-lane off-ramp) is reached by neither and is left out.
+        """
         spine, _ = self._longest_chain(group)
         frame = ReferencePath(np.concatenate([self.geo.centre[i] if k == 0 else self.geo.centre[i][1:]
                                               for k, i in enumerate(spine)]))
         width = float(np.median([self.geo.width[i] for i in group]))
-        start_s, column = {}, {}
+        extent, column = {}, {}
         for i in group:
             s, d = frame.to_frenet(self.geo.centre[i][:, 0], self.geo.centre[i][:, 1])
-            start_s[i] = float(s[0])
+            extent[i] = (float(s[0]), float(s[-1]))
             column[i] = int(np.rint(np.median(d) / width))
+        beside: dict[int, set[int]] = defaultdict(set)
+        for a, b in self.geo.beside_pairs:
+            if a in group and b in group and abs(column[a] - column[b]) == 1:
+                beside[a].add(b)
+                beside[b].add(a)
+        kept, frontier = set(spine), list(spine)
+        while frontier:
+            node = frontier.pop()
+            near = {n for n in [*self.succ[node], *self.pred[node]] if n in group and column[n] == column[node]}
+            for n in (near | beside[node]) - kept:
+                kept.add(n)
+                frontier.append(n)
+        return kept, column, extent
+
+    def _carriageway(self, group: set[int], column: dict[int, int], extent: dict[int, tuple[float, float]]
+                     ) -> tuple[list[list[int]], list[tuple[float, RampLanelets]]]:
+        start_s = {i: extent[i][0] for i in group}
+        s_lo = min(v[0] for v in extent.values() if v)
+        s_hi = max(v[1] for v in extent.values() if v)
         runs = _components(group, [(a, b) for a in group for b in self.succ[a] if b in group
                                    and column[a] == column[b]])
         main_runs: dict[int, list[int]] = defaultdict(list)
@@ -248,6 +290,10 @@ class _Deriver:
             after = [n for n in self.succ[tail] if n not in run]
             fed = bool(before) and all(p not in self.carriageway for p in before)
             leads = bool(after) and all(n not in self.carriageway for n in after)
+            # a lane that runs on to the map's edge is a main lane (a lane gain or drop at a ramp),
+            # the ramp joining or leaving it directly
+            fed &= extent[tail][1] < s_hi - MAP_EDGE_M or leads
+            leads &= extent[head][0] > s_lo + MAP_EDGE_M or fed
             if not fed and not leads:
                 main_runs[column[head]].extend(ordered)
                 continue
