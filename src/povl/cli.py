@@ -13,7 +13,7 @@ import click
 from povl import __version__
 from povl.defaults import DEFAULT_CHECKPOINT, DEFAULT_DATA_DIR, DEFAULT_PREPARED_DIR
 from povl.errors import PovlInputError, SimulationError
-from povl.sim.sites import SITES
+from povl.sim.sites import ALL_SITES
 
 
 def _table(rows: Sequence[dict[str, Any]]) -> str:
@@ -36,33 +36,51 @@ def cli() -> None:
 
 @cli.command()
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=DEFAULT_DATA_DIR,
-              show_default=True, help="Dataset folder (exiD layout: data/, maps/).")
-@click.option("--site", type=click.Choice(sorted(SITES)),
+              show_default=True,
+              help="Dataset folder (exiD layout: data/, maps/); with --extended: povl_data/benchmark-extended.")
+@click.option("--site", type=click.Choice(sorted(ALL_SITES)),
               default=None, help="Simulate one recording of this site instead of the default benchmark.")
+@click.option("--extended", is_flag=True,
+              help="Simulate the extended benchmark: the default one plus five recordings each of the "
+                   "weaving and exit sites (25 recordings).")
 @click.option("--minutes", type=click.FloatRange(min=0.1, max=240), default=None,
               help="Recorded minutes per recording (default: benchmark 6, single recording 10).")
 @click.option("--main-flow", type=click.FloatRange(min=50, max=3000), default=1400.0, show_default=True,
               help="Single recording: main carriageway demand [veh/h/lane].")
 @click.option("--ramp-flow", type=click.FloatRange(min=10, max=2500), default=700.0, show_default=True,
-              help="Single recording: slip road demand [veh/h].")
+              help="Single recording: slip road demand [veh/h] (exit site: off-ramp demand).")
 @click.option("--seed", type=int, default=1, show_default=True, help="Single recording: SUMO seed.")
 @click.option("--recording-id", type=click.IntRange(min=0, max=99), default=1, show_default=True,
               help="Single recording: levelX recordingId.")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel SUMO runs (default: cores).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def simulate(
-    out_dir: Path, site: str | None, minutes: float | None, main_flow: float, ramp_flow: float, seed: int,
-    recording_id: int, workers: int | None, as_json: bool,
+    out_dir: Path, site: str | None, extended: bool, minutes: float | None, main_flow: float, ramp_flow: float,
+    seed: int, recording_id: int, workers: int | None, as_json: bool,
 ) -> None:
-    """Simulate merge recordings with SUMO and write them in exiD format.
+    """Simulate highway recordings with SUMO and write them in exiD format.
 
-    With no options, generates the embedded default benchmark (three sites, five recordings each,
-    split by recording into train/val/test) and prints a summary; a second call is instant.
+    With no options, generates the embedded default benchmark (three on-ramp sites, five
+    recordings each, split by recording into train/val/test) and prints a summary; a second call
+    is instant. --extended adds the weaving and exit sites; --site simulates one recording.
     """
-    from povl.sim import RecordingSpec, TrafficSpec, default_recordings, generate_benchmark, summarise
+    from povl.sim import (
+        RecordingSpec,
+        TrafficSpec,
+        default_recordings,
+        extended_recordings,
+        generate_benchmark,
+        summarise,
+    )
 
+    if extended and site is not None:
+        raise click.UsageError("--extended and --site exclude each other")
     if site is None:
-        specs = default_recordings() if minutes is None else default_recordings(minutes * 60.0)
+        recordings = extended_recordings if extended else default_recordings
+        specs = recordings() if minutes is None else recordings(minutes * 60.0)
+        source = click.get_current_context().get_parameter_source("out_dir")
+        if extended and source == click.core.ParameterSource.DEFAULT:
+            out_dir = DEFAULT_DATA_DIR.with_name("benchmark-extended")
     else:
         traffic = TrafficSpec(main_flow=main_flow, ramp_flow=ramp_flow)
         specs = [RecordingSpec(recording_id, site, traffic, (minutes or 10.0) * 60.0, seed, split="test")]
@@ -73,7 +91,7 @@ def simulate(
         return
     state = "cached" if cached else "generated"
     click.echo(f"{state}: {out_dir} ({len(manifest['recordings'])} recordings)")
-    click.echo(_table(summary))
+    click.echo(_table([{k: "-" if v is None else v for k, v in row.items()} for row in summary]))
 
 
 @cli.command()

@@ -1,7 +1,8 @@
 """The embedded default benchmark: a fixed set of simulated recordings split by recording.
 
 Each location has five recordings from free flow to congested; three train, one validates and
-one tests, so no track of a test recording is ever seen in training. Generation is
+one tests, so no track of a test recording is ever seen in training. The default benchmark holds
+the three on-ramp sites; the extended one adds the interchange sites (weaving section, exit). Generation is
 deterministic, runs in parallel over recordings and is cached: a manifest holding the hash of the
 configuration is written last, and a later call with the same configuration returns at once.
 """
@@ -21,7 +22,7 @@ from tqdm import tqdm
 from povl import __version__
 from povl.atomic import config_hash, file_sha256, write_json_atomic
 from povl.sim.generate import RecordingSpec, simulate_recording
-from povl.sim.sites import SITES
+from povl.sim.sites import ALL_SITES, SITES
 from povl.sim.traffic import TrafficSpec
 
 MANIFEST = "benchmark.json"
@@ -38,10 +39,10 @@ _DEMANDS = (
 DEFAULT_DURATION_S = 360.0
 
 
-def default_recordings(duration_s: float = DEFAULT_DURATION_S) -> list[RecordingSpec]:
-    """The default benchmark: five recordings for each of the three sites."""
+def _recordings(site_names: Sequence[str], duration_s: float) -> list[RecordingSpec]:
+    """Five recordings per site (the demands of ``_DEMANDS``), numbered from 1 in site order."""
     specs = []
-    for site_index, name in enumerate(SITES):
+    for site_index, name in enumerate(site_names):
         for i, ((main_flow, ramp_flow), split) in enumerate(_DEMANDS):
             recording_id = site_index * len(_DEMANDS) + i + 1
             specs.append(
@@ -57,11 +58,28 @@ def default_recordings(duration_s: float = DEFAULT_DURATION_S) -> list[Recording
     return specs
 
 
+def default_recordings(duration_s: float = DEFAULT_DURATION_S) -> list[RecordingSpec]:
+    """The default benchmark: five recordings for each of the three on-ramp sites."""
+    return _recordings(list(SITES), duration_s)
+
+
+def extended_recordings(duration_s: float = DEFAULT_DURATION_S) -> list[RecordingSpec]:
+    """The extended benchmark: the default one (recordings 1-15, the same bytes) plus five recordings
+    of each interchange site (16-20 ``weaving``, 21-25 ``exit``).
+
+    At an exit site a demand's slip-road flow is the off-ramp's flow (see :class:`TrafficSpec`).
+    """
+    return _recordings(list(ALL_SITES), duration_s)
+
+
 def _config(specs: Sequence[RecordingSpec]) -> dict[str, Any]:
+    sites: dict[str, Any] = {name: site.to_json() for name, site in SITES.items()}
+    # interchange sites enter the configuration only where used, so the default one is unchanged
+    sites.update({s.site: ALL_SITES[s.site].to_json() for s in specs if s.site not in SITES})
     return {
         "generator_version": GENERATOR_VERSION,
         "recordings": [s.to_json() for s in specs],
-        "sites": {name: site.to_json() for name, site in SITES.items()},
+        "sites": sites,
     }
 
 
@@ -132,18 +150,26 @@ def generate_benchmark(
 
 
 def summarise(manifest: dict[str, Any]) -> list[dict[str, Any]]:
-    """Per location: recordings (by split), tracks, merges and hours of driving."""
+    """Per location: recordings (by split), tracks, merges, exits and hours of driving.
+
+    ``exits`` (tracks that leave on an off-ramp) is a column only where some location has an
+    off-ramp, and ``None`` for the locations without one.
+    """
+    with_exits = any("exits" in rec for rec in manifest["recordings"])
     rows: dict[str, dict[str, Any]] = {}
     for rec in manifest["recordings"]:
         row = rows.setdefault(
             rec["site"],
             {"location": rec["site"], "location_id": rec["location_id"], "recordings": 0,
-             "train/val/test": [0, 0, 0], "tracks": 0, "merges": 0, "driving_hours": 0.0},
+             "train/val/test": [0, 0, 0], "tracks": 0, "merges": 0,
+             **({"exits": None} if with_exits else {}), "driving_hours": 0.0},
         )
         row["recordings"] += 1
         row["train/val/test"][("train", "val", "test").index(rec["split"])] += 1
         row["tracks"] += rec["tracks"]
         row["merges"] += rec["merges"]
+        if "exits" in rec:
+            row["exits"] = (row["exits"] or 0) + rec["exits"]
         row["driving_hours"] += rec["driving_hours"]
     out = sorted(rows.values(), key=lambda r: r["location_id"])
     for row in out:

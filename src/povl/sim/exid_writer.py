@@ -16,22 +16,22 @@ from lanelet2.core import BasicPoint3d
 from povl.atomic import atomic_path, write_text_atomic
 from povl.data.lanelet_io import local_projector
 from povl.sim.lanelet_location import LaneletColumns
-from povl.sim.map_builder import SiteMap
-from povl.sim.sites import Site
+from povl.sim.site_map import SiteMap
+from povl.sim.sites import AnySite
 from povl.sim.traffic import FRAME_RATE
 
 
-def site_projector(site: Site) -> lanelet2.projection.UtmProjector:
+def site_projector(site: AnySite) -> lanelet2.projection.UtmProjector:
     """Projector whose local coordinates are UTM minus the site's UTM origin (as the reader uses)."""
     return local_projector(*site.utm_origin)
 
 
-def map_file_name(site: Site) -> str:
+def map_file_name(site: AnySite) -> str:
     """``<locationId>_<name>.osm``."""
     return f"{site.location_id}_{site.name}.osm"
 
 
-def write_map(site: Site, site_map: SiteMap, dataset_dir: Path) -> tuple[Path, Path]:
+def write_map(site: AnySite, site_map: SiteMap, dataset_dir: Path) -> tuple[Path, Path]:
     """Write the lanelet2 map (lat/lon) and the site description (YAML); return both paths."""
     path = dataset_dir / "maps" / "lanelet2" / map_file_name(site)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -75,7 +75,7 @@ def _write_csv(table: pa.Table, path: Path) -> None:
 def write_recording(
     tracks: pd.DataFrame,
     lanelets: LaneletColumns,
-    site: Site,
+    site: AnySite,
     recording_id: int,
     duration_frames: int,
     dataset_dir: Path,

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from povl.sim.map_builder import SiteMap
+from povl.sim.site_map import FRAME_EXIT, FRAME_MAIN, FRAME_RAMP, SiteMap
 
 MIN_OVERLAP_M = 0.1
 
@@ -43,19 +43,28 @@ class LaneletColumns:
 def locate_lanelets(
     x: np.ndarray, y: np.ndarray, s: np.ndarray, d: np.ndarray, vehicle_width: np.ndarray, site_map: SiteMap
 ) -> LaneletColumns:
-    """Lanelet columns for vehicles with centres ``(x, y)`` [m], main-frame ``(s, d)`` [m]."""
+    """Lanelet columns for vehicles with centres ``(x, y)``, main-frame ``(s, d)`` and widths [m], all ``(N,)``."""
     n = len(x)
     main_right = np.full(n, np.inf)
     for fp in site_map.footprints:
-        if fp.role != "slip":
+        if fp.frame == FRAME_MAIN:
             rows = (s >= fp.s0) & (s <= fp.s1)
             main_right[rows] = np.minimum(main_right[rows], np.interp(s[rows], fp.s_right, fp.d_right))
-    # slip-road frame only where a vehicle can be on the slip road
-    ramp_rows = np.flatnonzero((s < 1.0) & (d < main_right + 0.5))
-    sigma = np.full(n, np.nan)
-    offset = np.full(n, np.nan)
-    sigma[ramp_rows], offset[ramp_rows] = site_map.ramp_path.to_frenet(x[ramp_rows], y[ramp_rows])
-    frames = {"main": (s, d), "ramp": (sigma, offset)}
+    beyond = d < main_right + 0.5
+    frames = {FRAME_MAIN: (s, d)}
+    # a ramp's frame only where a vehicle can be on that ramp: the slip road before s = 0 (main
+    # frame), the off-ramp from where it leaves the auxiliary lane
+    for name, path, candidates in (
+        (FRAME_RAMP, site_map.ramp_path, s < 1.0),
+        (FRAME_EXIT, site_map.exit_path, s > site_map.exit_s - 1.0),
+    ):
+        if path is None:
+            continue
+        rows = np.flatnonzero(candidates & beyond)
+        along = np.full(n, np.nan)
+        across = np.full(n, np.nan)
+        along[rows], across[rows] = path.to_frenet(x[rows], y[rows])
+        frames[name] = (along, across)
 
     out = LaneletColumns(
         *(np.full(n, -1, np.int64) if i < 2 else np.full(n, np.nan) for i in range(10))

@@ -2,12 +2,14 @@
 
 Edges: ``main_in`` (upstream, ``n`` lanes), ``main_acc`` (``n + 1`` lanes, lane 0 is the
 acceleration lane), ``main_out`` (``n`` lanes) and the single-lane ``ramp``. The acceleration lane
-has no successor, so SUMO makes every merging vehicle change lanes before its end.
+has no successor, so SUMO makes every merging vehicle change lanes before its end. The networks
+of interchange sites are written by :mod:`povl.sim.network_interchange`; :func:`read_network`
+reads both.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -18,10 +20,12 @@ from povl.sim.sites import Site
 from povl.sim.sumo_tools import run_sumo_tool
 
 MAIN_EDGES = ("main_in", "main_acc", "main_out")
+MAIN_AUX_EDGE = "main_aux"  # an interchange site's section with the auxiliary lane
 RAMP_EDGE = "ramp"
 
 
-def _shape(points_x: np.ndarray, points_y: np.ndarray) -> str:
+def shape_attribute(points_x: np.ndarray, points_y: np.ndarray) -> str:
+    """A SUMO ``shape`` attribute: ``x,y`` pairs [m] with four decimals."""
     return " ".join(f"{x:.4f},{y:.4f}" for x, y in zip(points_x, points_y, strict=True))
 
 
@@ -50,7 +54,7 @@ def write_network(site: Site, workdir: Path) -> Path:
         return (
             f'  <edge id="{edge_id}" from="{start}" to="{end}" numLanes="{lanes}" '
             f'speed="{site.speed_limit:.3f}" width="{site.lane_width}" spreadType="right" '
-            f'shape="{_shape(x, y)}"/>'
+            f'shape="{shape_attribute(x, y)}"/>'
         )
 
     n = site.n_main_lanes
@@ -59,7 +63,7 @@ def write_network(site: Site, workdir: Path) -> Path:
         main_edge("main_acc", "B", "C", n + 1),
         main_edge("main_out", "C", "D", n),
         f'  <edge id="ramp" from="R" to="B" numLanes="1" speed="{site.ramp_speed:.3f}" '
-        f'width="{site.lane_width}" spreadType="center" shape="{_shape(ramp_x, ramp_y)}"/>',
+        f'width="{site.lane_width}" spreadType="center" shape="{shape_attribute(ramp_x, ramp_y)}"/>',
     ]
     (workdir / "site.edg.xml").write_text("<edges>\n" + "\n".join(edges) + "\n</edges>\n")
     connections = ['  <connection from="ramp" to="main_acc" fromLane="0" toLane="0"/>']
@@ -67,6 +71,11 @@ def write_network(site: Site, workdir: Path) -> Path:
         connections.append(f'  <connection from="main_in" to="main_acc" fromLane="{lane}" toLane="{lane + 1}"/>')
         connections.append(f'  <connection from="main_acc" to="main_out" fromLane="{lane + 1}" toLane="{lane}"/>')
     (workdir / "site.con.xml").write_text("<connections>\n" + "\n".join(connections) + "\n</connections>\n")
+    return run_netconvert(workdir)
+
+
+def run_netconvert(workdir: Path) -> Path:
+    """Run netconvert on ``site.nod.xml``, ``site.edg.xml`` and ``site.con.xml`` in ``workdir``; return the net."""
     net = workdir / "site.net.xml"
     run_sumo_tool(
         "netconvert",
@@ -114,16 +123,35 @@ class LaneGeometry:
 
 @dataclass(frozen=True)
 class SiteNetwork:
-    """The netconvert output of a site: its file, every lane's geometry and the lane sequences."""
+    """The netconvert output of a site: its file, every lane's geometry and the lane sequences.
+
+    Attributes:
+        net_file: the ``.net.xml``.
+        lanes: every lane, junction-internal ones included, by SUMO lane id.
+        main_tracks: per main lane (0 = rightmost), its lane ids from upstream to downstream.
+        ramp_track: the slip road's lane ids and the lanes they lead into (empty without a slip road).
+        aux_track: where the auxiliary lane continues into an off-ramp: the auxiliary lane and the
+            off-ramp's lane ids (empty otherwise).
+    """
 
     net_file: Path
     lanes: dict[str, LaneGeometry]
     main_tracks: list[list[str]]
     ramp_track: list[str]
+    aux_track: list[str] = field(default_factory=list)
 
 
-def read_network(net_file: Path, main: ReferencePath) -> SiteNetwork:
-    """Read lanes (with junction-internal ones) of a netconvert output into the main frame."""
+def read_network(
+    net_file: Path, main: ReferencePath, ramp_lane: str | None = f"{RAMP_EDGE}_0", aux_lane: str | None = None
+) -> SiteNetwork:
+    """Read lanes (with junction-internal ones) of a netconvert output into the main frame.
+
+    Args:
+        net_file: the netconvert output; its main carriageway enters on edge ``main_in``.
+        main: the main carriageway's reference path.
+        ramp_lane: the slip road's lane, followed downstream into ``ramp_track`` (``None``: no slip road).
+        aux_lane: the auxiliary lane that continues into an off-ramp, followed into ``aux_track``.
+    """
     net = sumolib.net.readNet(str(net_file), withInternal=True)
     lanes: dict[str, LaneGeometry] = {}
     for edge in net.getEdges(withInternal=True):
@@ -135,11 +163,15 @@ def read_network(net_file: Path, main: ReferencePath) -> SiteNetwork:
                 lane.getID(), float(lane.getLength()), arc, s, d, xy[:, 0], xy[:, 1], float(lane.getWidth())
             )
 
+    def on_main(lane: sumolib.net.lane.Lane) -> bool:
+        return lane.getEdge().getID() in (*MAIN_EDGES, MAIN_AUX_EDGE)
+
     def follow(lane_id: str) -> list[str]:
+        """The lanes from ``lane_id`` downstream; a main lane goes on along main lanes where it can."""
         sequence = [lane_id]
         lane = net.getLane(lane_id)
         while outgoing := lane.getOutgoing():
-            conn = outgoing[0]
+            conn = min(outgoing, key=lambda c, lane=lane: on_main(lane) and not on_main(c.getToLane()))
             via = conn.getViaLaneID()
             if via:
                 sequence.append(via)
@@ -149,4 +181,5 @@ def read_network(net_file: Path, main: ReferencePath) -> SiteNetwork:
 
     n_main = len(net.getEdge("main_in").getLanes())
     main_tracks = [follow(f"main_in_{k}") for k in range(n_main)]
-    return SiteNetwork(net_file, lanes, main_tracks, follow(f"{RAMP_EDGE}_0"))
+    ramp_track = follow(ramp_lane) if ramp_lane else []
+    return SiteNetwork(net_file, lanes, main_tracks, ramp_track, follow(aux_lane) if aux_lane else [])

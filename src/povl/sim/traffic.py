@@ -5,7 +5,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from povl.sim.sites import Site
+import numpy as np
+
+from povl.sim.sites import InterchangeSite, Site
 
 FRAME_RATE = 25
 STEP_LENGTH_S = 1.0 / FRAME_RATE
@@ -24,6 +26,9 @@ TRUCK_TYPES = (
 )
 # (sigma: driver imperfection, share): a spread of careful and sloppy drivers
 SIGMAS = ((0.2, 0.4), (0.45, 0.4), (0.7, 0.2))
+# vehicles heading for an off-ramp arrive more often in the right lanes: lane k (0 = rightmost)
+# carries a share proportional to EXIT_LANE_DECAY**k of them
+EXIT_LANE_DECAY = 0.3
 
 
 @dataclass(frozen=True)
@@ -32,7 +37,8 @@ class TrafficSpec:
 
     Attributes:
         main_flow: vehicles per hour and lane arriving on the main carriageway.
-        ramp_flow: vehicles per hour arriving on the slip road.
+        ramp_flow: vehicles per hour arriving on the slip road; at an ``exit`` site, vehicles per
+            hour of the main carriageway's arrivals that take the off-ramp.
         truck_share: fraction of trucks (cars and vans otherwise).
         speed_spread: standard deviation of the drivers' desired-speed factor.
     """
@@ -57,7 +63,9 @@ def vehicle_classes() -> dict[str, tuple[str, float, float]]:
     return out
 
 
-def _vtypes(traffic: TrafficSpec) -> list[str]:
+def _vtypes(traffic: TrafficSpec, lc_strategic: float | None = None) -> list[str]:
+    """The ``vType`` lines of the driver population; ``lc_strategic`` sets SUMO's ``lcStrategic`` (default 1)."""
+    strategic = "" if lc_strategic is None else f' lcStrategic="{lc_strategic:g}"'
     lines = []
     spread = traffic.speed_spread
     for group, types, share in (
@@ -75,7 +83,7 @@ def _vtypes(traffic: TrafficSpec) -> list[str]:
                     f'speedFactor="normc(1.0,{spread * (0.4 if truck else 1.0):.3f},0.7,1.3)" '
                     f'maxSpeedLat="{0.8 if truck else 1.0}" lcSpeedGain="{0.6 if truck else 1.0}" '
                     f'lcKeepRight="{2.0 if truck else 1.0}" lcCooperative="0.9" lcAssertive="1.3" '
-                    f'lcSublane="0.6" latAlignment="center"'
+                    f'lcSublane="0.6"{strategic} latAlignment="center"'
                 )
                 lines.append(
                     f'    <vType id="{group}{i}_s{j}" vClass="{vclass}" length="{length}" width="{width}" '
@@ -106,6 +114,65 @@ def write_routes(site: Site, traffic: TrafficSpec, duration_s: float, workdir: P
         + "\n  </vTypeDistribution>\n"
         '  <route id="through" edges="main_in main_acc main_out"/>\n'
         '  <route id="merge" edges="ramp main_acc main_out"/>\n'
+        + "\n".join(flows)
+        + "\n</routes>\n"
+    )
+    path = workdir / "site.rou.xml"
+    path.write_text(text)
+    return path
+
+
+def exit_lane_weights(n_lanes: int) -> np.ndarray:
+    """``(n_lanes,)`` share of the off-ramp's vehicles that arrive in each main lane (0 = rightmost)."""
+    weights = EXIT_LANE_DECAY ** np.arange(n_lanes, dtype=np.float64)
+    return weights / weights.sum()
+
+
+def _flow(flow_id: str, route: str, end: float, per_hour: float, lane: int) -> list[str]:
+    """A flow of random arrivals (``per_hour`` veh/h) on ``lane`` of the route's first edge; none if empty."""
+    if per_hour <= 0.0:
+        return []
+    return [
+        f'  <flow id="{flow_id}" type="mix" route="{route}" begin="0" end="{end:.2f}" '
+        f'probability="{per_hour / 3600.0:.6f}" departLane="{lane}" departSpeed="desired" departPos="base"/>'
+    ]
+
+
+def write_interchange_routes(site: InterchangeSite, traffic: TrafficSpec, duration_s: float, workdir: Path) -> Path:
+    """Write the route file of a weaving or exit site: random arrivals on every main lane and the slip road.
+
+    Every main lane's arrivals (``traffic.main_flow``) split between the main carriageway and the
+    off-ramp: the off-ramp takes ``site.exit_share`` of all main arrivals at a weaving site and
+    ``traffic.ramp_flow`` veh/h at an exit site, spread over the lanes by
+    :func:`exit_lane_weights` (at most a lane's whole flow). At a weaving site the slip road's
+    arrivals (``traffic.ramp_flow``) split between the main carriageway and the off-ramp by
+    ``site.ramp_exit_share``.
+    """
+    end = WARMUP_S + duration_s
+    n = site.n_main_lanes
+    exiting = traffic.ramp_flow if site.kind == "exit" else site.exit_share * traffic.main_flow * n
+    exit_per_lane = np.minimum(exiting * exit_lane_weights(n), traffic.main_flow)
+    flows = []
+    for lane in range(n):
+        flows += _flow(f"main{lane}", "through", end, traffic.main_flow - exit_per_lane[lane], lane)
+        flows += _flow(f"diverge{lane}", "diverge", end, exit_per_lane[lane], lane)
+    routes = [
+        '  <route id="through" edges="main_in main_aux main_out"/>',
+        '  <route id="diverge" edges="main_in main_aux exit"/>',
+    ]
+    if site.has_slip_road:
+        routes += [
+            '  <route id="merge" edges="ramp main_aux main_out"/>',
+            '  <route id="ramp_exit" edges="ramp main_aux exit"/>',
+        ]
+        flows += _flow("ramp", "merge", end, traffic.ramp_flow * (1.0 - site.ramp_exit_share), 0)
+        flows += _flow("ramp_exit", "ramp_exit", end, traffic.ramp_flow * site.ramp_exit_share, 0)
+    text = (
+        "<routes>\n  <vTypeDistribution id=\"mix\">\n"
+        + "\n".join(_vtypes(traffic, site.lc_strategic))
+        + "\n  </vTypeDistribution>\n"
+        + "\n".join(routes)
+        + "\n"
         + "\n".join(flows)
         + "\n</routes>\n"
     )

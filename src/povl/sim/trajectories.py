@@ -7,6 +7,11 @@ lets vehicles queued at the end of the acceleration lane slide sideways at stand
 Frenet frame), the longitudinal position is smoothed over time and the lateral offset over
 *distance travelled* (so lateral motion is bounded by the distance driven), and velocities,
 accelerations and headings are derived from the resulting positions by finite differences.
+
+Every SUMO lane takes part through its own shape in the main frame
+(:class:`povl.sim.network.LaneGeometry`): the main lanes, the acceleration, weaving or
+deceleration lane, the slip road and the off-ramp (which leaves at a moderate angle, so its
+``d`` is a function of ``s``), and the junction-internal lanes between them.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from povl.sim.network import SiteNetwork
-from povl.sim.sites import Site
+from povl.sim.sites import AnySite
 from povl.sim.traffic import STEP_LENGTH_S, vehicle_classes
 from povl.trackops import cumulative_max, distance_average, gradient, moving_average, track_bounds
 
@@ -35,7 +40,7 @@ def _fill_heading(heading: np.ndarray, valid: np.ndarray, first: np.ndarray, las
     return np.where(np.isnan(out), back, out)
 
 
-def build_tracks(fcd: pd.DataFrame, network: SiteNetwork, site: Site, duration_frames: int) -> pd.DataFrame:
+def build_tracks(fcd: pd.DataFrame, network: SiteNetwork, site: AnySite, duration_frames: int) -> pd.DataFrame:
     """Trajectories of every vehicle while it is inside ``site.view`` during frames ``[0, duration_frames)``.
 
     Args:
