@@ -16,6 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from machine import machine
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -31,7 +33,7 @@ def main() -> None:
         wall = time.perf_counter() - start
         timings = json.loads((workdir / "runs" / "demo" / "timings.json").read_text())
     print(json.dumps({
-        "benchmark": "demo",
+        "benchmark": "demo", **machine(),
         "wall_s": round(wall, 1),
         "wall_min": round(wall / 60.0, 2),
         "stages": {s["stage"]: {"status": s["status"], "seconds": round(s["seconds"], 1)} for s in timings["stages"]},

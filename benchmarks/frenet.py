@@ -12,22 +12,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import subprocess
 import time
 
 import numpy as np
 
+from machine import machine
 from povl.road import ReferencePath
-
-
-def cpu_model() -> str:
-    """The CPU model name as ``lscpu`` prints it."""
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        return next(line.split(":", 1)[1].strip() for line in out.splitlines() if line.startswith("Model name"))
-    except (OSError, subprocess.CalledProcessError, StopIteration):
-        return platform.processor() or "unknown"
 
 
 def arc(radius: float, length: float, start: tuple[float, float], heading: float) -> np.ndarray:
@@ -84,7 +74,7 @@ def main() -> None:
     share = np.array([0.6, *([0.4 / max(len(ramps), 1)] * len(ramps))])
     print(json.dumps({
         "benchmark": "frenet",
-        "cpu": cpu_model(),
+        **machine(),
         "one_path": timed([main], np.array([1.0]), args.points, args.repeats),
         "several_paths": {"paths": len(ramps) + 1, **timed([main, *ramps], share, args.points, args.repeats)},
     }, indent=2))

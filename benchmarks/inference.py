@@ -19,6 +19,7 @@ import time
 import numpy as np
 import torch
 
+from machine import machine
 from povl.models import MODEL_PRESETS, POVL, ModelConfig
 
 
@@ -65,8 +66,8 @@ def main() -> None:
                 "inference_mode_ms": round(inference_ms, 1),
                 "inference_mode_max_mean_deviation_m": deviation_i,
             })
-    print(json.dumps({"benchmark": "inference", "vehicles": args.vehicles, "threads": torch.get_num_threads(),
-                      "results": results}, indent=2))
+    print(json.dumps({"benchmark": "inference", **machine(), "vehicles": args.vehicles,
+                      "threads": torch.get_num_threads(), "results": results}, indent=2))
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ import json
 
 import numpy as np
 
+from machine import machine
 from povl.plan import MPCPlanner, VehicleParams, rk4_step
 
 DT = 0.2
@@ -46,7 +47,7 @@ def main() -> None:
     }
     all_times = np.concatenate([np.array(t) for t, _ in scenes.values()]) * 1000.0
     print(json.dumps({
-        "benchmark": "mpc_solve",
+        "benchmark": "mpc_solve", **machine(),
         "steps": len(all_times),
         "median_ms": round(float(np.median(all_times)), 2),
         "p95_ms": round(float(np.percentile(all_times, 95)), 2),

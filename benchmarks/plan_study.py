@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from machine import machine
 from povl.defaults import DEFAULT_CHECKPOINT, DEFAULT_PREPARED_DIR
 from povl.plan.study import run_study
 
@@ -36,7 +37,7 @@ def main() -> None:
         wall = time.perf_counter() - start
         steps = pd.read_csv(out / "steps.csv")
     print(json.dumps({
-        "benchmark": "plan_study",
+        "benchmark": "plan_study", **machine(),
         "scenarios": metrics["scenarios"],
         "forecasters": metrics["forecasters"],
         "closed_loop_steps": len(steps),

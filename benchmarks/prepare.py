@@ -5,7 +5,10 @@ the slip road: about 1,600 tracks). highD format: ``shared/tools/make_highd.py -
 both driving directions). The recording is generated once into ``--work`` and reused; the timed
 run is a cold prepare (no cache) in a child process, so its peak memory is measured alone.
 
-Usage: python benchmarks/prepare.py --format exid|highd [--work povl_data/bench]
+``--site weaving`` (or ``exit``) times a site with another layout; ``--derive`` sets its site file
+aside so that the road model is derived from the lanelet2 map inside the timed run.
+
+Usage: python benchmarks/prepare.py --format exid|highd [--site NAME] [--derive] [--work povl_data/bench]
 """
 
 from __future__ import annotations
@@ -19,19 +22,21 @@ import sys
 import time
 from pathlib import Path
 
+from machine import machine
+
 REPO = Path(__file__).resolve().parents[1]
 MAKE_HIGHD = REPO.parent / "shared" / "tools" / "make_highd.py"
 
 
-def recording(fmt: str, work: Path, minutes: float) -> Path:
+def recording(fmt: str, work: Path, minutes: float, site: str) -> Path:
     """Folder of the benchmark recording, generated on first use."""
-    folder = work / f"{fmt}_{minutes:g}min"
+    folder = work / (f"{fmt}_{minutes:g}min" if fmt == "highd" or site == "curved-3lane" else f"{site}_{minutes:g}min")
     if (folder / "data" / "01_tracks.csv").is_file():
         return folder
     if fmt == "exid":
         from povl.sim import RecordingSpec, TrafficSpec, generate_benchmark
 
-        spec = RecordingSpec(1, "curved-3lane", TrafficSpec(1300.0, 650.0), minutes * 60.0, seed=42)
+        spec = RecordingSpec(1, site, TrafficSpec(1300.0, 650.0), minutes * 60.0, seed=42)
         generate_benchmark(folder, [spec], workers=1, progress=False)
     else:
         (folder / "data").mkdir(parents=True, exist_ok=True)
@@ -56,8 +61,14 @@ def main() -> None:
     parser.add_argument("--format", choices=("exid", "highd"), default="exid")
     parser.add_argument("--work", type=Path, default=REPO / "povl_data" / "bench")
     parser.add_argument("--minutes", type=float, default=20.0)
+    parser.add_argument("--site", default="curved-3lane", help="exiD: generator site (weaving, exit, ...)")
+    parser.add_argument("--derive", action="store_true",
+                        help="exiD: derive the road model from the map (the site file is set aside)")
     args = parser.parse_args()
-    folder = recording(args.format, args.work, args.minutes)
+    folder = recording(args.format, args.work, args.minutes, args.site)
+    site_files = sorted((folder / "maps" / "sites").glob("*.yaml")) if args.format == "exid" else []
+    for site_file in site_files if args.derive else []:
+        site_file.rename(site_file.with_suffix(".yaml.aside"))
     out = args.work / f"prepared_{args.format}"
     shutil.rmtree(out, ignore_errors=True)
     splits = args.work / "splits_train.yaml"
@@ -65,16 +76,22 @@ def main() -> None:
     with open(folder / "data" / "01_tracks.csv", "rb") as handle:
         source_rows = sum(chunk.count(b"\n") for chunk in iter(lambda: handle.read(1 << 24), b"")) - 1
     start = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", CHILD, str(folder), str(out), str(splits)],
-                          check=True, capture_output=True, text=True)
+    try:
+        proc = subprocess.run([sys.executable, "-c", CHILD, str(folder), str(out), str(splits)],
+                              check=True, capture_output=True, text=True)
+    finally:
+        for site_file in site_files if args.derive else []:
+            site_file.with_suffix(".yaml.aside").rename(site_file)
     total = time.perf_counter() - start
     child = json.loads(proc.stdout)
     record = child["records"][0]
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
     size_mb = sum(f.stat().st_size for f in out.rglob("*") if f.is_file()) / 2**20
     print(json.dumps({
-        "benchmark": f"prepare_{args.format}",
+        "benchmark": f"prepare_{args.format}", **machine(),
         "recording_minutes": args.minutes,
+        "site": args.site if args.format == "exid" else "make_highd",
+        "road_model": "derived from the map" if args.derive else "site file" if site_files else "lane markings",
         "tracks": record["tracks"],
         "source_rows_25hz": source_rows,
         "rows_5hz": record["rows"],

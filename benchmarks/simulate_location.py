@@ -13,6 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from machine import machine
 from povl.sim import SITES, RecordingSpec, TrafficSpec, simulate_recording
 
 
@@ -31,7 +32,7 @@ def main() -> None:
         wall = time.perf_counter() - start
         size = sum(f.stat().st_size for f in Path(tmp).rglob("*") if f.is_file())
     print(json.dumps({
-        "benchmark": "simulate_location",
+        "benchmark": "simulate_location", **machine(),
         "site": args.site,
         "recorded_minutes": args.minutes,
         "main_flow_veh_h_lane": args.main_flow,

@@ -12,6 +12,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from machine import machine
 from povl.models import MODEL_PRESETS, TRAIN_PRESETS
 from povl.train import train
 
@@ -33,7 +34,7 @@ def main() -> None:
         results.append({"preset": preset, "batch_size": config.batch_size, "iterations": args.iterations,
                         "wall_s": round(wall, 1),
                         "samples_per_s": round(config.batch_size * args.iterations / wall, 1)})
-    print(json.dumps({"benchmark": "train_throughput", "results": results}, indent=2))
+    print(json.dumps({"benchmark": "train_throughput", **machine(), "results": results}, indent=2))
 
 
 if __name__ == "__main__":

@@ -16,6 +16,18 @@ SHORT_SPECS = [
     RecordingSpec(i + 1, name, TrafficSpec(main_flow=1500.0, ramp_flow=900.0), duration_s=60.0, seed=11 + i)
     for i, name in enumerate(SITES)
 ]
+RAMP_SPECS = [
+    RecordingSpec(1, "weaving", TrafficSpec(main_flow=1400.0, ramp_flow=800.0), duration_s=60.0, seed=21),
+    RecordingSpec(2, "exit", TrafficSpec(main_flow=1500.0, ramp_flow=600.0), duration_s=60.0, seed=22),
+]
+
+
+@pytest.fixture(scope="session")
+def ramp_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One 60-second recording of each interchange site (weaving section, exit), generated once per session."""
+    out = tmp_path_factory.mktemp("ramp_dataset")
+    generate_benchmark(out, RAMP_SPECS, workers=min(2, os.cpu_count() or 1), progress=False)
+    return out
 
 
 @pytest.fixture(scope="session")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from itertools import pairwise
 from pathlib import Path
 
@@ -19,20 +18,7 @@ from povl.sim.benchmark import default_recordings, extended_recordings
 from povl.sim.map_interchange import build_interchange_map
 from povl.sim.network_interchange import read_interchange_network, write_interchange_network
 from tests import test_sim_physics as physics
-from tests.conftest import run_povl
-
-RAMP_SPECS = [
-    RecordingSpec(1, "weaving", TrafficSpec(main_flow=1400.0, ramp_flow=800.0), duration_s=60.0, seed=21),
-    RecordingSpec(2, "exit", TrafficSpec(main_flow=1500.0, ramp_flow=600.0), duration_s=60.0, seed=22),
-]
-
-
-@pytest.fixture(scope="session")
-def ramp_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One 60-second recording of each interchange site, generated once per test session."""
-    out = tmp_path_factory.mktemp("ramp_dataset")
-    generate_benchmark(out, RAMP_SPECS, workers=min(2, os.cpu_count() or 1), progress=False)
-    return out
+from tests.conftest import RAMP_SPECS, run_povl
 
 
 @pytest.fixture(scope="module", params=RAMP_SPECS, ids=[spec.site for spec in RAMP_SPECS])
