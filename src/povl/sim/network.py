@@ -29,6 +29,25 @@ def shape_attribute(points_x: np.ndarray, points_y: np.ndarray) -> str:
     return " ".join(f"{x:.4f},{y:.4f}" for x, y in zip(points_x, points_y, strict=True))
 
 
+def main_edge_element(main: ReferencePath, s_nodes: dict[str, float], speed: float, lane_width: float,
+                      edge_id: str, ends: tuple[str, str], lanes: int) -> str:
+    """The ``<edge>`` of a main-carriageway section between nodes ``ends``, along the main path.
+
+    Args:
+        main: the main path (the carriageway's left edge); s_nodes: node name -> its ``s`` [m].
+        speed: speed limit [m/s]; lane_width: [m]; lanes: number of lanes.
+    """
+    start, end = ends
+    s = main.s_vertices
+    inner = s[(s > s_nodes[start]) & (s < s_nodes[end])]
+    x, y = main.to_cartesian(np.concatenate([[s_nodes[start]], inner, [s_nodes[end]]]), 0.0)
+    return (
+        f'  <edge id="{edge_id}" from="{start}" to="{end}" numLanes="{lanes}" '
+        f'speed="{speed:.3f}" width="{lane_width}" spreadType="right" '
+        f'shape="{shape_attribute(x, y)}"/>'
+    )
+
+
 def write_network(site: Site, workdir: Path) -> Path:
     """Write node/edge/connection files for ``site`` and run netconvert; return the net file."""
     main = site.main_path()
@@ -48,14 +67,7 @@ def write_network(site: Site, workdir: Path) -> Path:
     (workdir / "site.nod.xml").write_text(f"<nodes>\n{nodes}\n</nodes>\n")
 
     def main_edge(edge_id: str, start: str, end: str, lanes: int) -> str:
-        s = main.s_vertices
-        inner = s[(s > s_nodes[start]) & (s < s_nodes[end])]
-        x, y = main.to_cartesian(np.concatenate([[s_nodes[start]], inner, [s_nodes[end]]]), 0.0)
-        return (
-            f'  <edge id="{edge_id}" from="{start}" to="{end}" numLanes="{lanes}" '
-            f'speed="{site.speed_limit:.3f}" width="{site.lane_width}" spreadType="right" '
-            f'shape="{shape_attribute(x, y)}"/>'
-        )
+        return main_edge_element(main, s_nodes, site.speed_limit, site.lane_width, edge_id, (start, end), lanes)
 
     n = site.n_main_lanes
     edges = [

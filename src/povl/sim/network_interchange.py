@@ -21,7 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
-from povl.sim.network import MAIN_AUX_EDGE, RAMP_EDGE, SiteNetwork, read_network, run_netconvert, shape_attribute
+from povl.sim.network import (
+    MAIN_AUX_EDGE,
+    RAMP_EDGE,
+    SiteNetwork,
+    main_edge_element,
+    read_network,
+    run_netconvert,
+    shape_attribute,
+)
 from povl.sim.sites import InterchangeSite
 
 AUX_EDGE = MAIN_AUX_EDGE
@@ -68,14 +76,7 @@ def write_interchange_network(site: InterchangeSite, workdir: Path) -> Path:
     (workdir / "site.nod.xml").write_text(f"<nodes>\n{nodes}\n</nodes>\n")
 
     def main_edge(edge_id: str, start: str, end: str, lanes: int) -> str:
-        s = main.s_vertices
-        inner = s[(s > s_nodes[start]) & (s < s_nodes[end])]
-        x, y = main.to_cartesian(np.concatenate([[s_nodes[start]], inner, [s_nodes[end]]]), 0.0)
-        return (
-            f'  <edge id="{edge_id}" from="{start}" to="{end}" numLanes="{lanes}" '
-            f'speed="{site.speed_limit:.3f}" width="{site.lane_width}" spreadType="right" '
-            f'shape="{shape_attribute(x, y)}"/>'
-        )
+        return main_edge_element(main, s_nodes, site.speed_limit, site.lane_width, edge_id, (start, end), lanes)
 
     def ramp_edge(edge_id: str, start: str, end: str, speed: float, x: np.ndarray, y: np.ndarray) -> str:
         return (
