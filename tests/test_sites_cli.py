@@ -97,3 +97,25 @@ def test_a_map_that_is_not_a_lanelet2_file_is_one_line(tmp_path: Path) -> None:
     result = run_povl("sites", str(broken), "--write", str(tmp_path / "s.yaml"))
     assert result.returncode == 2 and result.stderr.count("\n") == 1
     assert not (tmp_path / "s.yaml").exists()
+
+
+def test_prepare_with_a_broken_site_file_names_it_and_writes_nothing(ramp_dataset: Path, tmp_path: Path) -> None:
+    import shutil
+
+    data = tmp_path / "dataset"
+    (data / "data").mkdir(parents=True)
+    for name in ("01_tracks.csv", "01_tracksMeta.csv", "01_recordingMeta.csv"):
+        shutil.copy(ramp_dataset / "data" / name, data / "data" / name)
+    shutil.copytree(ramp_dataset / "maps", data / "maps")
+    (site_file,) = (data / "maps" / "sites").glob("4_*.yaml")
+    site = yaml.safe_load(site_file.read_text(encoding="utf-8"))
+    site["carriageways"][0]["ramps"][0]["kind"] = "merge"
+    site_file.write_text(yaml.safe_dump(site), encoding="utf-8")
+    (data / "splits.yaml").write_text("train: [1]\n")
+    out = tmp_path / "prepared"
+    result = run_povl("prepare", "--data", str(data), "--out", str(out), "--splits", str(data / "splits.yaml"),
+                      "--workers", "1")
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    (error,) = [line for line in result.stderr.replace("\r", "\n").splitlines() if "error:" in line]
+    assert str(site_file.name) in error and "carriageways[0].ramps[0].kind" in error
+    assert not (out / "manifest.json").exists()
