@@ -69,11 +69,19 @@ def test_evaluate_writes_tables_and_figures(short_prepared: Path, tmp_path: Path
     proc = run_povl("evaluate", "--data", str(short_prepared), "--model", f"POVL={tmp_path / 'run' / 'best'}",
                     "--out", str(out), "--max-samples", "600")
     assert proc.returncode == 0, proc.stderr
-    for name in ("metrics.json", "table.md", "metrics_horizon.csv", "metrics_observation_length.csv",
-                 "rmse_vs_horizon.png", "rmse_vs_observation_length.png", "examples.png"):
+    for name in ("metrics.json", "table.md", "table_sites.md", "table_uncertainty.md", "metrics_horizon.csv",
+                 "metrics_observation_length.csv", "metrics_site.csv", "rmse_vs_horizon.png",
+                 "rmse_vs_observation_length.png", "examples.png"):
         assert (out / name).stat().st_size > 0, name
     metrics = json.loads((out / "metrics.json").read_text())
-    assert set(metrics["models"]) == {"CV", "CA", "POVL"} and metrics["samples"] == 600
+    assert set(metrics["models"]) == {"CV", "CA", "LS", "POVL"} and metrics["samples"] == 600
+    for m in metrics["models"].values():  # every interval holds its point estimate; coverages are shares
+        for value, (lo, hi) in zip(m["rmse_cumulative"], m["ci95"]["cumulative"], strict=True):
+            assert lo <= value <= hi
+        assert all(0.0 <= a <= b <= 1.0 for a, b in zip(m["calibration"]["within_1sigma"],
+                                                         m["calibration"]["within_2sigma"], strict=True))
+    (site,) = metrics["models"]["CV"]["by_site"]  # one test recording: one site, its only ramp
+    assert site == "3_short-merge/carriageway-0/entry-1"
     for name in ("CV", "CA"):  # kinematic errors grow with the horizon, so cumulative <= at-step
         at_step, cumulative = np.array(metrics["models"][name]["rmse_at_step"]), np.array(
             metrics["models"][name]["rmse_cumulative"])

@@ -20,10 +20,19 @@ from povl.data import ExidRoad, Recording, read_recording
 from povl.errors import PovlInputError
 from povl.eval.metrics import ade_fde, gaussian_nll, rmse_at_step, rmse_cumulative
 from povl.features import FeatureConfig, make_batch, open_prepared, road_of
-from povl.models import KinematicPredictor, NeuralPredictor, Prediction, Predictor, load_checkpoint
+from povl.models import (
+    KinematicPredictor,
+    LinearResidualPredictor,
+    NeuralPredictor,
+    Prediction,
+    Predictor,
+    load_checkpoint,
+)
 from povl.train.data import SplitSamples
 
 CALIBRATION_SAMPLES = 20_000
+BOOTSTRAP_DRAWS = 1000
+TRACK_CODE = 10_000_000  # sample track code: recording id * TRACK_CODE + track id
 CHUNK = 8192
 PAPER_RMSE = {  # the paper's published RMSE [m] at 1..5 s
     "highD CV": [0.10, 0.33, 0.69, 1.17, 1.76], "highD POVL": [0.12, 0.18, 0.22, 0.53, 1.15],
@@ -86,12 +95,17 @@ def evaluate(
         baseline = KinematicPredictor(kind, config.horizon, dt)
         baseline.calibrate(calib)
         predictors.append(baseline)
+    linear = LinearResidualPredictor(config.horizon, dt)
+    linear.fit(calib)
+    predictors.append(linear)
     for name, folder in checkpoints.items():
         model, _ = load_checkpoint(folder)
         predictors.append(NeuralPredictor(model, name=name))
 
     names = [p.name for p in predictors]
     squared: dict[str, list[np.ndarray]] = {n: [] for n in names}
+    mahalanobis: dict[str, list[np.ndarray]] = {n: [] for n in names}
+    tracks_all: list[np.ndarray] = []
     nll_parts: dict[str, list[tuple[float, int]]] = {n: [] for n in names}
     lengths_all: list[np.ndarray] = []
     examples: list[dict[str, Any]] = []
@@ -112,6 +126,7 @@ def evaluate(
                 pred: Prediction = predictor.predict(batch)
                 xy, cov_xy = pred.cartesian(batch, sample_direction, roads)
                 squared[predictor.name].append(((xy - truth) ** 2).sum(-1))
+                mahalanobis[predictor.name].append(squared_mahalanobis(pred.mean, pred.cov, batch.future))
                 nll_parts[predictor.name].append(
                     (gaussian_nll(pred.mean, pred.cov, batch.future.astype(np.float64)), len(rows))
                 )
@@ -121,11 +136,14 @@ def evaluate(
                                      "cov": cov_xy[0].tolist(), "origin": batch.origin[0].tolist(),
                                      "path": int(batch.path[0]), "length": int(lengths[0])})
             lengths_all.append(lengths)
+            tracks_all.append(int(record["recording_id"]) * TRACK_CODE + np.asarray(a["track_id"])[rows])
             sites_all.append(sample_sites(record, site, sample_direction.astype(np.int64), ramp[rows]))
             bar.update(len(rows))
     bar.close()
     lengths = np.concatenate(lengths_all)
     sites = np.concatenate(sites_all)
+    _, track_index = np.unique(np.concatenate(tracks_all), return_inverse=True)
+    weights = bootstrap_weights(int(track_index.max()) + 1, np.random.default_rng([seed, 17]))
     horizon_steps = [round(t * config.sample_rate_hz) for t in (1, 2, 3, 4, 5)]
     results: dict[str, Any] = {
         "samples": len(lengths),
@@ -136,6 +154,8 @@ def evaluate(
         },
         "models": {},
         "paper": PAPER_RMSE,
+        "intervals": f"95 % bootstrap over test tracks ({BOOTSTRAP_DRAWS} draws)",
+        "calibration": "share of true positions inside the predicted 1-sigma / 2-sigma ellipse (ideal 39.3 % / 86.5 %)",
     }
     obs_lengths = list(range(config.min_observation, config.max_observation + 1))
     for name in names:
@@ -158,11 +178,14 @@ def evaluate(
             "rmse_at_step": rmse_at_step(se, horizon_steps),
             "rmse_cumulative": rmse_cumulative(se, horizon_steps),
             "ade": ade, "fde": fde, "nll": nll, "by_observation_length": by_length, "by_site": by_site,
+            "ci95": bootstrap_rmse(se, track_index, weights, horizon_steps),
+            "calibration": ellipse_coverage(np.concatenate(mahalanobis[name]), horizon_steps),
         }
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "metrics.json", results)
     write_text_atomic(out / "table.md", markdown_table(results))
     write_text_atomic(out / "table_sites.md", site_table(results))
+    write_text_atomic(out / "table_uncertainty.md", uncertainty_table(results))
     _write_csvs(results, out)
     from povl.eval.figures import plot_examples, plot_rmse_vs_horizon, plot_rmse_vs_observation_length
 
@@ -170,6 +193,66 @@ def evaluate(
     plot_rmse_vs_observation_length(results, out / "rmse_vs_observation_length.png")
     plot_examples(examples, jobs, out / "examples.png")
     return results
+
+
+def squared_mahalanobis(mean: NDArray[np.float64], cov: NDArray[np.float64], truth: NDArray[np.floating]
+                        ) -> NDArray[np.float64]:
+    """``(B, H)`` squared Mahalanobis distance of the true displacement from each predicted Gaussian."""
+    err = np.asarray(truth, np.float64) - mean
+    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+    det = np.maximum(a * c - b * b, 1e-18)
+    return (c * err[..., 0] ** 2 - 2 * b * err[..., 0] * err[..., 1] + a * err[..., 1] ** 2) / det
+
+
+def ellipse_coverage(mahalanobis_sq: NDArray[np.float64], horizon_steps: list[int]) -> dict[str, list[float]]:
+    """Share of truths inside the 1-sigma and 2-sigma ellipses at each horizon step (ideal 0.393 / 0.865)."""
+    at = mahalanobis_sq[:, [k - 1 for k in horizon_steps]]
+    return {"within_1sigma": np.mean(at <= 1.0, axis=0).tolist(), "within_2sigma": np.mean(at <= 4.0, axis=0).tolist()}
+
+
+def bootstrap_weights(n_tracks: int, rng: np.random.Generator) -> NDArray[np.float64]:
+    """``(BOOTSTRAP_DRAWS, n_tracks)`` multiplicities of each track in each resample of the tracks."""
+    return rng.multinomial(n_tracks, np.full(n_tracks, 1.0 / n_tracks), size=BOOTSTRAP_DRAWS).astype(np.float64)
+
+
+def bootstrap_rmse(se: NDArray[np.float64], track: NDArray[np.int64], weights: NDArray[np.float64],
+                   horizon_steps: list[int]) -> dict[str, list[list[float]]]:
+    """95 % intervals of both RMSE definitions at each horizon, resampling whole test tracks.
+
+    Args:
+        se: ``(S, H)`` squared errors [m^2]; track: ``(S,)`` track index of each sample (0..T-1);
+        weights: ``(D, T)`` resample multiplicities from :func:`bootstrap_weights`.
+    """
+    n_tracks = weights.shape[1]
+    count = np.bincount(track, minlength=n_tracks).astype(np.float64)
+    cumulative = np.cumsum(se, axis=1)
+    out: dict[str, list[list[float]]] = {"at_step": [], "cumulative": []}
+    for k in horizon_steps:
+        at = np.bincount(track, weights=se[:, k - 1], minlength=n_tracks)
+        upto = np.bincount(track, weights=cumulative[:, k - 1], minlength=n_tracks)
+        samples = np.maximum(weights @ count, 1.0)
+        for key, sums, per in (("at_step", at, 1), ("cumulative", upto, k)):
+            draws = np.sqrt((weights @ sums) / (samples * per))
+            out[key].append(np.percentile(draws, [2.5, 97.5]).tolist())
+    return out
+
+
+def uncertainty_table(results: dict[str, Any]) -> str:
+    """Cumulative RMSE with 95 % bootstrap intervals over test tracks, and the ellipses' coverage."""
+    horizons = results["horizons_s"]
+    lines = [f"**cumulative RMSE [m] with 95 % intervals** ({results['intervals']})", "",
+             "| model | " + " | ".join(f"{t} s" for t in horizons) + " |", "|---|" + "---|" * len(horizons)]
+    for name, m in results["models"].items():
+        cells = [f"{v:.2f} [{lo:.2f}, {hi:.2f}]" for v, (lo, hi) in zip(m["rmse_cumulative"], m["ci95"]["cumulative"],
+                                                                         strict=True)]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", f"**calibration**: {results['calibration']}", "",
+              "| model | " + " | ".join(f"{t} s 1σ / 2σ" for t in horizons) + " |", "|---|" + "---|" * len(horizons)]
+    for name, m in results["models"].items():
+        cal = m["calibration"]
+        cells = [f"{a:.0%} / {b:.0%}" for a, b in zip(cal["within_1sigma"], cal["within_2sigma"], strict=True)]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def markdown_table(results: dict[str, Any]) -> str:

@@ -9,6 +9,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from povl.features.config import FEATURE_NAMES
 from povl.features.samples import Batch
 from povl.models.baselines import constant_acceleration, constant_velocity
 from povl.models.povl import POVL
@@ -95,6 +96,51 @@ class KinematicPredictor:
         mean = self.displacement(batch)
         sigma = np.broadcast_to(self.sigma, mean.shape)
         return Prediction(mean, _cov(sigma, np.zeros(mean.shape[:-1])))
+
+
+LINEAR_INPUTS = (
+    "lateral_position_in_lane", "lateral_velocity", "longitudinal_velocity", "lateral_acceleration",
+    "longitudinal_acceleration", "lane_width", "right_lane_type", "left_lane_type",
+)
+
+
+class LinearResidualPredictor:
+    """Least squares of the residual over constant velocity on the last step's kinematics (``LS``).
+
+    ``mean = CV + [1, x] W`` with ``x`` the last observed step's :data:`LINEAR_INPUTS` (position in
+    the lane, velocities, accelerations, lane width, neighbouring lane types) and ``W`` ``(9, H * 2)``
+    a ridge least-squares fit on training samples; the per-step error scale is the fit's residual
+    RMS. A simple baseline that a learned model has to beat to show what it learns beyond
+    kinematics.
+    """
+
+    def __init__(self, horizon: int, dt: float, ridge: float = 1e-3) -> None:
+        self.name = "LS"
+        self.horizon, self.dt, self.ridge = horizon, dt, ridge
+        self._columns = [FEATURE_NAMES.index(n) for n in LINEAR_INPUTS]
+        self.weights = np.zeros((len(self._columns) + 1, horizon * 2))
+        self.sigma = np.ones((horizon, 2))
+
+    def _design(self, batch: Batch) -> NDArray[np.float64]:
+        last = batch.observation[:, -1, self._columns].astype(np.float64)
+        return np.concatenate([np.ones((len(last), 1)), last], axis=1)
+
+    def fit(self, batch: Batch) -> None:
+        """Fit ``W`` and the error scale on a batch with known futures."""
+        x = self._design(batch)
+        residual = (batch.future - constant_velocity(batch.observation, self.horizon, self.dt)).reshape(len(x), -1)
+        scale = np.maximum(x.std(axis=0), 1e-6)
+        scale[0] = 1.0
+        xs = x / scale
+        gram = xs.T @ xs + self.ridge * len(x) * np.diag(np.r_[0.0, np.ones(x.shape[1] - 1)])
+        self.weights = np.linalg.solve(gram, xs.T @ residual) / scale[:, None]
+        err = (residual - x @ self.weights).reshape(len(x), self.horizon, 2)
+        self.sigma = np.maximum(np.sqrt(np.mean(err**2, axis=0)), 1e-3)
+
+    def predict(self, batch: Batch) -> Prediction:
+        cv = constant_velocity(batch.observation, self.horizon, self.dt)
+        mean = cv + (self._design(batch) @ self.weights).reshape(cv.shape)
+        return Prediction(mean, _cov(np.broadcast_to(self.sigma, mean.shape), np.zeros(mean.shape[:-1])))
 
 
 class NeuralPredictor:
