@@ -299,7 +299,8 @@ class RampPlan:
         slip: the on-ramp (entry, weaving).
         exit: the off-ramp (exit, weaving).
         lane_cuts: where its auxiliary lane is cut (``None``: where the main lanes are).
-        tapered: ``False``: its auxiliary lane has no taper (a new lane that runs on to the map's edge).
+        tapered: ``False``: its auxiliary lane has no taper (a lane that runs on to the map's edge,
+            or from it).
     """
 
     kind: RampKind
@@ -334,6 +335,12 @@ def lane_gain(join: float, end: float, slip: RampRoad | None = None) -> RampPlan
     """An on-ramp joining at ``join`` [m] into a new lane with no taper that runs on to ``end`` [m]
     (the map's edge); the map's truth makes that lane the rightmost main lane."""
     return RampPlan("entry", join, end, slip=slip or RampRoad(), tapered=False)
+
+
+def lane_drop_exit(leave: float, exit: RampRoad | None = None) -> RampPlan:
+    """A lane with no taper from the map's upstream edge that leads into an off-ramp at ``leave`` [m]
+    (a lane drop into an exit); the map's truth makes that lane the rightmost main lane."""
+    return RampPlan("exit", 0.0, leave, exit=exit or RampRoad(), tapered=False)
 
 
 def weaving(join: float, leave: float, slip: RampRoad | None = None, exit: RampRoad | None = None) -> RampPlan:
@@ -754,6 +761,23 @@ def lane_gain_entry() -> MapCase:
 
 
 @cache
+def lane_drop_exit_then_lane_gain() -> MapCase:
+    """Three lanes on a left curve (R = 1000 m) whose rightmost lane leads straight into an off-ramp
+    at 600 m (a lane drop into an exit: two lanes go on) and comes back at 1000 m, where a slip road
+    joins as the rightmost lane again and runs on to the map's edge (a lane gain). Both pieces are
+    one main lane with a gap; the ramps join and leave it directly, so their ``lane`` is empty."""
+    length = 1400.0
+    cw = Carriageway(Frame("main", origin=(-40.0, 20.0), heading=0.4, curvature=1.0 / 1000.0), n_lanes=2,
+                     width=3.75, length=length, ramps=[lane_drop_exit(600.0), lane_gain(1000.0, length)])
+    builder = MapBuilder(lanelet_id_seed=12)
+    built = cw.build(builder)
+    (exit_kind, _, dropped, off), (entry_kind, slip, gained, _) = built.ramps
+    built.main_lanes.insert(0, [*dropped, *gained])
+    built.ramps = [(exit_kind, [], [], off), (entry_kind, slip, [], [])]
+    return MapCase(builder.load(), site_truth([built]))
+
+
+@cache
 def ambiguous() -> MapCase:
     """Two single-lane roads, 40 m apart at an angle: no multi-lane carriageway to derive."""
     builder = MapBuilder(lanelet_id_seed=9)
@@ -775,5 +799,6 @@ MAPS: dict[str, Callable[[], MapCase]] = {
     "lane_drop_left": lane_drop_left,
     "two_lane_exit": two_lane_exit,
     "lane_gain_entry": lane_gain_entry,
+    "lane_drop_exit_then_lane_gain": lane_drop_exit_then_lane_gain,
     "ambiguous": ambiguous,
 }

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from povl.data import read_exid
-from povl.features import FeatureConfig, build_scenes, make_batch, prepare
+from povl.features import FeatureConfig, build_scenes, make_batch, open_prepared, prepare
 from povl.features.config import FEATURE_NAMES
 from povl.features.features import compute_features
 from povl.features.samples import sample_index
+from povl.plan.scenarios import find_scenarios, load_scene
 from povl.road import LANE_EXPECT_MERGING, LANE_MERGE, PATH_MAIN
 from povl.road.site import site_lanelets_from_description
 
@@ -37,7 +38,7 @@ def test_ramp_rows_are_in_the_ramps_frame_and_lane(ramp_dataset: Path, recording
     on_exit_road = np.isin(lanelet, ramp.exit_road)
     assert on_exit_road.sum() > 50, "vehicles take the off-ramp"
     # every row on the off-ramp follows the ramp's path, near its centre line, in the auxiliary slot
-    assert np.all(scene.path[on_exit_road] == PATH_MAIN + 1)
+    assert np.all(scene.path[on_exit_road] == scene.road.leave_path_id(0))
     assert np.all(scene.slot[on_exit_road] == 0)
     assert np.abs(scene.d_slip[on_exit_road]).max() < 1.5
     assert np.all(scene.ramp == 0), "a one-ramp site: every row belongs to its ramp"
@@ -87,19 +88,44 @@ def test_futures_of_ramp_samples_rebuild_the_recorded_positions(ramp_dataset: Pa
     rows, lengths = rows[pick], lengths[pick].astype(np.int64)
     frenet = np.stack([scene.s_main, scene.d_main, scene.s_slip, scene.d_slip], axis=1)
     batch = make_batch(compute_features(scene, CONFIG), frenet, scene.path, rows, lengths, CONFIG)
-    path = scene.road.ramps[0].path
     s = batch.origin[:, None, 0] + batch.future[..., 0]
     d = batch.origin[:, None, 1] + batch.future[..., 1]
-    x, y = path.to_cartesian(s, d)
+    x, y = np.empty_like(s), np.empty_like(s)
+    for path_id in np.unique(batch.path):  # each sample in the frame of its own path at its current step
+        own = batch.path == path_id
+        x[own], y[own] = scene.road.path(int(path_id)).to_cartesian(s[own], d[own])
+    assert len(np.unique(batch.path)) == (2 if recording_id == 1 else 1), "weaving: join and leave paths"
     future = rows[:, None] + np.arange(1, CONFIG.horizon + 1)[None, :]
     np.testing.assert_allclose(x, scene.x[future], atol=1e-3)
     np.testing.assert_allclose(y, scene.y[future], atol=1e-3)
 
 
-def test_prepare_names_each_recordings_ramps(ramp_dataset: Path, tmp_path: Path) -> None:
-    splits = tmp_path / "splits.yaml"
-    splits.write_text("train: [1, 2]\n")
-    manifest, _ = prepare(ramp_dataset, tmp_path / "prepared", splits_file=splits, workers=1, progress=False)
+@pytest.fixture(scope="module")
+def ramp_prepared(ramp_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("ramp_prepared")
+    (out / "splits.yaml").write_text("train: [1, 2]\n")
+    prepare(ramp_dataset, out / "prepared", splits_file=out / "splits.yaml", workers=1, progress=False)
+    return out / "prepared"
+
+
+def test_weaving_scenarios_are_vehicles_from_the_slip_road_that_merge(ramp_dataset: Path, ramp_prepared: Path) -> None:
+    manifest, recordings = open_prepared(ramp_prepared)
+    record = next(r for r in manifest["recordings"] if r["recording_id"] == 1)
+    scene = load_scene(next(r for r in recordings if r.recording_id == 1), record, 0.2)
+    scenarios = find_scenarios(scene, (0, 5))
+    assert scenarios and {s.ramp for s in scenarios} == {"weaving-1"}
+    recording = read_exid(ramp_dataset / "data" / "01_tracks.csv")
+    ramp = site_lanelets_from_description(recording.road.site).carriageways[0].ramps[0]
+    first_lanelet = recording.tracks.groupby("track_id")["lanelet_id"].first()
+    from_main = set(first_lanelet.index[~first_lanelet.isin(ramp.lanelets)])
+    last_lanelet = recording.tracks.groupby("track_id")["lanelet_id"].last()
+    exiting = set(last_lanelet.index[last_lanelet.isin(ramp.exit_road)])
+    assert from_main & exiting, "main-road vehicles leave by the off-ramp through the weaving lane"
+    assert not {s.track_id for s in scenarios} & from_main, "a vehicle that came from the main road is no merge"
+
+
+def test_prepare_names_each_recordings_ramps(ramp_prepared: Path) -> None:
+    manifest, _ = open_prepared(ramp_prepared)
     roads = {r["recording_id"]: r["roads"] for r in manifest["recordings"]}
     assert roads == {1: {"0": {"name": "carriageway-0", "ramps": ["weaving-1"]}},
                      2: {"0": {"name": "carriageway-0", "ramps": ["exit-1"]}}}

@@ -262,7 +262,8 @@ def demo(out_dir: Path, data_dir: Path | None, splits: Path | None, preset: str,
 @click.option("--site", "site_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Check this site file against the map instead of deriving the roles.")
 @click.option("--write", "write_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Site file to write for editing [default: <map name>.yaml in the current folder].")
+              help="Site file to write for editing [default: <map name>.yaml in the current folder, "
+                   "never over an existing one].")
 @click.option("--png", "png_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Picture of the lane roles [default: <map name>.png in the current folder].")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
@@ -289,6 +290,9 @@ def sites(map_path: Path, site_file: Path | None, write_path: Path | None, png_p
     )
 
     lanelet_map = load_lanelet_map_centred(map_path)
+    if site_file is None and write_path is None and Path(f"{map_path.stem}.yaml").exists():
+        raise PovlInputError(f"{map_path.stem}.yaml exists (an edited site file?): pass --write FILE to choose "
+                             "where the derived one goes, or --site FILE to check it")
     write_path = write_path or Path(f"{map_path.stem}.yaml")
     png_path = png_path or Path(f"{map_path.stem}.png")
     if site_file is not None:
@@ -313,7 +317,8 @@ def sites(map_path: Path, site_file: Path | None, write_path: Path | None, png_p
         write_site_file(site, write_path, map_path.name)
     plot_site(lanelet_map, site, png_path, map_path.name)
     if as_json:
-        click.echo(json.dumps({**summary, "site_file": str(write_path), "png": str(png_path)}, indent=2))
+        written = None if site_file is not None else str(write_path)
+        click.echo(json.dumps({**summary, "site_file": written, "png": str(png_path)}, indent=2))
         return
     click.echo(summary_text(summary))
     click.echo(f"wrote {png_path}" + ("" if site_file is not None else f" and {write_path}"))

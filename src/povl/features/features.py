@@ -24,17 +24,16 @@ from povl.road import PATH_MAIN
 def _path_heading(scene: Scene) -> NDArray[np.float64]:
     """Heading [rad] of each row's associated path at its position."""
     heading = scene.road.main_path.heading_at(scene.s_main)
-    for r, ramp in enumerate(scene.road.ramps):
-        rows = scene.path == r + 1
+    for path_id, path in enumerate(scene.road.paths[1:], start=1):
+        rows = scene.path == path_id
         if rows.any():
-            heading[rows] = ramp.path.heading_at(scene.s_slip[rows])
+            heading[rows] = path.heading_at(scene.s_slip[rows])
     return heading
 
 
 def _ramp_width(scene: Scene) -> NDArray[np.float64]:
     """Lane width [m] of the ramp road whose path each row follows (NaN on the main path)."""
-    widths = np.array([np.nan, *(ramp.width for ramp in scene.road.ramps)])
-    return widths[scene.path]
+    return scene.road.path_width()[scene.path]
 
 
 def compute_features(scene: Scene, config: FeatureConfig) -> NDArray[np.float32]:

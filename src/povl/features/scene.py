@@ -28,6 +28,9 @@ from povl.road.lanelet_road import LaneletLocator
 from povl.road.site import check_lanelets_in_map
 from povl.trackops import cumulative_max, track_bounds
 
+# a lanelet's role: main lane, slip road, auxiliary lane, off-ramp
+ROLE_MAIN, ROLE_SLIP, ROLE_LANE, ROLE_EXIT = 0, 1, 2, 3
+
 
 @dataclass
 class Scene:
@@ -94,12 +97,14 @@ class SiteRoads:
         site: the lanelet roles (exiD), else ``None``.
         lanelet_road: lanelet id -> road key, for every modelled lanelet (exiD).
         lanelet_ramp: lanelet id -> ramp index within its carriageway (-1 for main lanes).
+        lanelet_role: lanelet id -> ``ROLE_MAIN``, ``ROLE_SLIP``, ``ROLE_LANE`` or ``ROLE_EXIT``.
     """
 
     roads: dict[int, RoadModel]
     site: SiteLanelets | None = None
     lanelet_road: dict[int, int] = field(default_factory=dict)
     lanelet_ramp: dict[int, int] = field(default_factory=dict)
+    lanelet_role: dict[int, int] = field(default_factory=dict)
     lanelet_map: Any = None
 
     def locate(self, lanelet_id: NDArray[np.int64], x: NDArray[np.float64], y: NDArray[np.float64]
@@ -112,17 +117,19 @@ class SiteRoads:
             ids[unknown] = locator.locate(np.asarray(x)[unknown], np.asarray(y)[unknown])
         return ids
 
-    def lookup(self, lanelet_id: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        """Road key (-1: not modelled) and ramp index (-1: main lane) of each of ``lanelet_id``."""
+    def lookup(self, lanelet_id: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+        """Road key (-1: not modelled), ramp index (-1: main lane) and role of each of ``lanelet_id``."""
         ids = np.asarray(lanelet_id, np.int64)
         known = np.array(sorted(self.lanelet_road), dtype=np.int64)
         if len(known) == 0:
-            return np.full(ids.shape, -1, np.int64), np.full(ids.shape, NO_RAMP, np.int64)
+            return (np.full(ids.shape, -1, np.int64), np.full(ids.shape, NO_RAMP, np.int64),
+                    np.full(ids.shape, ROLE_MAIN, np.int64))
         road = np.array([self.lanelet_road[i] for i in known], dtype=np.int64)
         ramp = np.array([self.lanelet_ramp[i] for i in known], dtype=np.int64)
+        role = np.array([self.lanelet_role[i] for i in known], dtype=np.int64)
         pos = np.clip(np.searchsorted(known, ids), 0, len(known) - 1)
         hit = known[pos] == ids
-        return np.where(hit, road[pos], -1), np.where(hit, ramp[pos], NO_RAMP)
+        return np.where(hit, road[pos], -1), np.where(hit, ramp[pos], NO_RAMP), np.where(hit, role[pos], ROLE_MAIN)
 
 
 def site_lanelets(road: ExidRoad) -> SiteLanelets:
@@ -148,14 +155,18 @@ def site_roads(recording: Recording) -> SiteRoads:
     roads = road_from_site(road.lanelet_map, site)
     lanelet_road: dict[int, int] = {}
     lanelet_ramp: dict[int, int] = {}
+    lanelet_role: dict[int, int] = {}
     for key, carriageway in enumerate(site.carriageways):
         for lane in carriageway.main_lanes:
             lanelet_road.update(dict.fromkeys(lane, key))
             lanelet_ramp.update(dict.fromkeys(lane, NO_RAMP))
+            lanelet_role.update(dict.fromkeys(lane, ROLE_MAIN))
         for index, ramp in enumerate(carriageway.ramps):
             lanelet_road.update(dict.fromkeys(ramp.lanelets, key))
             lanelet_ramp.update(dict.fromkeys(ramp.lanelets, index))
-    return SiteRoads(dict(enumerate(roads)), site, lanelet_road, lanelet_ramp, road.lanelet_map)
+            for role, ids in ((ROLE_SLIP, ramp.slip_road), (ROLE_LANE, ramp.lane), (ROLE_EXIT, ramp.exit_road)):
+                lanelet_role.update(dict.fromkeys(ids, role))
+    return SiteRoads(dict(enumerate(roads)), site, lanelet_road, lanelet_ramp, lanelet_role, road.lanelet_map)
 
 
 def road_of(recording: Recording) -> dict[int, RoadModel]:
@@ -179,10 +190,11 @@ def build_scenes(recording: Recording, config: FeatureConfig, report: dict[str, 
     roads = site_roads(recording)
     if roads.site is not None:
         lanelet = roads.locate(sampled["lanelet_id"].to_numpy(), sampled["x"].to_numpy(), sampled["y"].to_numpy())
-        key, ramp = roads.lookup(lanelet)
+        key, ramp, role = roads.lookup(lanelet)
     else:
         key = sampled["direction"].to_numpy().astype(np.int64)
         ramp = np.full(len(sampled), NO_RAMP, np.int64)
+        role = np.full(len(sampled), ROLE_MAIN, np.int64)
     if report is not None:
         report["off_road_rows"] = int(np.sum(~np.isin(key, list(roads.roads))))
     scenes = []
@@ -190,7 +202,7 @@ def build_scenes(recording: Recording, config: FeatureConfig, report: dict[str, 
         mine = key == road_key
         if not mine.any():
             continue
-        scenes.append(_scene(sampled[mine], ramp[mine], road, road_key, step_frames))
+        scenes.append(_scene(sampled[mine], ramp[mine], role[mine], road, road_key, step_frames, config.horizon))
     if not scenes:
         raise PovlInputError(f"recording {recording.recording_id}: no vehicles of classes {config.vehicle_classes}"
                              " on a modelled road")
@@ -213,32 +225,73 @@ def _nearest_ramp(road: RoadModel, s: NDArray[np.float64], candidates: list[int]
     return np.asarray(candidates, np.int64)[np.argmin(gap, axis=1)]
 
 
-def _ramp_paths(road: RoadModel, segment: NDArray[np.int64], slot_main: NDArray[np.int64],
-                s_main: NDArray[np.float64], lanelet_ramp: NDArray[np.int64]) -> NDArray[np.int64]:
-    """Ramp (index, or -1) whose path each row follows: a vehicle that starts right of the main lanes
-    follows its on-ramp's path until it first reaches a main lane; a vehicle on an off-ramp's lanelets
-    right of the main lanes follows that off-ramp's path."""
-    out = np.full(len(segment), NO_RAMP, np.int64)
+def _latest(mark: NDArray[np.bool_], first: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Index of the latest row at or before each row, within its segment, where ``mark`` holds (-1: none)."""
+    index = np.where(mark, np.arange(len(mark)), -1).astype(np.float64)
+    return cumulative_max(index, first).astype(np.int64)
+
+
+def _next(mark: NDArray[np.bool_], segment: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Index of the next row at or after each row, within its segment, where ``mark`` holds (-1: none)."""
+    n = len(mark)
+    reversed_segment = segment[::-1]
+    first, _ = track_bounds(reversed_segment)
+    found = _latest(mark[::-1], first)[::-1]
+    return np.where(found >= 0, n - 1 - found, -1)
+
+
+def _path_ids(road: RoadModel, segment: NDArray[np.int64], slot_main: NDArray[np.int64],
+              lanelet_ramp: NDArray[np.int64], lanelet_role: NDArray[np.int64]) -> NDArray[np.int64]:
+    """The reference path (id, see :attr:`RoadModel.paths`) each row follows.
+
+    A vehicle on a joining ramp's slip road, or first seen on its auxiliary lane, follows that
+    ramp's path until it next reaches a main lane; a vehicle on a leaving ramp's lanelets (its
+    auxiliary lane unless it joined there, its off-ramp always) right of the main lanes follows
+    the ramp's leave path; every other row follows the main path.
+    """
+    out = np.full(len(segment), PATH_MAIN, np.int64)
     first, _ = track_bounds(segment)
-    on_main_lane = ((slot_main >= 1) & (slot_main < road.n_slots)).astype(np.float64)
-    joining = [r for r, ramp in enumerate(road.ramps) if ramp.joins]
-    if joining:
-        crossed = cumulative_max(on_main_lane, first) > 0
-        starts_right = slot_main[first] <= MERGE_SLOT
-        own = lanelet_ramp[first]
-        named = np.isin(own, joining)
-        entry_ramp = np.where(named, own, _nearest_ramp(road, s_main[first], joining))
-        rows = starts_right & ~crossed
-        out[rows] = entry_ramp[rows]
+    is_first = np.arange(len(segment)) == first
+    right = slot_main <= MERGE_SLOT
+    last_main = _latest((slot_main >= 1) & (slot_main < road.n_slots), first)
+    joined_at = np.full(len(segment), -1, np.int64)
+    for r, ramp in enumerate(road.ramps):
+        if ramp.joins:
+            first_on_lane = is_first & right & (lanelet_role == ROLE_LANE)
+            mark = (lanelet_ramp == r) & ((lanelet_role == ROLE_SLIP) | first_on_lane)
+            latest = _latest(mark, first)
+            joining = (latest > last_main) & (latest > joined_at)
+            out[joining] = r + 1
+            joined_at = np.where(joining, latest, joined_at)
     for r, ramp in enumerate(road.ramps):
         if ramp.leaves:
-            leaving = (out == NO_RAMP) & (lanelet_ramp == r) & (slot_main <= MERGE_SLOT)
-            out[leaving] = r
+            on_ramp = (lanelet_ramp == r) & right
+            leaving = on_ramp & ((lanelet_role == ROLE_EXIT) | ((lanelet_role == ROLE_LANE) & (out == PATH_MAIN)))
+            out[leaving] = road.leave_path_id(r)
     return out
 
 
-def _scene(rows: pd.DataFrame, lanelet_ramp: NDArray[np.int64], road: RoadModel, key: int,
-           step_frames: int) -> Scene:
+def _frames(path: NDArray[np.int64], segment: NDArray[np.int64], horizon: int) -> NDArray[np.int64]:
+    """The ramp path (id, 0: none) whose frame holds each row's ramp coordinates.
+
+    A row on a ramp path is in that frame; a main-path row is in the frame of the ramp path its
+    segment used last if that was at most ``horizon`` rows before (the futures of that path's rows
+    reach it), else in the frame of the next ramp path it uses, else of the last one.
+    """
+    first, _ = track_bounds(segment)
+    on_ramp = path != PATH_MAIN
+    last = _latest(on_ramp, first)
+    nxt = _next(on_ramp, segment)
+    rows = np.arange(len(path))
+    recent = (last >= 0) & (rows - last <= horizon)
+    frame = np.where(on_ramp, path, np.where(recent, path[np.maximum(last, 0)],
+                                             np.where(nxt >= 0, path[np.maximum(nxt, 0)],
+                                                      np.where(last >= 0, path[np.maximum(last, 0)], PATH_MAIN))))
+    return frame
+
+
+def _scene(rows: pd.DataFrame, lanelet_ramp: NDArray[np.int64], lanelet_role: NDArray[np.int64], road: RoadModel,
+           key: int, step_frames: int, horizon: int) -> Scene:
     track_id = rows["track_id"].to_numpy()
     step = rows["frame"].to_numpy() // step_frames
     segment = _segments(track_id, step)
@@ -250,26 +303,22 @@ def _scene(rows: pd.DataFrame, lanelet_ramp: NDArray[np.int64], road: RoadModel,
     d_slip = np.full(len(rows), np.nan)
     ramp = np.full(len(rows), NO_RAMP, dtype=np.int64)
     if road.ramps:
-        on_path = _ramp_paths(road, segment, slot_main, s_main, lanelet_ramp)
-        # each row's ramp coordinates are in the frame of the last ramp path its segment used (the
-        # first one before it used any); a segment is cut where that frame changes
-        first, _ = track_bounds(segment)
-        index = np.where(on_path >= 0, np.arange(len(rows)), -1)
-        latest = cumulative_max(index.astype(np.float64), first).astype(np.int64)
-        seg_first_ramp_row = np.full(segment[-1] + 1, -1, np.int64)
-        used = np.flatnonzero(on_path >= 0)[::-1]
-        seg_first_ramp_row[segment[used]] = used
-        latest = np.where(latest >= 0, latest, seg_first_ramp_row[segment])
-        frame = np.where(latest >= 0, on_path[np.maximum(latest, 0)], NO_RAMP)
-        cut = np.concatenate([[False], (frame[1:] != frame[:-1]) & (segment[1:] == segment[:-1])])
+        path_id = _path_ids(road, segment, slot_main, lanelet_ramp, lanelet_role)
+        frame = _frames(path_id, segment, horizon)
+        # a row whose own ramp path differs from the frame the futures of earlier rows need (two ramp
+        # paths within one horizon) starts a new observation
+        same = segment[1:] == segment[:-1]
+        cut = np.concatenate([[False], same & (frame[1:] != frame[:-1]) & (path_id[1:] != PATH_MAIN)
+                              & (frame[:-1] != PATH_MAIN)])
         if cut.any():
             segment = _segments(track_id, step, cut)
-        path[on_path >= 0] = on_path[on_path >= 0] + 1
-        for r, ramp_model in enumerate(road.ramps):
-            need = frame == r
+        path[:] = path_id
+        for index, ramp_path in enumerate(road.paths[1:], start=1):
+            need = frame == index
             if need.any():
-                s_slip[need], d_slip[need] = ramp_model.path.to_frenet(x[need], y[need])
-        ramp = np.where(lanelet_ramp >= 0, lanelet_ramp, _nearest_ramp(road, s_main, list(range(len(road.ramps)))))
+                s_slip[need], d_slip[need] = ramp_path.to_frenet(x[need], y[need])
+        nearest = _nearest_ramp(road, s_main, list(range(len(road.ramps))))
+        ramp = np.where(lanelet_ramp >= 0, lanelet_ramp, nearest)
     lowest = np.where(road.slot_exists(np.zeros_like(slot_main), s_main), 0, 1)
     slot = np.clip(slot_main, lowest, road.n_slots - 1)
     slot[path != PATH_MAIN] = MERGE_SLOT

@@ -41,7 +41,7 @@ class Prediction:
         s = batch.origin[:, None, 0] + self.mean[..., 0]
         d = batch.origin[:, None, 1] + self.mean[..., 1]
         for key, road in roads.items():
-            for path_id in range(len(road.ramps) + 1):
+            for path_id in range(len(road.paths)):
                 rows = (np.asarray(direction) == key) & (batch.path == path_id)
                 if rows.any():
                     path = road.path(path_id)

@@ -86,7 +86,7 @@ class ModelForecaster:
         """Displacements in each vehicle's path frame -> main-frame positions ``(M, H, 2)`` [m]."""
         s = batch.origin[:, None, 0] + mean[..., 0]
         d = batch.origin[:, None, 1] + mean[..., 1]
-        for path_id in range(1, len(scene.road.ramps) + 1):
+        for path_id in range(1, len(scene.road.paths)):
             rows = batch.path == path_id
             if rows.any():
                 x, y = scene.road.path(path_id).to_cartesian(s[rows], d[rows])

@@ -115,8 +115,8 @@ def load_scene(prepared: PreparedRecording, record: dict[str, Any], dt: float, r
 
 def find_scenarios(scene: RecordingScene, start_offsets: tuple[int, ...] = (0, 5, 10),
                    min_lane_left: float = 30.0, road_key: int = 0) -> list[Scenario]:
-    """Every vehicle that drives on an on-ramp's auxiliary lane and then enters a main lane, at each start
-    offset, for every on-ramp (entry or weaving) of the scene's carriageway.
+    """Every vehicle that comes from an on-ramp's slip road, drives on its auxiliary lane and then enters
+    a main lane, at each start offset, for every on-ramp (entry or weaving) of the scene's carriageway.
 
     The first start is the vehicle's first step on the auxiliary lane (``s >= lane_range[0]``, slot 0);
     each offset (in steps) after it is a further scenario, provided the vehicle is then still on the
@@ -128,8 +128,9 @@ def find_scenarios(scene: RecordingScene, start_offsets: tuple[int, ...] = (0, 5
     ramp_of_row = np.asarray(scene.arrays["ramp"]).astype(np.int64)
     for index, ramp in enumerate(scene.road.ramps):
         if ramp.joins and ramp.lane_range is not None:
-            out += _ramp_scenarios(scene, ramp.lane_range, ramp_of_row == index, start_offsets, min_lane_left,
-                                   road_key, ramp.name)
+            joined = np.asarray(scene.arrays["path"]) == index + 1  # came from this ramp's slip road
+            on_ramp = (ramp_of_row == index) & joined
+            out += _ramp_scenarios(scene, ramp.lane_range, on_ramp, start_offsets, min_lane_left, road_key, ramp.name)
     return out
 
 
@@ -142,12 +143,14 @@ def _ramp_scenarios(scene: RecordingScene, lane_range: tuple[float, float], on_r
     segment = np.asarray(scene.arrays["segment"]).astype(np.int64)
     track_id = np.asarray(scene.arrays["track_id"])
     step = np.asarray(scene.arrays["step"]).astype(np.int64)
-    merged_segments = np.unique(segment[slot >= 1])
     out: list[Scenario] = []
-    candidate_segments = np.unique(segment[on_lane])
-    candidate_segments = candidate_segments[np.isin(candidate_segments, merged_segments)]
-    rows_of = np.flatnonzero(on_lane & np.isin(segment, candidate_segments))
+    rows_of = np.flatnonzero(on_lane)
     firsts = rows_of[np.concatenate([[True], segment[rows_of][1:] != segment[rows_of][:-1]])] if len(rows_of) else []
+    # the vehicle merges: a main-lane row of its segment comes after its first step on the lane
+    last_main = np.full(int(segment.max()) + 1 if len(segment) else 0, -1, np.int64)
+    main_rows = np.flatnonzero(slot >= 1)
+    np.maximum.at(last_main, segment[main_rows], main_rows)
+    firsts = [f for f in firsts if last_main[segment[f]] > f]
     for first in firsts:
         for offset in start_offsets:
             row = int(first) + int(offset)

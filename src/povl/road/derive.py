@@ -56,6 +56,7 @@ BESIDE_SHARE = 0.5
 SAME_HEADING_COS = 0.9
 MIN_CARRIAGEWAY_M = 100.0
 MAP_EDGE_M = 30.0
+SIDE_BY_SIDE_M = 10.0  # auxiliary lanes that overlap along the carriageway by more than this lie side by side
 
 
 def _routing(lanelet_map: Any) -> tuple[Any, Any]:
@@ -94,6 +95,9 @@ class _MapGeometry:
         self.centre = {i: _points(self.lanelets[i].centerline) for i in self.ids}
         self.length = {i: _arc_length(self.centre[i]) for i in self.ids}
         self.width = {i: self._width(self.lanelets[i]) for i in self.ids}
+        if not self.ids:
+            self.beside_share, self.open_share, self.beside_pairs = {}, {}, set()
+            return
         self.beside_share, self.open_share, self.beside_pairs = self._beside()
 
     @staticmethod
@@ -167,6 +171,9 @@ class _Deriver:
     def __init__(self, lanelet_map: Any, source: str) -> None:
         rules, self.graph = _routing(lanelet_map)
         self.geo = _MapGeometry(lanelet_map, rules)
+        if not self.geo.ids:
+            self.succ, self.pred, self.carriageway = {}, {}, set()
+            return
         self.source = source
         ll = self.geo.lanelets
         self.succ = {i: [f.id for f in self.graph.following(ll[i]) if f.id in ll] for i in self.geo.ids}
@@ -194,6 +201,8 @@ class _Deriver:
         )
 
     def derive(self) -> SiteLanelets:
+        if not self.geo.ids:
+            raise self.fail("no lanelet a vehicle may drive on")
         edges = [(a, b) for a in self.carriageway for b in self.succ[a] if b in self.carriageway]
         edges += [(a, b) for a, b in self.geo.beside_pairs if a in self.carriageway and b in self.carriageway]
         groups = [g for g in _components(self.carriageway, edges) if self._is_carriageway(g)]
@@ -283,6 +292,7 @@ class _Deriver:
                                    and column[a] == column[b]])
         main_runs: dict[int, list[int]] = defaultdict(list)
         ramps: list[tuple[float, RampLanelets]] = []
+        ramp_columns: list[tuple[int, int]] = []
         for run in runs:
             ordered = sorted(run, key=lambda i: start_s[i])
             head, tail = ordered[0], ordered[-1]
@@ -297,9 +307,14 @@ class _Deriver:
             if not fed and not leads:
                 main_runs[column[head]].extend(ordered)
                 continue
+            ramp_columns.append((column[head], head))
             ramps.append((start_s[head], self._ramp(ordered, fed, leads)))
         if not main_runs:
             raise self.fail("a carriageway has no main lane")
+        for ramp_column, head in ramp_columns:
+            if ramp_column > min(main_runs):
+                raise self.fail(f"a ramp joins or leaves on the left of the carriageway (lanelet {head}), "
+                                "which the road model does not hold")
         lanes = [sorted(main_runs[c], key=lambda i: start_s[i]) for c in sorted(main_runs)]
         for lane in lanes:  # ramps that join or leave a main lane with no auxiliary lane
             for i in lane:
@@ -311,7 +326,7 @@ class _Deriver:
                         ramps.append((start_s[i], RampLanelets("", "entry", self._chain(p, forward=False), [], [])))
         lane_ramps = sorted((r for _, r in ramps if r.lane), key=lambda r: start_s[r.lane[0]])
         for a, b in pairwise(lane_ramps):
-            if start_s[b.lane[0]] < start_s[a.lane[-1]]:
+            if start_s[b.lane[0]] < extent[a.lane[-1]][1] - SIDE_BY_SIDE_M:
                 raise self.fail(f"auxiliary lanes {a.lane[0]} and {b.lane[0]} lie side by side")
         ramps.sort(key=lambda item: item[0])
         return lanes, ramps

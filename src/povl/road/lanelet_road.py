@@ -6,6 +6,7 @@ otherwise from the map itself (:func:`povl.road.derive.derive_site_lanelets`).
 
 from __future__ import annotations
 
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -44,18 +45,44 @@ def _sampled(path: ReferencePath, pts: np.ndarray, grid: np.ndarray) -> tuple[np
     return np.interp(grid, s[order], d[order]), present
 
 
+def lane_pieces(lanelet_map: Any, lane: list[int], gap_m: float = 0.5) -> list[list[int]]:
+    """A lane's lanelets split where one does not end where the next starts (a lane that drops and
+    comes back, e.g. into an exit and out of a later entry, is two pieces)."""
+    pieces = [[lane[0]]]
+    for a, b in pairwise(lane):
+        end = bound_points(lanelet_map, [a], "centerline")[-1]
+        start = bound_points(lanelet_map, [b], "centerline")[0]
+        if np.hypot(*(end - start)) > gap_m:
+            pieces.append([])
+        pieces[-1].append(b)
+    return pieces
+
+
 def _reference_lane(lanelet_map: Any, main_lanes: list[list[int]]) -> int:
-    """The rightmost main lane that runs (nearly) the carriageway's whole length."""
-    lengths = [_polyline_length(bound_points(lanelet_map, lane, "centerline")) for lane in main_lanes]
+    """The rightmost main lane that runs (nearly) the carriageway's whole length without a gap."""
+    lengths = [_polyline_length(bound_points(lanelet_map, lane, "centerline"))
+               if len(lane_pieces(lanelet_map, lane)) == 1 else 0.0 for lane in main_lanes]
     return next(k for k, length in enumerate(lengths) if length >= FULL_LENGTH_SHARE * max(lengths))
+
+
+def _lane_bound(lanelet_map: Any, main: ReferencePath, lane: list[int], side: str, grid: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """A main lane's bound on ``grid`` and where the lane exists, piece by piece."""
+    value = np.full(len(grid), np.nan)
+    present = np.zeros(len(grid), dtype=bool)
+    for piece in lane_pieces(lanelet_map, lane):
+        piece_value, piece_present = _sampled(main, bound_points(lanelet_map, piece, side), grid)
+        value = np.where(np.isnan(value) | piece_present, piece_value, value)
+        present |= piece_present
+    return value, present
 
 
 def _main_boundaries(lanelet_map: Any, main: ReferencePath, lanes: list[list[int]], grid: np.ndarray) -> np.ndarray:
     """``(n_lanes + 1, K)`` boundaries of the main lanes; an absent lane collapses onto its right boundary."""
     lower, upper, present = [], [], []
     for lane in lanes:
-        right, has = _sampled(main, bound_points(lanelet_map, lane, "rightBound"), grid)
-        left, _ = _sampled(main, bound_points(lanelet_map, lane, "leftBound"), grid)
+        right, has = _lane_bound(lanelet_map, main, lane, "rightBound", grid)
+        left, _ = _lane_bound(lanelet_map, main, lane, "leftBound", grid)
         lower.append(right)
         upper.append(left)
         present.append(has)
@@ -98,27 +125,38 @@ def _ramp_model(
         lane_range = (float(ms.min()), float(ms.max()))
         inside = (grid >= lane_range[0]) & (grid <= lane_range[1])
         lane_right = np.where(inside, np.interp(grid, ms, md), np.nan)
-    centre = bound_points(lanelet_map, [*ramp.slip_road, *ramp.lane, *ramp.exit_road], "centerline")
-    if ramp.slip_road:
+    joins = bool(ramp.slip_road)
+    centre = bound_points(lanelet_map, [*ramp.slip_road, *ramp.lane] if joins else [*ramp.lane, *ramp.exit_road],
+                          "centerline")
+    if joins:
         slip = bound_points(lanelet_map, ramp.slip_road, "centerline")
         start = _beside_span(main, slip, edge_d, grid, at_end=True)
         width = _road_width(lanelet_map, ramp.slip_road)
         origin = _polyline_length(slip)
+        centre = _continued(main, centre)
     else:
         start = lane_range[0] if lane_range is not None else float(main.to_frenet(*centre[0])[0])
         width = _road_width(lanelet_map, ramp.exit_road)
         origin = 0.0
+    leave_path = None
     if ramp.exit_road:
         exit_road = bound_points(lanelet_map, ramp.exit_road, "centerline")
         end = _beside_span(main, exit_road, edge_d, grid, at_end=False)
+        if joins:  # a weaving section: who leaves by its off-ramp follows the off-ramp
+            leave_path = ReferencePath(bound_points(lanelet_map, [*ramp.lane, *ramp.exit_road], "centerline"))
     else:
         end = lane_range[1] if lane_range is not None else float(main.to_frenet(*centre[-1])[0])
-        end_s, end_d = main.to_frenet(centre[-1, 0], centre[-1, 1])
-        extra_s = float(end_s) + np.arange(GRID_SPACING_M * 2, SLIP_CONTINUATION_M, GRID_SPACING_M * 2)
-        ex, ey = main.to_cartesian(extra_s, float(end_d))
-        centre = np.vstack([centre, np.stack([ex, ey], axis=1)])
     path = ReferencePath(centre, s_origin=origin)
-    return Ramp(ramp.name, ramp.kind, path, lane_range, (start, end), width), lane_right
+    return Ramp(ramp.name, ramp.kind, path, lane_range, (start, end), width, leave_path), lane_right
+
+
+def _continued(main: ReferencePath, centre: np.ndarray) -> np.ndarray:
+    """A joining ramp's centre line continued beyond its end parallel to the carriageway, so that a
+    vehicle that has joined keeps a frame that follows the road it drives on."""
+    end_s, end_d = main.to_frenet(centre[-1, 0], centre[-1, 1])
+    extra_s = float(end_s) + np.arange(GRID_SPACING_M * 2, SLIP_CONTINUATION_M, GRID_SPACING_M * 2)
+    ex, ey = main.to_cartesian(extra_s, float(end_d))
+    return np.vstack([centre, np.stack([ex, ey], axis=1)])
 
 
 def _road_width(lanelet_map: Any, ids: list[int]) -> float:

@@ -46,15 +46,16 @@ class Ramp:
     Attributes:
         name: e.g. ``entry-1``.
         kind: ``entry``, ``weaving`` or ``exit``.
-        path: entry: the slip road's centre line, continued along the acceleration lane's and beyond
-            it parallel to the carriageway, ``s = 0`` [m] where the slip road becomes the
-            acceleration lane; weaving: slip road, auxiliary lane and off-ramp, ``s = 0`` where the
-            auxiliary lane starts; exit: deceleration lane and off-ramp, ``s = 0`` where it starts.
+        path: entry and weaving: the slip road's centre line, continued along the auxiliary lane's
+            and beyond it parallel to the carriageway, ``s = 0`` [m] where the slip road becomes the
+            auxiliary lane; exit: deceleration lane and off-ramp, ``s = 0`` where it starts.
         lane_range: ``(s_start, s_end)`` [m] of the auxiliary lane in the main frame, or ``None``
             where the ramp joins or leaves a main lane directly.
         beside_range: ``(s_start, s_end)`` [m], main frame, over which the ramp (its slip road,
             auxiliary lane and off-ramp) runs beside the carriageway.
         width: lane width [m] of its slip road (entry, weaving) or off-ramp (exit).
+        leave_path: weaving only: the auxiliary lane's centre line continued along the off-ramp,
+            ``s = 0`` where the auxiliary lane starts, for the vehicles that leave by it.
     """
 
     name: str
@@ -63,6 +64,7 @@ class Ramp:
     lane_range: tuple[float, float] | None
     beside_range: tuple[float, float]
     width: float
+    leave_path: ReferencePath | None = None
 
     @property
     def joins(self) -> bool:
@@ -85,7 +87,7 @@ class RoadModel:
             auxiliary lane (or the path's start).
         grid_s: ``(K,)`` main-frame ``s`` [m] at which boundaries are sampled, increasing.
         boundaries: ``(n_slots + 1, K)`` main-frame ``d`` [m] of the slot boundaries, right to left.
-        ramps: the carriageway's ramps in driving order; ramp ``r`` is path ``r + 1``.
+        ramps: the carriageway's ramps in driving order; ramp ``r`` is path ``r + 1`` (see :attr:`paths`).
         name: the carriageway's name.
     """
 
@@ -100,9 +102,27 @@ class RoadModel:
         """Lane slots including the (possibly empty) auxiliary slot 0."""
         return len(self.boundaries) - 1
 
+    @property
+    def paths(self) -> list[ReferencePath]:
+        """Every reference path by id: 0 the main path, ``r + 1`` ramp ``r``'s path, then the leave
+        paths of the weaving ramps in ramp order (see :meth:`leave_path_id`)."""
+        return [self.main_path, *(r.path for r in self.ramps),
+                *(r.leave_path for r in self.ramps if r.leave_path is not None)]
+
     def path(self, index: int) -> ReferencePath:
-        """Reference path ``index``: 0 the main path, ``r + 1`` ramp ``r``'s path."""
-        return self.main_path if index == PATH_MAIN else self.ramps[index - 1].path
+        """Reference path ``index`` (see :attr:`paths`)."""
+        return self.main_path if index == PATH_MAIN else self.paths[index]
+
+    def leave_path_id(self, ramp: int) -> int:
+        """Path id of those who leave by ramp ``ramp``: its leave path (weaving), else its path."""
+        if self.ramps[ramp].leave_path is None:
+            return ramp + 1
+        return 1 + len(self.ramps) + sum(r.leave_path is not None for r in self.ramps[:ramp])
+
+    def path_width(self) -> NDArray[np.float64]:
+        """Lane width [m] of the ramp road of every path id (NaN for the main path)."""
+        return np.array([np.nan, *(r.width for r in self.ramps),
+                         *(r.width for r in self.ramps if r.leave_path is not None)])
 
     @property
     def first_entry(self) -> Ramp | None:

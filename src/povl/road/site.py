@@ -8,7 +8,10 @@ carriageway, one on-ramp, no ``schema_version``) still load.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import pairwise
 from typing import Any, Literal
+
+import numpy as np
 
 from povl.errors import PovlInputError
 
@@ -192,9 +195,43 @@ def _check_disjoint(site: SiteLanelets) -> None:
 
 
 def check_lanelets_in_map(site: SiteLanelets, lanelet_map: Any) -> None:
-    """Raise :class:`PovlInputError` naming the first lanelet of ``site`` that ``lanelet_map`` lacks."""
+    """Raise :class:`PovlInputError` naming the first lanelet of ``site`` that ``lanelet_map`` lacks,
+    or the first pair of a list that is not in driving order.
+
+    Consecutive lanelets of a list must touch (the next starts within ``TOUCH_M`` of where the
+    previous ends); a main lane may instead go on further downstream (a lane that drops and comes
+    back).
+    """
     known = {ll.id for ll in lanelet_map.laneletLayer}
     for c in site.carriageways:
         for lanelet_id in c.lanelets:
             if lanelet_id not in known:
                 raise PovlInputError(f"site file: lanelet {lanelet_id} ({c.name}) is not in the map")
+    for c in site.carriageways:
+        lists = [(f"{c.name} main lane {k}", lane, True) for k, lane in enumerate(c.main_lanes)]
+        lists += [(f"{c.name} {r.name} {role}", getattr(r, role), False)
+                  for r in c.ramps for role in ("slip_road", "lane", "exit_road")]
+        for where, ids, may_gap in lists:
+            for a, b in pairwise(ids):
+                end, heading = _end_of(lanelet_map.laneletLayer[a])
+                start = _start_of(lanelet_map.laneletLayer[b])
+                step = start - end
+                if np.hypot(*step) > TOUCH_M and not (may_gap and float(step @ heading) > 0.0):
+                    raise PovlInputError(f"site file: lanelet {b} does not follow lanelet {a} in {where} "
+                                         "(lanelet lists are in driving order)")
+
+
+TOUCH_M = 1.0
+
+
+def _end_of(lanelet: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Last centre-line point [m] of a lanelet and its unit heading there."""
+    pts = np.array([[p.x, p.y] for p in lanelet.centerline])
+    tangent = pts[-1] - pts[-2]
+    return pts[-1], tangent / max(float(np.hypot(*tangent)), 1e-9)
+
+
+def _start_of(lanelet: Any) -> np.ndarray:
+    """First centre-line point [m] of a lanelet."""
+    first = lanelet.centerline[0]
+    return np.array([first.x, first.y])
