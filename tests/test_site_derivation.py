@@ -3,8 +3,9 @@
 The maps (``tests/lanelet_maps.py``) follow the habits of real maps: ramps of every kind, two
 carriageways, lanes cut at different places, ids shared by a node and a way, exiD line types, a
 connector between two ramps, lane drops, an off-ramp that splits into two lanes, a lane gain at an
-entry, and a map that cannot be derived. The first tests check the maps themselves (through
-lanelet2's routing graph) so that the truth can be trusted.
+entry, a lane that drops into an exit and comes back at a later entry, and a map that cannot be
+derived. The first tests check the maps themselves (through lanelet2's routing graph) so that the
+truth can be trusted.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from itertools import pairwise
 from typing import Any
 
 import lanelet2
+import numpy as np
 import pytest
 
 from povl.errors import PovlInputError
@@ -62,6 +64,16 @@ def assert_chain(graph: Any, layer: Any, chain: list[int]) -> None:
         assert ids(graph.following(layer[a])) == [b], f"{a} -> {b}"
 
 
+def chain_pieces(graph: Any, layer: Any, lane: list[int]) -> list[list[int]]:
+    """``lane`` split where a lanelet is not followed by the next (a lane with a gap)."""
+    pieces = [[lane[0]]]
+    for a, b in pairwise(lane):
+        if b not in ids(graph.following(layer[a])):
+            pieces.append([])
+        pieces[-1].append(b)
+    return pieces
+
+
 # --------------------------------------------------------------------------------------------
 # The maps themselves
 
@@ -87,9 +99,13 @@ def test_routing_graph_follows_the_truth(name: str) -> None:
         joins = {r.slip_road[-1] for r in carriageway.ramps if not r.lane and r.slip_road}
         leaves = {r.exit_road[0] for r in carriageway.ramps if not r.lane and r.exit_road}
         for lane in carriageway.main_lanes:
-            assert_chain(graph, layer, lane)
-            assert set(ids(graph.previous(layer[lane[0]]))) <= joins
-            assert set(ids(graph.following(layer[lane[-1]]))) <= leaves
+            # a lane may drop into an exit and come back at an entry: a gap between two pieces
+            pieces = chain_pieces(graph, layer, lane)
+            for k, piece in enumerate(pieces):
+                assert_chain(graph, layer, piece)
+                before, after = ids(graph.previous(layer[piece[0]])), ids(graph.following(layer[piece[-1]]))
+                assert set(before) <= joins and (k == 0 or before), piece
+                assert set(after) <= leaves and (k == len(pieces) - 1 or after), piece
         for ramp in carriageway.ramps:
             chain = [*ramp.slip_road, *ramp.lane, *ramp.exit_road]
             assert_chain(graph, layer, chain)
@@ -218,3 +234,67 @@ def test_road_model_has_a_slot_per_main_lane_and_one_for_ramps(name: str) -> Non
     assert len(models) == len(truth.carriageways)
     for road, carriageway in zip(models, truth.carriageways, strict=True):
         assert road.n_slots == len(carriageway.main_lanes) + 1, carriageway.name
+
+
+def lanelet_width(lanelet: Any) -> float:
+    """Distance [m] between the middle points of a lanelet's bounds."""
+    left, right = lanelet.leftBound, lanelet.rightBound
+    a, b = left[len(left) // 2], right[len(right) // 2]
+    return float(np.hypot(a.x - b.x, a.y - b.y))
+
+
+def centre_line(layer: Any, lane: list[int]) -> np.ndarray:
+    """``(K, 2)`` centre-line points [m] of a lane's lanelets, in driving order."""
+    return np.array([[p.x, p.y] for i in lane for p in layer[i].centerline], dtype=np.float64)
+
+
+def test_lane_with_a_gap_is_one_slot_absent_between_exit_and_entry() -> None:
+    from povl.road import road_from_site
+
+    case = build("lane_drop_exit_then_lane_gain")
+    truth = truth_of(case)
+    road = road_from_site(case.lanelet_map, truth)[0]
+    layer = case.lanelet_map.laneletLayer
+    carriageway = truth.carriageways[0]
+    exit_ramp, entry_ramp = carriageway.ramps
+    width = float(np.median([lanelet_width(layer[i]) for i in carriageway.main_lanes[0]]))
+
+    def s_of(points: np.ndarray) -> np.ndarray:
+        s, _ = road.main_path.to_frenet(points[:, 0], points[:, 1])
+        return np.asarray(s)
+
+    through = s_of(centre_line(layer, carriageway.main_lanes[1]))
+    s_exit = float(s_of(centre_line(layer, exit_ramp.exit_road[:1]))[0])
+    s_entry = float(s_of(centre_line(layer, entry_ramp.slip_road[-1:]))[-1])
+    first_third = through[0] + (through[-1] - through[0]) / 3.0
+    gap = 0.5 * (s_exit + s_entry)
+    downstream = 0.5 * (s_entry + through[-1])
+    assert first_third < s_exit - 50.0 and s_entry - s_exit > 300.0, (first_third, s_exit, s_entry)
+
+    slot = np.array([1])
+    for s in (first_third, downstream):
+        assert road.slot_width(slot, np.array([s]))[0] == pytest.approx(width, abs=0.1), s
+        assert road.slot_exists(slot, np.array([s]))[0], s
+    assert road.slot_width(slot, np.array([gap]))[0] < 0.5
+    assert not road.slot_exists(slot, np.array([gap]))[0]
+
+    # the main path follows the through lanes, not a chord across the curve along the gap
+    for lane in carriageway.main_lanes[1:]:
+        points = centre_line(layer, lane)
+        _, d = road.main_path.to_frenet(points[:, 0], points[:, 1])
+        assert np.max(np.abs(d)) < 2.0 * width, lane
+
+
+def test_a_lane_gain_has_no_auxiliary_slot_past_its_junction() -> None:
+    from povl.road import LANE_NORMAL, road_from_site
+    from povl.road.lanelet_road import bound_points
+    from tests.lanelet_maps import lane_gain_entry
+
+    case = lane_gain_entry()
+    (road,) = road_from_site(case.lanelet_map, case.truth)
+    slip = bound_points(case.lanelet_map, case.truth.carriageways[0].ramps[0].slip_road, "centerline")
+    junction, _ = road.main_path.to_frenet(slip[-1, 0], slip[-1, 1])
+    assert abs(road.ramps[0].beside_range[1] - float(junction)) < 1.0
+    past = np.array([float(junction) + 50.0])
+    assert not road.slot_exists(np.array([0]), past)[0]
+    assert road.slot_type(np.array([1]), past)[0] == LANE_NORMAL

@@ -128,6 +128,7 @@ def _ramp_model(
     joins = bool(ramp.slip_road)
     centre = bound_points(lanelet_map, [*ramp.slip_road, *ramp.lane] if joins else [*ramp.lane, *ramp.exit_road],
                           "centerline")
+    last_point_s = float(main.to_frenet(*centre[-1])[0])  # where the ramp's own lanelets end
     if joins:
         slip = bound_points(lanelet_map, ramp.slip_road, "centerline")
         start = _beside_span(main, slip, edge_d, grid, at_end=True)
@@ -145,7 +146,7 @@ def _ramp_model(
         if joins:  # a weaving section: who leaves by its off-ramp follows the off-ramp
             leave_path = ReferencePath(bound_points(lanelet_map, [*ramp.lane, *ramp.exit_road], "centerline"))
     else:
-        end = lane_range[1] if lane_range is not None else float(main.to_frenet(*centre[-1])[0])
+        end = lane_range[1] if lane_range is not None else last_point_s
     path = ReferencePath(centre, s_origin=origin)
     return Ramp(ramp.name, ramp.kind, path, lane_range, (start, end), width, leave_path), lane_right
 
