@@ -294,19 +294,17 @@ def _write_csvs(results: dict[str, Any], out: Path) -> None:
             for key in ("rmse_at_step", "rmse_cumulative"):
                 for t, v in zip(results["horizons_s"], m[key], strict=True):
                     w.writerow([name, key.removeprefix("rmse_"), t, f"{v:.5f}"])
-    with atomic_path(out / "metrics_site.csv") as tmp, open(tmp, "w", newline="") as handle:
+    _write_grouped(results, "by_site", "site", out / "metrics_site.csv")
+    _write_grouped(results, "by_observation_length", "observation_steps", out / "metrics_observation_length.csv")
+
+
+def _write_grouped(results: dict[str, Any], group: str, column: str, path: Path) -> None:
+    """One CSV row per model, group (site or observation length), RMSE definition and horizon."""
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as handle:
         w = csv.writer(handle)
-        w.writerow(["model", "site", "samples", "definition", "horizon_s", "rmse_m"])
+        w.writerow(["model", column, "samples", "definition", "horizon_s", "rmse_m"])
         for name, m in results["models"].items():
-            for label, v in m["by_site"].items():
+            for label, v in m[group].items():
                 for key in ("at_step", "cumulative"):
                     for t, r in zip(results["horizons_s"], v[key], strict=True):
                         w.writerow([name, label, v["samples"], key, t, f"{r:.5f}"])
-    with atomic_path(out / "metrics_observation_length.csv") as tmp, open(tmp, "w", newline="") as handle:
-        w = csv.writer(handle)
-        w.writerow(["model", "observation_steps", "samples", "definition", "horizon_s", "rmse_m"])
-        for name, m in results["models"].items():
-            for length, v in m["by_observation_length"].items():
-                for key in ("at_step", "cumulative"):
-                    for t, r in zip(results["horizons_s"], v[key], strict=True):
-                        w.writerow([name, length, v["samples"], key, t, f"{r:.5f}"])

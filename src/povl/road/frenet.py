@@ -262,7 +262,7 @@ class _VertexGrid:
 
 def _solve_unit_root(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
     """The root of ``a t^2 + b t + c = 0`` nearest to the interval [0, 1] (NaN if none)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         linear = np.abs(a) <= 1e-12 * np.maximum(np.abs(b), 1e-300)
         t_lin = -c / b
         disc = b * b - 4.0 * a * c
