@@ -73,7 +73,7 @@ def merge_site(short_dataset: Path):
 
 
 def _place(road, s: float, d: float, frame: str = "main") -> dict[str, float]:
-    path = road.main_path if frame == "main" else road.slip_path
+    path = road.main_path if frame == "main" else road.ramps[0].path
     x, y = path.to_cartesian(s, d)
     heading = float(path.heading_at(s))
     return dict(x=float(x), y=float(y), vx=25.0 * np.cos(heading), vy=25.0 * np.sin(heading))
@@ -82,7 +82,7 @@ def _place(road, s: float, d: float, frame: str = "main") -> dict[str, float]:
 def test_lane_types_and_neighbours_at_the_merge(merge_site) -> None:
     exid_road, road = merge_site
     w = 3.75
-    merge_end = road.merge_range[1]
+    merge_end = road.ramps[0].lane_range[1]
     vehicles = [
         _place(road, 50.0, -w / 2),  # 1: merge lane
         _place(road, 49.5, w / 2),  # 2: rightmost main lane, just behind 1

@@ -35,7 +35,7 @@ def test_scenarios_start_on_the_acceleration_lane_and_the_vehicle_merges_later(t
         assert track_id[sc.start_row] == sc.track_id
         assert road.slot_of(test_scene.s[sc.start_row : sc.start_row + 1],
                             test_scene.d[sc.start_row : sc.start_row + 1])[0] == 0
-        assert road.merge_range[0] <= test_scene.s[sc.start_row] <= road.merge_range[1]
+        assert road.ramps[0].lane_range[0] <= test_scene.s[sc.start_row] <= road.ramps[0].lane_range[1]
         later = np.flatnonzero(track_id == sc.track_id)
         later = later[later > sc.start_row]
         assert (road.slot_of(test_scene.s[later], test_scene.d[later]) >= 1).any()

@@ -31,11 +31,6 @@ def _path_heading(scene: Scene) -> NDArray[np.float64]:
     return heading
 
 
-def _ramp_width(scene: Scene) -> NDArray[np.float64]:
-    """Lane width [m] of the ramp road whose path each row follows (NaN on the main path)."""
-    return scene.road.path_width()[scene.path]
-
-
 def compute_features(scene: Scene, config: FeatureConfig) -> NDArray[np.float32]:
     """``(N, 28)`` float32 features of every row of ``scene`` as the target vehicle."""
     road = scene.road
@@ -45,7 +40,7 @@ def compute_features(scene: Scene, config: FeatureConfig) -> NDArray[np.float32]
     # where a vehicle on a slip road or off-ramp is beside the carriageway it is off the main
     # frame's lanes: its lane is the ramp road, measured in the ramp's frame
     off_lanes = (scene.path != PATH_MAIN) & (scene.d_main < road.slot_right_d(np.zeros(n, np.int64), scene.s_main))
-    ramp_width = _ramp_width(scene)
+    ramp_width = road.path_width()[scene.path]  # NaN on the main path
     lateral = scene.d_main - road.slot_right_d(scene.slot, scene.s_main)
     lateral[off_lanes] = scene.d_slip[off_lanes] + 0.5 * ramp_width[off_lanes]
     width = road.slot_width(scene.slot, scene.s_main)

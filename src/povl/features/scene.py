@@ -25,7 +25,6 @@ from povl.road import (
     site_lanelets_from_description,
 )
 from povl.road.lanelet_road import LaneletLocator
-from povl.road.site import check_lanelets_in_map
 from povl.trackops import cumulative_max, track_bounds
 
 # a lanelet's role: main lane, slip road, auxiliary lane, off-ramp
@@ -95,16 +94,15 @@ class SiteRoads:
     Attributes:
         roads: road model per key: the carriageway index (exiD) or the driving direction (highD).
         site: the lanelet roles (exiD), else ``None``.
-        lanelet_road: lanelet id -> road key, for every modelled lanelet (exiD).
-        lanelet_ramp: lanelet id -> ramp index within its carriageway (-1 for main lanes).
-        lanelet_role: lanelet id -> ``ROLE_MAIN``, ``ROLE_SLIP``, ``ROLE_LANE`` or ``ROLE_EXIT``.
+        lanelets: ``(K, 4)`` int64 rows ``(lanelet id, road key, ramp index or -1, role)`` of every
+            modelled lanelet, sorted by id; the role is ``ROLE_MAIN``, ``ROLE_SLIP``, ``ROLE_LANE``
+            or ``ROLE_EXIT``.
+        lanelet_map: the map (exiD), for locating rows whose lanelet is unknown.
     """
 
     roads: dict[int, RoadModel]
     site: SiteLanelets | None = None
-    lanelet_road: dict[int, int] = field(default_factory=dict)
-    lanelet_ramp: dict[int, int] = field(default_factory=dict)
-    lanelet_role: dict[int, int] = field(default_factory=dict)
+    lanelets: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 4), np.int64))
     lanelet_map: Any = None
 
     def locate(self, lanelet_id: NDArray[np.int64], x: NDArray[np.float64], y: NDArray[np.float64]
@@ -113,60 +111,54 @@ class SiteRoads:
         ids = np.asarray(lanelet_id, np.int64).copy()
         unknown = ids < 0
         if unknown.any() and self.lanelet_map is not None:
-            locator = LaneletLocator(self.lanelet_map, sorted(self.lanelet_road))
+            locator = LaneletLocator(self.lanelet_map, self.lanelets[:, 0].tolist())
             ids[unknown] = locator.locate(np.asarray(x)[unknown], np.asarray(y)[unknown])
         return ids
 
     def lookup(self, lanelet_id: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
         """Road key (-1: not modelled), ramp index (-1: main lane) and role of each of ``lanelet_id``."""
         ids = np.asarray(lanelet_id, np.int64)
-        known = np.array(sorted(self.lanelet_road), dtype=np.int64)
-        if len(known) == 0:
-            return (np.full(ids.shape, -1, np.int64), np.full(ids.shape, NO_RAMP, np.int64),
-                    np.full(ids.shape, ROLE_MAIN, np.int64))
-        road = np.array([self.lanelet_road[i] for i in known], dtype=np.int64)
-        ramp = np.array([self.lanelet_ramp[i] for i in known], dtype=np.int64)
-        role = np.array([self.lanelet_role[i] for i in known], dtype=np.int64)
-        pos = np.clip(np.searchsorted(known, ids), 0, len(known) - 1)
-        hit = known[pos] == ids
-        return np.where(hit, road[pos], -1), np.where(hit, ramp[pos], NO_RAMP), np.where(hit, role[pos], ROLE_MAIN)
+        table = np.vstack([self.lanelets, [[-1, -1, NO_RAMP, ROLE_MAIN]]])  # the last row answers a miss
+        pos = np.searchsorted(self.lanelets[:, 0], ids)
+        hit = pos < len(self.lanelets)
+        hit[hit] = self.lanelets[pos[hit], 0] == ids[hit]
+        row = table[np.where(hit, pos, len(self.lanelets))]
+        return row[:, 1], row[:, 2], row[:, 3]
 
 
-def site_lanelets(road: ExidRoad) -> SiteLanelets:
-    """The lanelet roles of an exiD road: its site file where one exists, else derived from the map."""
-    if road.site is not None:
-        site_file = Path(road.map_path).parent.parent / "sites" / f"{Path(road.map_path).stem}.yaml"
-        try:
-            site = site_lanelets_from_description(road.site)
-            check_lanelets_in_map(site, road.lanelet_map)
-        except PovlInputError as exc:
-            raise PovlInputError(f"{site_file}: {exc}") from None
-        return site
-    return derive_site_lanelets(road.lanelet_map, str(road.map_path))
+def _lanelet_table(site: SiteLanelets) -> NDArray[np.int64]:
+    """The ``SiteRoads.lanelets`` table of a site."""
+    rows = []
+    for key, carriageway in enumerate(site.carriageways):
+        rows += [(i, key, NO_RAMP, ROLE_MAIN) for lane in carriageway.main_lanes for i in lane]
+        for index, ramp in enumerate(carriageway.ramps):
+            for role, ids in ((ROLE_SLIP, ramp.slip_road), (ROLE_LANE, ramp.lane), (ROLE_EXIT, ramp.exit_road)):
+                rows += [(i, key, index, role) for i in ids]
+    table = np.array(rows, dtype=np.int64).reshape(-1, 4)
+    return table[np.argsort(table[:, 0], kind="stable")]
 
 
 def site_roads(recording: Recording) -> SiteRoads:
-    """The road models of a recording with the lanelets they cover."""
+    """The road models of a recording with the lanelets they cover.
+
+    exiD: the site file's lanelet roles where one exists (an error in it names the file), else the
+    roles derived from the map.
+    """
     road = recording.road
     if isinstance(road, HighdRoad):
         return SiteRoads({direction: road_from_markings(m) for direction, m in sorted(road.lane_markings.items())})
     assert isinstance(road, ExidRoad)
-    site = site_lanelets(road)
-    roads = road_from_site(road.lanelet_map, site)
-    lanelet_road: dict[int, int] = {}
-    lanelet_ramp: dict[int, int] = {}
-    lanelet_role: dict[int, int] = {}
-    for key, carriageway in enumerate(site.carriageways):
-        for lane in carriageway.main_lanes:
-            lanelet_road.update(dict.fromkeys(lane, key))
-            lanelet_ramp.update(dict.fromkeys(lane, NO_RAMP))
-            lanelet_role.update(dict.fromkeys(lane, ROLE_MAIN))
-        for index, ramp in enumerate(carriageway.ramps):
-            lanelet_road.update(dict.fromkeys(ramp.lanelets, key))
-            lanelet_ramp.update(dict.fromkeys(ramp.lanelets, index))
-            for role, ids in ((ROLE_SLIP, ramp.slip_road), (ROLE_LANE, ramp.lane), (ROLE_EXIT, ramp.exit_road)):
-                lanelet_role.update(dict.fromkeys(ids, role))
-    return SiteRoads(dict(enumerate(roads)), site, lanelet_road, lanelet_ramp, lanelet_role, road.lanelet_map)
+    if road.site is None:
+        site = derive_site_lanelets(road.lanelet_map, str(road.map_path))
+        roads = road_from_site(road.lanelet_map, site)
+    else:
+        site_file = Path(road.map_path).parent.parent / "sites" / f"{Path(road.map_path).stem}.yaml"
+        try:
+            site = site_lanelets_from_description(road.site)
+            roads = road_from_site(road.lanelet_map, site)
+        except PovlInputError as exc:
+            raise PovlInputError(f"{site_file}: {exc}") from None
+    return SiteRoads(dict(enumerate(roads)), site, _lanelet_table(site), road.lanelet_map)
 
 
 def road_of(recording: Recording) -> dict[int, RoadModel]:

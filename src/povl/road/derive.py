@@ -48,6 +48,7 @@ from scipy.spatial import cKDTree
 
 from povl.errors import PovlInputError
 from povl.road.frenet import ReferencePath
+from povl.road.polyline import lanelet_width, line_points, polyline_length, resample
 from povl.road.site import CarriagewayLanelets, RampLanelets, SiteLanelets
 
 SAMPLE_SPACING_M = 2.0
@@ -66,18 +67,6 @@ def _routing(lanelet_map: Any) -> tuple[Any, Any]:
     return rules, lanelet2.routing.RoutingGraph(lanelet_map, rules)
 
 
-def _resample(points: np.ndarray, spacing: float) -> np.ndarray:
-    """A polyline ``(K, 2)`` resampled every ``spacing`` [m] (at least its two ends)."""
-    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(points, axis=0).T))])
-    n = max(2, int(np.ceil(arc[-1] / spacing)) + 1)
-    at = np.linspace(0.0, arc[-1], n)
-    return np.stack([np.interp(at, arc, points[:, 0]), np.interp(at, arc, points[:, 1])], axis=1)
-
-
-def _points(line: Any) -> np.ndarray:
-    return np.array([[p.x, p.y] for p in line], dtype=np.float64)
-
-
 def _crossable(line: Any) -> bool:
     """Whether a boundary line allows a lane change: a dashed line (``dashed``, and in one direction
     ``solid_dashed``/``dashed_solid``), as lanelet2's German rules read it; solid, virtual and road
@@ -92,24 +81,18 @@ class _MapGeometry:
     def __init__(self, lanelet_map: Any, rules: Any) -> None:
         self.lanelets = {ll.id: ll for ll in lanelet_map.laneletLayer if rules.canPass(ll)}
         self.ids = sorted(self.lanelets)
-        self.centre = {i: _points(self.lanelets[i].centerline) for i in self.ids}
-        self.length = {i: _arc_length(self.centre[i]) for i in self.ids}
-        self.width = {i: self._width(self.lanelets[i]) for i in self.ids}
+        self.centre = {i: line_points(self.lanelets[i].centerline) for i in self.ids}
+        self.length = {i: polyline_length(self.centre[i]) for i in self.ids}
+        self.width = {i: lanelet_width(self.lanelets[i]) for i in self.ids}
         if not self.ids:
             self.beside_share, self.open_share, self.beside_pairs = {}, {}, set()
             return
         self.beside_share, self.open_share, self.beside_pairs = self._beside()
 
-    @staticmethod
-    def _width(lanelet: Any) -> float:
-        """Distance [m] between the midpoints (by arc length) of the lanelet's two bounds."""
-        left, right = _points(lanelet.leftBound), _points(lanelet.rightBound)
-        return float(np.hypot(*(_midpoint(left) - _midpoint(right))))
-
     def _beside(self) -> tuple[dict[int, float], dict[int, float], set[tuple[int, int]]]:
         """Per lanelet, the share of its length beside another lanelet (across any line, and across a
         line that allows a lane change), and the pairs of lanelets found beside each other."""
-        samples = [_resample(self.centre[i], SAMPLE_SPACING_M) for i in self.ids]
+        samples = [resample(self.centre[i], SAMPLE_SPACING_M) for i in self.ids]
         owner = np.concatenate([np.full(len(p), k) for k, p in enumerate(samples)])
         pts = np.concatenate(samples)
         tangent = np.concatenate([np.gradient(p, axis=0) for p in samples])
@@ -141,12 +124,6 @@ class _MapGeometry:
         beside_pairs = {tuple(sorted((int(a), int(b)))) for a, b in zip(ids[owner[i]], ids[owner[j]], strict=True)}
         return (dict(zip(self.ids, share_any.tolist(), strict=True)),
                 dict(zip(self.ids, share_open.tolist(), strict=True)), beside_pairs)
-
-
-def _midpoint(points: np.ndarray) -> np.ndarray:
-    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(points, axis=0).T))])
-    half = 0.5 * arc[-1]
-    return np.array([np.interp(half, arc, points[:, 0]), np.interp(half, arc, points[:, 1])])
 
 
 def _components(nodes: set[int], edges: list[tuple[int, int]]) -> list[set[int]]:
@@ -409,6 +386,3 @@ def derive_site_lanelets(lanelet_map: Any, source: str = "MAP.osm") -> SiteLanel
     """
     return _Deriver(lanelet_map, source).derive()
 
-
-def _arc_length(points: np.ndarray) -> float:
-    return float(np.sum(np.hypot(*np.diff(points, axis=0).T)))

@@ -14,7 +14,8 @@ import numpy as np
 from povl.errors import PovlInputError
 from povl.road.frenet import ReferencePath
 from povl.road.model import Ramp, RoadModel
-from povl.road.site import CarriagewayLanelets, RampLanelets, SiteLanelets, check_lanelets_in_map
+from povl.road.polyline import lanelet_width, line_points, polyline_length, resample
+from povl.road.site import CarriagewayLanelets, RampLanelets, SiteLanelets, check_lanelets_in_map, continues
 
 GRID_SPACING_M = 1.0
 SLIP_CONTINUATION_M = 400.0
@@ -28,13 +29,9 @@ def bound_points(lanelet_map: Any, ids: list[int], side: str) -> np.ndarray:
     parts = []
     for lanelet_id in ids:
         line = getattr(lanelet_map.laneletLayer[lanelet_id], side)
-        pts = np.array([[p.x, p.y] for p in line], dtype=np.float64)
+        pts = line_points(line)
         parts.append(pts if not parts else pts[1:])
     return np.concatenate(parts)
-
-
-def _polyline_length(points: np.ndarray) -> float:
-    return float(np.sum(np.hypot(*np.diff(points, axis=0).T))) if len(points) > 1 else 0.0
 
 
 def _sampled(path: ReferencePath, pts: np.ndarray, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -45,14 +42,12 @@ def _sampled(path: ReferencePath, pts: np.ndarray, grid: np.ndarray) -> tuple[np
     return np.interp(grid, s[order], d[order]), present
 
 
-def lane_pieces(lanelet_map: Any, lane: list[int], gap_m: float = 0.5) -> list[list[int]]:
-    """A lane's lanelets split where one does not end where the next starts (a lane that drops and
-    comes back, e.g. into an exit and out of a later entry, is two pieces)."""
+def lane_pieces(lanelet_map: Any, lane: list[int]) -> list[list[int]]:
+    """A lane's lanelets split where one does not start where the one before it ends (a lane that
+    drops and comes back, e.g. into an exit and out of a later entry, is two pieces)."""
     pieces = [[lane[0]]]
     for a, b in pairwise(lane):
-        end = bound_points(lanelet_map, [a], "centerline")[-1]
-        start = bound_points(lanelet_map, [b], "centerline")[0]
-        if np.hypot(*(end - start)) > gap_m:
+        if not continues(lanelet_map, a, b):
             pieces.append([])
         pieces[-1].append(b)
     return pieces
@@ -60,7 +55,7 @@ def lane_pieces(lanelet_map: Any, lane: list[int], gap_m: float = 0.5) -> list[l
 
 def _reference_lane(lanelet_map: Any, main_lanes: list[list[int]]) -> int:
     """The rightmost main lane that runs (nearly) the carriageway's whole length without a gap."""
-    lengths = [_polyline_length(bound_points(lanelet_map, lane, "centerline"))
+    lengths = [polyline_length(bound_points(lanelet_map, lane, "centerline"))
                if len(lane_pieces(lanelet_map, lane)) == 1 else 0.0 for lane in main_lanes]
     return next(k for k, length in enumerate(lengths) if length >= FULL_LENGTH_SHARE * max(lengths))
 
@@ -133,7 +128,7 @@ def _ramp_model(
         slip = bound_points(lanelet_map, ramp.slip_road, "centerline")
         start = _beside_span(main, slip, edge_d, grid, at_end=True)
         width = _road_width(lanelet_map, ramp.slip_road)
-        origin = _polyline_length(slip)
+        origin = polyline_length(slip)
         centre = _continued(main, centre)
     else:
         start = lane_range[0] if lane_range is not None else float(main.to_frenet(*centre[0])[0])
@@ -222,12 +217,11 @@ class LaneletLocator:
 
         samples, owners, reach = [], [], []
         for lanelet_id in lanelet_ids:
-            centre = bound_points(lanelet_map, [lanelet_id], "centerline")
-            arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(centre, axis=0).T))])
-            at = np.linspace(0.0, arc[-1], max(2, int(np.ceil(arc[-1] / self.SPACING_M)) + 1))
-            samples.append(np.stack([np.interp(at, arc, centre[:, 0]), np.interp(at, arc, centre[:, 1])], axis=1))
-            owners.append(np.full(len(at), lanelet_id, np.int64))
-            reach.append(np.full(len(at), 0.5 * _lanelet_width(lanelet_map, lanelet_id) + margin_m))
+            lanelet = lanelet_map.laneletLayer[lanelet_id]
+            points = resample(line_points(lanelet.centerline), self.SPACING_M)
+            samples.append(points)
+            owners.append(np.full(len(points), lanelet_id, np.int64))
+            reach.append(np.full(len(points), 0.5 * lanelet_width(lanelet) + margin_m))
         self._tree = cKDTree(np.concatenate(samples)) if samples else None
         self._owner = np.concatenate(owners) if owners else np.zeros(0, np.int64)
         self._reach = np.concatenate(reach) if reach else np.zeros(0)
@@ -239,8 +233,3 @@ class LaneletLocator:
         dist, nearest = self._tree.query(np.stack([x, y], axis=1), k=1)
         return np.where(dist <= self._reach[nearest], self._owner[nearest], -1)
 
-
-def _lanelet_width(lanelet_map: Any, lanelet_id: int) -> float:
-    left = bound_points(lanelet_map, [lanelet_id], "leftBound")
-    right = bound_points(lanelet_map, [lanelet_id], "rightBound")
-    return float(np.hypot(*(left[len(left) // 2] - right[len(right) // 2])))

@@ -124,23 +124,6 @@ class RoadModel:
         return np.array([np.nan, *(r.width for r in self.ramps),
                          *(r.width for r in self.ramps if r.leave_path is not None)])
 
-    @property
-    def first_entry(self) -> Ramp | None:
-        """The first ramp vehicles join from (entry or weaving), or ``None``."""
-        return next((r for r in self.ramps if r.joins), None)
-
-    @property
-    def slip_path(self) -> ReferencePath | None:
-        """The first joining ramp's path, or ``None`` (see :attr:`first_entry`)."""
-        ramp = self.first_entry
-        return ramp.path if ramp is not None else None
-
-    @property
-    def merge_range(self) -> tuple[float, float] | None:
-        """Main-frame ``(s_start, s_end)`` [m] of the first joining ramp's auxiliary lane, or ``None``."""
-        ramp = self.first_entry
-        return ramp.lane_range if ramp is not None else None
-
     def boundary_d(self, index: int, s: NDArray[np.float64]) -> NDArray[np.float64]:
         """Main-frame ``d`` [m] of slot boundary ``index`` (0 = right of slot 0) at ``s`` [m]."""
         return np.interp(s, self.grid_s, self.boundaries[index])

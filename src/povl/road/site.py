@@ -14,8 +14,10 @@ from typing import Any, Literal
 import numpy as np
 
 from povl.errors import PovlInputError
+from povl.road.polyline import line_points
 
 SCHEMA_VERSION = 2
+TOUCH_M = 1.0  # consecutive lanelets of a list start within this of where the one before ends
 RAMP_KINDS = ("entry", "weaving", "exit")
 RampKind = Literal["entry", "weaving", "exit"]
 
@@ -198,9 +200,8 @@ def check_lanelets_in_map(site: SiteLanelets, lanelet_map: Any) -> None:
     """Raise :class:`PovlInputError` naming the first lanelet of ``site`` that ``lanelet_map`` lacks,
     or the first pair of a list that is not in driving order.
 
-    Consecutive lanelets of a list must touch (the next starts within ``TOUCH_M`` of where the
-    previous ends); a main lane may instead go on further downstream (a lane that drops and comes
-    back).
+    Consecutive lanelets of a list must touch (see :func:`continues`); a main lane may instead go
+    on further downstream (a lane that drops and comes back).
     """
     known = {ll.id for ll in lanelet_map.laneletLayer}
     for c in site.carriageways:
@@ -213,25 +214,20 @@ def check_lanelets_in_map(site: SiteLanelets, lanelet_map: Any) -> None:
                   for r in c.ramps for role in ("slip_road", "lane", "exit_road")]
         for where, ids, may_gap in lists:
             for a, b in pairwise(ids):
-                end, heading = _end_of(lanelet_map.laneletLayer[a])
-                start = _start_of(lanelet_map.laneletLayer[b])
-                step = start - end
-                if np.hypot(*step) > TOUCH_M and not (may_gap and float(step @ heading) > 0.0):
+                if not continues(lanelet_map, a, b) and not (may_gap and _downstream(lanelet_map, a, b)):
                     raise PovlInputError(f"site file: lanelet {b} does not follow lanelet {a} in {where} "
                                          "(lanelet lists are in driving order)")
 
 
-TOUCH_M = 1.0
+def continues(lanelet_map: Any, a: int, b: int) -> bool:
+    """Whether lanelet ``b`` starts within ``TOUCH_M`` of where lanelet ``a`` ends."""
+    end = line_points(lanelet_map.laneletLayer[a].centerline)[-1]
+    start = line_points(lanelet_map.laneletLayer[b].centerline)[0]
+    return bool(np.hypot(*(start - end)) <= TOUCH_M)
 
 
-def _end_of(lanelet: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Last centre-line point [m] of a lanelet and its unit heading there."""
-    pts = np.array([[p.x, p.y] for p in lanelet.centerline])
-    tangent = pts[-1] - pts[-2]
-    return pts[-1], tangent / max(float(np.hypot(*tangent)), 1e-9)
-
-
-def _start_of(lanelet: Any) -> np.ndarray:
-    """First centre-line point [m] of a lanelet."""
-    first = lanelet.centerline[0]
-    return np.array([first.x, first.y])
+def _downstream(lanelet_map: Any, a: int, b: int) -> bool:
+    """Whether lanelet ``b`` starts ahead of where lanelet ``a`` ends, seen along ``a``'s last heading."""
+    pts = line_points(lanelet_map.laneletLayer[a].centerline)
+    start = line_points(lanelet_map.laneletLayer[b].centerline)[0]
+    return float((start - pts[-1]) @ (pts[-1] - pts[-2])) > 0.0

@@ -9,11 +9,11 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-import numpy as np
 import yaml
 
 from povl.atomic import write_text_atomic
 from povl.road.lanelet_road import bound_points, road_from_site
+from povl.road.polyline import line_points, polyline_length
 from povl.road.site import SiteLanelets
 
 ROLE_COLOURS = {"main": "#4c72b0", "slip_road": "#55a868", "lane": "#dd8452", "exit_road": "#c44e52"}
@@ -21,10 +21,7 @@ KIND_LINESTYLE = {"entry": "-", "weaving": "--", "exit": ":"}
 
 
 def _length(lanelet_map: Any, ids: list[int]) -> float:
-    if not ids:
-        return 0.0
-    pts = bound_points(lanelet_map, ids, "centerline")
-    return float(np.sum(np.hypot(*np.diff(pts, axis=0).T)))
+    return polyline_length(bound_points(lanelet_map, ids, "centerline")) if ids else 0.0
 
 
 def site_summary(lanelet_map: Any, site: SiteLanelets) -> dict[str, Any]:
@@ -73,7 +70,7 @@ def plot_site(lanelet_map: Any, site: SiteLanelets | None, path: Path, title: st
     fig, ax = plt.subplots(figsize=(12, 8))
     for ll in lanelet_map.laneletLayer:
         for side in ("leftBound", "rightBound"):
-            pts = np.array([[p.x, p.y] for p in getattr(ll, side)])
+            pts = line_points(getattr(ll, side))
             ax.plot(pts[:, 0], pts[:, 1], color="0.8", lw=0.5, zorder=1)
     handles = {}
     if site is not None:
@@ -97,7 +94,7 @@ def plot_site(lanelet_map: Any, site: SiteLanelets | None, path: Path, title: st
                             xytext=(8, -18), textcoords="offset points")
     else:
         for ll in lanelet_map.laneletLayer:
-            pts = np.array([[p.x, p.y] for p in ll.centerline])
+            pts = line_points(ll.centerline)
             mid = pts[len(pts) // 2]
             ax.annotate(str(ll.id), mid, fontsize=6, color="0.3")
     ax.set_aspect("equal")
