@@ -121,7 +121,8 @@ class _MapGeometry:
         share_any = np.bincount(owner, weights=beside, minlength=len(self.ids)) / count
         share_open = np.bincount(owner, weights=crossing, minlength=len(self.ids)) / count
         ids = np.asarray(self.ids)
-        beside_pairs = {tuple(sorted((int(a), int(b)))) for a, b in zip(ids[owner[i]], ids[owner[j]], strict=True)}
+        pairs = np.unique(np.sort(np.stack([ids[owner[i]], ids[owner[j]]], axis=1), axis=1), axis=0)
+        beside_pairs = {(int(a), int(b)) for a, b in pairs}
         return (dict(zip(self.ids, share_any.tolist(), strict=True)),
                 dict(zip(self.ids, share_open.tolist(), strict=True)), beside_pairs)
 
