@@ -276,11 +276,9 @@ def sites(map_path: Path, site_file: Path | None, write_path: Path | None, png_p
     docs/site-file.md) to edit and save as maps/sites/<map name>.yaml beside the map's folder.
     A map that does not derive gets a skeleton site file listing its lanelets, and exit status 2.
     """
-    import yaml
-
     from povl.data.lanelet_io import load_lanelet_map_centred
-    from povl.road import derive_site_lanelets, site_lanelets_from_description
-    from povl.road.site import check_lanelets_in_map
+    from povl.road import derive_site_lanelets
+    from povl.road.site import read_site_file
     from povl.road.site_report import (
         plot_site,
         site_summary,
@@ -296,15 +294,7 @@ def sites(map_path: Path, site_file: Path | None, write_path: Path | None, png_p
     write_path = write_path or Path(f"{map_path.stem}.yaml")
     png_path = png_path or Path(f"{map_path.stem}.png")
     if site_file is not None:
-        try:
-            raw = yaml.safe_load(site_file.read_text(encoding="utf-8"))
-        except (OSError, yaml.YAMLError) as exc:
-            raise PovlInputError(f"{site_file}: not a readable site file ({str(exc).splitlines()[0]})") from None
-        try:
-            site = site_lanelets_from_description(raw)
-            check_lanelets_in_map(site, lanelet_map)
-        except PovlInputError as exc:
-            raise PovlInputError(f"{site_file}: {exc}") from None
+        site = read_site_file(site_file, lanelet_map)
     else:
         try:
             site = derive_site_lanelets(lanelet_map, str(map_path))

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from itertools import pairwise
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+import yaml
 
 from povl.errors import PovlInputError
 from povl.road.polyline import line_points
@@ -194,6 +196,20 @@ def _check_disjoint(site: SiteLanelets) -> None:
             if lanelet_id in seen:
                 raise PovlInputError(f"site file: lanelet {lanelet_id} has two roles")
             seen.add(lanelet_id)
+
+
+def read_site_file(path: Path, lanelet_map: Any) -> SiteLanelets:
+    """Read and check a site file (YAML, ``safe_load``) against ``lanelet_map``; errors name the file."""
+    try:
+        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError) as exc:
+        raise PovlInputError(f"{path}: not a readable site file ({str(exc).splitlines()[0]})") from None
+    try:
+        site = site_lanelets_from_description(raw)
+        check_lanelets_in_map(site, lanelet_map)
+    except PovlInputError as exc:
+        raise PovlInputError(f"{path}: {exc}") from None
+    return site
 
 
 def check_lanelets_in_map(site: SiteLanelets, lanelet_map: Any) -> None:
