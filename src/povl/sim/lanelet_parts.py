@@ -16,9 +16,23 @@ from lanelet2.core import Lanelet, LaneletMap, LineString3d, Point3d
 from povl.road import ReferencePath
 from povl.sim.network import SiteNetwork
 from povl.sim.site_map import FRAME_MAIN, ROLE_MAIN, LaneletFootprint
-from povl.sim.sites import SAMPLE_SPACING_M
+from povl.sim.sites import SAMPLE_SPACING_M, AnySite
 
 MAX_LANELET_LENGTH_M = 80.0
+MAP_MARGIN_M = 60.0
+
+
+def map_extent(site: AnySite) -> tuple[float, float]:
+    """``(s_min, s_max)`` [m] of a site's map: its view plus ``MAP_MARGIN_M``, within the simulated road."""
+    return max(-site.upstream, site.view[0] - MAP_MARGIN_M), min(site.main_end, site.view[1] + MAP_MARGIN_M)
+
+
+def span_in_view(path: ReferencePath, main: ReferencePath, s_min: float, s_max: float) -> tuple[float, float]:
+    """The ``s`` range [m] of ``path`` whose main-frame ``s`` lies within ``[s_min, s_max]``."""
+    s_main, _ = main.to_frenet(path.points[:, 0], path.points[:, 1])
+    lo = float(np.interp(s_min, s_main, path.s_vertices)) if s_main[0] < s_min else path.s_start
+    hi = float(np.interp(s_max, s_main, path.s_vertices)) if s_main[-1] > s_max else path.s_end
+    return lo, hi
 
 
 class IdCounter:

@@ -23,11 +23,13 @@ from povl.sim.lanelet_parts import (
     carriageway_lanelets,
     edge_points,
     main_boundaries,
+    map_extent,
     points_along,
     ramp_road_lanelets,
     sample_grid,
     section_cuts,
     set_footprint_lengths,
+    span_in_view,
     track_centre,
     track_xy,
 )
@@ -35,7 +37,6 @@ from povl.sim.network import SiteNetwork
 from povl.sim.site_map import FRAME_RAMP, ROLE_MERGE, ROLE_SLIP, LaneletFootprint, SiteMap
 from povl.sim.sites import Site
 
-MAP_MARGIN_M = 60.0
 TAPER_LENGTH_M = 40.0  # the acceleration lane narrows to nothing over this length after its SUMO end
 
 
@@ -45,8 +46,7 @@ def build_site_map(site: Site, network: SiteNetwork) -> SiteMap:
     ids = IdCounter()
     lanelet_map = LaneletMap()
     footprints: list[LaneletFootprint] = []
-    s_min = max(-site.upstream, site.view[0] - MAP_MARGIN_M)
-    s_max = min(site.acceleration_length + site.downstream, site.view[1] + MAP_MARGIN_M)
+    s_min, s_max = map_extent(site)
 
     merge_lanes = [lane for lane in network.ramp_track if network.lanes[lane].s[0] >= -1e-6 - 2.0]
     merge_s, merge_d, merge_w = track_centre(network, merge_lanes)
@@ -71,10 +71,9 @@ def build_site_map(site: Site, network: SiteNetwork) -> SiteMap:
     )
 
     ramp_path = ReferencePath(track_xy(network, network.ramp_track))
-    start_x, start_y = main.to_cartesian(0.0, site.merge_lane_d)
+    start_x, start_y = main.to_cartesian(0.0, site.aux_lane_d)
     sigma_merge, _ = ramp_path.to_frenet(start_x, start_y)
-    ramp_s_main, _ = main.to_frenet(ramp_path.points[:, 0], ramp_path.points[:, 1])
-    sigma_start = float(np.interp(s_min, ramp_s_main, ramp_path.s_vertices)) if ramp_s_main[0] < s_min else 0.0
+    sigma_start, _ = span_in_view(ramp_path, main, s_min, s_max)
     i_zero = int(np.searchsorted(grid, 0.0))
     slip_lanelets = ramp_road_lanelets(
         ids, lanelet_map, footprints, ramp_path, (sigma_start, float(sigma_merge)),

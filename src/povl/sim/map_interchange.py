@@ -21,15 +21,16 @@ from povl.sim.lanelet_parts import (
     carriageway_lanelets,
     edge_points,
     main_boundaries,
+    map_extent,
     points_along,
     ramp_road_lanelets,
     sample_grid,
     section_cuts,
     set_footprint_lengths,
+    span_in_view,
     track_centre,
     track_xy,
 )
-from povl.sim.map_builder import MAP_MARGIN_M
 from povl.sim.network import SiteNetwork
 from povl.sim.site_map import FRAME_EXIT, FRAME_RAMP, ROLE_AUX, ROLE_EXIT, ROLE_SLIP, LaneletFootprint, SiteMap
 from povl.sim.sites import SAMPLE_SPACING_M, InterchangeSite
@@ -46,14 +47,6 @@ def _aux_right(site: InterchangeSite, network: SiteNetwork, grid: np.ndarray, ed
     widening = np.clip((grid - start) / site.taper_length, 0.0, 1.0) if site.taper_length > 0 else 1.0
     right = np.where(grid >= 0.0, np.interp(grid, aux_s, aux_d) - aux_w / 2.0, edge - widening * aux_w)
     return np.where((grid >= start) & (grid <= site.aux_length), right, np.nan)
-
-
-def _span_in_view(path: ReferencePath, main: ReferencePath, s_min: float, s_max: float) -> tuple[float, float]:
-    """The ``s`` range [m] of ``path`` whose main-frame ``s`` lies within ``[s_min, s_max]``."""
-    s_main, _ = main.to_frenet(path.points[:, 0], path.points[:, 1])
-    lo = float(np.interp(s_min, s_main, path.s_vertices)) if s_main[0] < s_min else path.s_start
-    hi = float(np.interp(s_max, s_main, path.s_vertices)) if s_main[-1] > s_max else path.s_end
-    return lo, hi
 
 
 def _exit_path(site: InterchangeSite) -> ReferencePath:
@@ -77,8 +70,7 @@ def build_interchange_map(site: InterchangeSite, network: SiteNetwork) -> SiteMa
     ids = IdCounter()
     lanelet_map = LaneletMap()
     footprints: list[LaneletFootprint] = []
-    s_min = max(-site.upstream, site.view[0] - MAP_MARGIN_M)
-    s_max = min(site.aux_length + site.downstream, site.view[1] + MAP_MARGIN_M)
+    s_min, s_max = map_extent(site)
     aux_start, aux_end = -site.taper_length, site.aux_length
 
     cuts = section_cuts(s_min, s_max, sorted({aux_start, 0.0, aux_end}))
@@ -100,7 +92,7 @@ def build_interchange_map(site: InterchangeSite, network: SiteNetwork) -> SiteMa
         aux_index = network.ramp_track.index(network.aux_track[0])
         ramp_path = ReferencePath(track_xy(network, network.ramp_track[: aux_index + 1]))
         sigma_join, _ = ramp_path.to_frenet(*main.to_cartesian(0.0, site.aux_lane_d))
-        sigma_start, _ = _span_in_view(ramp_path, main, s_min, s_max)
+        sigma_start, _ = span_in_view(ramp_path, main, s_min, s_max)
         i_join = int(np.searchsorted(grid, 0.0))
         slip_lanelets = ramp_road_lanelets(
             ids, lanelet_map, footprints, ramp_path, (sigma_start, float(sigma_join)),
@@ -110,7 +102,7 @@ def build_interchange_map(site: InterchangeSite, network: SiteNetwork) -> SiteMa
 
     exit_path = _exit_path(site)
     sigma_leave, _ = exit_path.to_frenet(*main.to_cartesian(aux_end, site.aux_lane_d))
-    _, sigma_end = _span_in_view(exit_path, main, s_min, s_max)
+    _, sigma_end = span_in_view(exit_path, main, s_min, s_max)
     i_leave = int(np.searchsorted(grid, aux_end))
     exit_lanelets = ramp_road_lanelets(
         ids, lanelet_map, footprints, exit_path, (float(sigma_leave), sigma_end),

@@ -48,6 +48,50 @@ def main_edge_element(main: ReferencePath, s_nodes: dict[str, float], speed: flo
     )
 
 
+def ramp_edge_element(edge_id: str, ends: tuple[str, str], speed: float, lane_width: float,
+                      x: np.ndarray, y: np.ndarray) -> str:
+    """The single-lane ``<edge>`` of a slip road or off-ramp between nodes ``ends``, along ``x``, ``y`` [m].
+
+    Args:
+        speed: speed limit [m/s]; lane_width: [m]; x, y: the ramp's centre line [m].
+    """
+    start, end = ends
+    return (
+        f'  <edge id="{edge_id}" from="{start}" to="{end}" numLanes="1" speed="{speed:.3f}" '
+        f'width="{lane_width}" spreadType="center" shape="{shape_attribute(x, y)}"/>'
+    )
+
+
+def connection_element(from_edge: str, to_edge: str, from_lane: int, to_lane: int) -> str:
+    """A ``<connection>`` from lane ``from_lane`` of ``from_edge`` to lane ``to_lane`` of ``to_edge``."""
+    return f'  <connection from="{from_edge}" to="{to_edge}" fromLane="{from_lane}" toLane="{to_lane}"/>'
+
+
+def main_connections(section_edge: str, n_lanes: int) -> list[str]:
+    """The connections of ``n_lanes`` main lanes into and out of ``section_edge`` (whose lane 0 is the extra lane)."""
+    connections = []
+    for lane in range(n_lanes):
+        connections.append(connection_element("main_in", section_edge, lane, lane + 1))
+        connections.append(connection_element(section_edge, "main_out", lane + 1, lane))
+    return connections
+
+
+def write_elements(path: Path, root: str, elements: list[str]) -> None:
+    """Write ``elements`` (one line each) inside a ``<root>`` element to ``path``."""
+    path.write_text(f"<{root}>\n" + "\n".join(elements) + f"\n</{root}>\n")
+
+
+def write_node_file(
+    workdir: Path, node_xy: dict[str, tuple[float, float]], shapes: dict[str, str] | None = None
+) -> None:
+    """Write ``site.nod.xml``: node name -> ``(x, y)`` [m], with extra attributes per node from ``shapes``."""
+    shapes = shapes or {}
+    write_elements(workdir / "site.nod.xml", "nodes", [
+        f'  <node id="{name}" x="{float(x):.4f}" y="{float(y):.4f}"{shapes.get(name, "")}/>'
+        for name, (x, y) in node_xy.items()
+    ])
+
+
 def write_network(site: Site, workdir: Path) -> Path:
     """Write node/edge/connection files for ``site`` and run netconvert; return the net file."""
     main = site.main_path()
@@ -61,10 +105,7 @@ def write_network(site: Site, workdir: Path) -> Path:
     ramp_x, ramp_y = main.to_cartesian(ramp_s, ramp_d)
     node_xy = {name: main.to_cartesian(s, 0.0) for name, s in s_nodes.items()}
     node_xy["R"] = (ramp_x[0], ramp_y[0])
-    nodes = "\n".join(
-        f'  <node id="{name}" x="{float(x):.4f}" y="{float(y):.4f}"/>' for name, (x, y) in node_xy.items()
-    )
-    (workdir / "site.nod.xml").write_text(f"<nodes>\n{nodes}\n</nodes>\n")
+    write_node_file(workdir, node_xy)
 
     def main_edge(edge_id: str, start: str, end: str, lanes: int) -> str:
         return main_edge_element(main, s_nodes, site.speed_limit, site.lane_width, edge_id, (start, end), lanes)
@@ -74,15 +115,11 @@ def write_network(site: Site, workdir: Path) -> Path:
         main_edge("main_in", "A", "B", n),
         main_edge("main_acc", "B", "C", n + 1),
         main_edge("main_out", "C", "D", n),
-        f'  <edge id="ramp" from="R" to="B" numLanes="1" speed="{site.ramp_speed:.3f}" '
-        f'width="{site.lane_width}" spreadType="center" shape="{shape_attribute(ramp_x, ramp_y)}"/>',
+        ramp_edge_element(RAMP_EDGE, ("R", "B"), site.ramp_speed, site.lane_width, ramp_x, ramp_y),
     ]
-    (workdir / "site.edg.xml").write_text("<edges>\n" + "\n".join(edges) + "\n</edges>\n")
-    connections = ['  <connection from="ramp" to="main_acc" fromLane="0" toLane="0"/>']
-    for lane in range(n):
-        connections.append(f'  <connection from="main_in" to="main_acc" fromLane="{lane}" toLane="{lane + 1}"/>')
-        connections.append(f'  <connection from="main_acc" to="main_out" fromLane="{lane + 1}" toLane="{lane}"/>')
-    (workdir / "site.con.xml").write_text("<connections>\n" + "\n".join(connections) + "\n</connections>\n")
+    write_elements(workdir / "site.edg.xml", "edges", edges)
+    connections = [connection_element(RAMP_EDGE, "main_acc", 0, 0), *main_connections("main_acc", n)]
+    write_elements(workdir / "site.con.xml", "connections", connections)
     return run_netconvert(workdir)
 
 

@@ -25,17 +25,21 @@ from povl.sim.network import (
     MAIN_AUX_EDGE,
     RAMP_EDGE,
     SiteNetwork,
+    connection_element,
+    main_connections,
     main_edge_element,
+    ramp_edge_element,
     read_network,
     run_netconvert,
     shape_attribute,
+    write_elements,
+    write_node_file,
 )
 from povl.sim.sites import InterchangeSite
 
-AUX_EDGE = MAIN_AUX_EDGE
 EXIT_EDGE = "exit"
 GORE_JUNCTION_M = 20.0
-AUX_LANE = f"{AUX_EDGE}_0"
+AUX_LANE = f"{MAIN_AUX_EDGE}_0"
 
 
 def _gore_junction(site: InterchangeSite) -> str:
@@ -69,39 +73,26 @@ def write_interchange_network(site: InterchangeSite, workdir: Path) -> Path:
         ramp_x, ramp_y = main.to_cartesian(*site.ramp_centre_frenet())
         node_xy["R"] = (ramp_x[0], ramp_y[0])
     shapes = {"C": _gore_junction(site)} if site.has_slip_road else {}
-    nodes = "\n".join(
-        f'  <node id="{name}" x="{float(x):.4f}" y="{float(y):.4f}"{shapes.get(name, "")}/>'
-        for name, (x, y) in node_xy.items()
-    )
-    (workdir / "site.nod.xml").write_text(f"<nodes>\n{nodes}\n</nodes>\n")
+    write_node_file(workdir, node_xy, shapes)
 
     def main_edge(edge_id: str, start: str, end: str, lanes: int) -> str:
         return main_edge_element(main, s_nodes, site.speed_limit, site.lane_width, edge_id, (start, end), lanes)
 
-    def ramp_edge(edge_id: str, start: str, end: str, speed: float, x: np.ndarray, y: np.ndarray) -> str:
-        return (
-            f'  <edge id="{edge_id}" from="{start}" to="{end}" numLanes="1" speed="{speed:.3f}" '
-            f'width="{site.lane_width}" spreadType="center" shape="{shape_attribute(x, y)}"/>'
-        )
-
     n = site.n_main_lanes
     edges = [
         main_edge("main_in", "A", "B", n),
-        main_edge(AUX_EDGE, "B", "C", n + 1),
+        main_edge(MAIN_AUX_EDGE, "B", "C", n + 1),
         main_edge("main_out", "C", "D", n),
-        ramp_edge(EXIT_EDGE, "C", "X", site.exit_speed, exit_x, exit_y),
+        ramp_edge_element(EXIT_EDGE, ("C", "X"), site.exit_speed, site.lane_width, exit_x, exit_y),
     ]
-    connections = [f'  <connection from="{AUX_EDGE}" to="{EXIT_EDGE}" fromLane="0" toLane="0"/>']
+    connections = [connection_element(MAIN_AUX_EDGE, EXIT_EDGE, 0, 0)]
     if site.has_slip_road:
-        edges.append(ramp_edge(RAMP_EDGE, "R", "B", site.ramp_speed, ramp_x, ramp_y))
-        connections.append(f'  <connection from="{RAMP_EDGE}" to="{AUX_EDGE}" fromLane="0" toLane="0"/>')
+        edges.append(ramp_edge_element(RAMP_EDGE, ("R", "B"), site.ramp_speed, site.lane_width, ramp_x, ramp_y))
+        connections.append(connection_element(RAMP_EDGE, MAIN_AUX_EDGE, 0, 0))
         # SUMO's pattern against weaving deadlocks: the rightmost main lane also reaches the off-ramp
-        connections.append(f'  <connection from="{AUX_EDGE}" to="{EXIT_EDGE}" fromLane="1" toLane="0"/>')
-    (workdir / "site.edg.xml").write_text("<edges>\n" + "\n".join(edges) + "\n</edges>\n")
-    for lane in range(n):
-        connections.append(f'  <connection from="main_in" to="{AUX_EDGE}" fromLane="{lane}" toLane="{lane + 1}"/>')
-        connections.append(f'  <connection from="{AUX_EDGE}" to="main_out" fromLane="{lane + 1}" toLane="{lane}"/>')
-    (workdir / "site.con.xml").write_text("<connections>\n" + "\n".join(connections) + "\n</connections>\n")
+        connections.append(connection_element(MAIN_AUX_EDGE, EXIT_EDGE, 1, 0))
+    write_elements(workdir / "site.edg.xml", "edges", edges)
+    write_elements(workdir / "site.con.xml", "connections", [*connections, *main_connections(MAIN_AUX_EDGE, n)])
     return run_netconvert(workdir)
 
 

@@ -57,8 +57,54 @@ def _diverging_centre(
     return s, d_lane - offset * u**exponent
 
 
+class _SiteBase:
+    """What every site derives from its fields: the main carriageway, its lanes and the slip road.
+
+    A subclass is a dataclass with (at least) the fields annotated here and gives
+    :attr:`main_end`.
+    """
+
+    n_main_lanes: int
+    lane_width: float
+    main_radius: float
+    ramp_length: float
+    ramp_offset: float
+    ramp_exponent: float
+    ramp_parallel: float
+    upstream: float
+    heading: float
+
+    @property
+    def main_end(self) -> float:
+        """``s`` [m] where the simulated main carriageway ends."""
+        raise NotImplementedError
+
+    @property
+    def aux_lane_d(self) -> float:
+        """``d`` [m] of the centre line of the lane beside the rightmost main lane (acceleration or auxiliary lane)."""
+        return -(self.n_main_lanes + 0.5) * self.lane_width
+
+    def main_path(self) -> ReferencePath:
+        """Left edge of the main carriageway, sampled every ``SAMPLE_SPACING_M``; ``s = 0`` as in the module doc."""
+        s_end = self.main_end
+        n = int(np.ceil((self.upstream + s_end) / SAMPLE_SPACING_M)) + 1
+        return _arc_path(np.linspace(-self.upstream, s_end, n), self.heading, self.main_radius, self.upstream)
+
+    def ramp_centre_frenet(self) -> tuple[np.ndarray, np.ndarray]:
+        """Slip road centre line as ``(s, d)`` [m] in the main frame, from its start to ``s = 0``."""
+        return _diverging_centre(
+            0.0, self.ramp_length, self.ramp_offset, self.ramp_exponent, self.ramp_parallel, self.aux_lane_d, True
+        )
+
+    def to_json(self) -> dict[str, object]:
+        """Plain-JSON description (infinite radius written as ``null``)."""
+        out = asdict(self)
+        out["main_radius"] = None if np.isinf(self.main_radius) else self.main_radius
+        return out
+
+
 @dataclass(frozen=True)
-class Site:
+class Site(_SiteBase):
     """One merge location.
 
     Attributes:
@@ -107,34 +153,9 @@ class Site:
         return "entry"
 
     @property
-    def merge_lane_d(self) -> float:
-        """``d`` [m] of the acceleration lane's centre line."""
-        return -(self.n_main_lanes + 0.5) * self.lane_width
-
-    def main_lane_d(self, lane: int) -> float:
-        """``d`` [m] of main lane ``lane`` (0 = rightmost)."""
-        return -(self.n_main_lanes - lane - 0.5) * self.lane_width
-
-    def main_path(self) -> ReferencePath:
-        """Left edge of the main carriageway, sampled every ``SAMPLE_SPACING_M``; ``s = 0`` at the merge."""
-        s_total = self.upstream + self.acceleration_length + self.downstream
-        n = int(np.ceil(s_total / SAMPLE_SPACING_M)) + 1
-        s = np.linspace(-self.upstream, self.acceleration_length + self.downstream, n)
-        return _arc_path(s, self.heading, self.main_radius, self.upstream)
-
-    def ramp_centre_frenet(self) -> tuple[np.ndarray, np.ndarray]:
-        """Slip road centre line as ``(s, d)`` [m] in the main frame, from its start to ``s = 0``."""
-        n = int(np.ceil(self.ramp_length / SAMPLE_SPACING_M)) + 1
-        s = np.linspace(-self.ramp_length, 0.0, n)
-        u = np.clip((-self.ramp_parallel - s) / (self.ramp_length - self.ramp_parallel), 0.0, 1.0)
-        d = self.merge_lane_d - self.ramp_offset * u**self.ramp_exponent
-        return s, d
-
-    def to_json(self) -> dict[str, object]:
-        """Plain-JSON description (infinite radius written as ``null``)."""
-        out = asdict(self)
-        out["main_radius"] = None if np.isinf(self.main_radius) else self.main_radius
-        return out
+    def main_end(self) -> float:
+        """``s`` [m] where the simulated main carriageway ends."""
+        return self.acceleration_length + self.downstream
 
 
 SITES: dict[str, Site] = {
@@ -167,7 +188,7 @@ SITES: dict[str, Site] = {
 
 
 @dataclass(frozen=True)
-class InterchangeSite:
+class InterchangeSite(_SiteBase):
     """A site whose auxiliary lane beside the rightmost main lane continues into an off-ramp.
 
     ``weaving``: a slip road joins at ``s = 0`` and feeds the auxiliary lane, which leaves as the
@@ -242,25 +263,9 @@ class InterchangeSite:
         return self.kind == "weaving"
 
     @property
-    def aux_lane_d(self) -> float:
-        """``d`` [m] of the auxiliary lane's centre line."""
-        return -(self.n_main_lanes + 0.5) * self.lane_width
-
-    def main_lane_d(self, lane: int) -> float:
-        """``d`` [m] of main lane ``lane`` (0 = rightmost)."""
-        return -(self.n_main_lanes - lane - 0.5) * self.lane_width
-
-    def main_path(self) -> ReferencePath:
-        """Left edge of the main carriageway, sampled every ``SAMPLE_SPACING_M``; ``s = 0`` as in the class doc."""
-        s_end = self.aux_length + self.downstream
-        n = int(np.ceil((self.upstream + s_end) / SAMPLE_SPACING_M)) + 1
-        return _arc_path(np.linspace(-self.upstream, s_end, n), self.heading, self.main_radius, self.upstream)
-
-    def ramp_centre_frenet(self) -> tuple[np.ndarray, np.ndarray]:
-        """Slip road centre line as ``(s, d)`` [m] in the main frame, from its start to ``s = 0``."""
-        return _diverging_centre(
-            0.0, self.ramp_length, self.ramp_offset, self.ramp_exponent, self.ramp_parallel, self.aux_lane_d, True
-        )
+    def main_end(self) -> float:
+        """``s`` [m] where the simulated main carriageway ends."""
+        return self.aux_length + self.downstream
 
     def exit_centre_frenet(self) -> tuple[np.ndarray, np.ndarray]:
         """Off-ramp centre line as ``(s, d)`` [m] in the main frame, from ``s = aux_length`` to its end."""
@@ -268,12 +273,6 @@ class InterchangeSite:
             self.aux_length, self.exit_length, self.exit_offset, self.exit_exponent, self.exit_parallel,
             self.aux_lane_d, False,
         )
-
-    def to_json(self) -> dict[str, object]:
-        """Plain-JSON description (infinite radius written as ``null``)."""
-        out = asdict(self)
-        out["main_radius"] = None if np.isinf(self.main_radius) else self.main_radius
-        return out
 
 
 AnySite = Site | InterchangeSite

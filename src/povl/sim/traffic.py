@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from povl.sim.network import MAIN_AUX_EDGE, MAIN_EDGES, RAMP_EDGE
+from povl.sim.network_interchange import EXIT_EDGE
 from povl.sim.sites import InterchangeSite, Site
 
 FRAME_RATE = 25
@@ -98,22 +100,14 @@ def write_routes(site: Site, traffic: TrafficSpec, duration_s: float, workdir: P
     end = WARMUP_S + duration_s
     flows = []
     for lane in range(site.n_main_lanes):
-        flows.append(
-            f'  <flow id="main{lane}" type="mix" route="through" begin="0" end="{end:.2f}" '
-            f'probability="{traffic.main_flow / 3600.0:.6f}" departLane="{lane}" departSpeed="desired" '
-            f'departPos="base"/>'
-        )
-    flows.append(
-        f'  <flow id="ramp" type="mix" route="merge" begin="0" end="{end:.2f}" '
-        f'probability="{traffic.ramp_flow / 3600.0:.6f}" departLane="0" departSpeed="desired" '
-        f'departPos="base"/>'
-    )
+        flows += _flow(f"main{lane}", "through", end, traffic.main_flow, lane, skip_empty=False)
+    flows += _flow("ramp", "merge", end, traffic.ramp_flow, 0, skip_empty=False)
     text = (
         "<routes>\n  <vTypeDistribution id=\"mix\">\n"
         + "\n".join(_vtypes(traffic))
         + "\n  </vTypeDistribution>\n"
-        '  <route id="through" edges="main_in main_acc main_out"/>\n'
-        '  <route id="merge" edges="ramp main_acc main_out"/>\n'
+        f'  <route id="through" edges="{" ".join(MAIN_EDGES)}"/>\n'
+        f'  <route id="merge" edges="{RAMP_EDGE} {" ".join(MAIN_EDGES[1:])}"/>\n'
         + "\n".join(flows)
         + "\n</routes>\n"
     )
@@ -128,9 +122,12 @@ def exit_lane_weights(n_lanes: int) -> np.ndarray:
     return weights / weights.sum()
 
 
-def _flow(flow_id: str, route: str, end: float, per_hour: float, lane: int) -> list[str]:
-    """A flow of random arrivals (``per_hour`` veh/h) on ``lane`` of the route's first edge; none if empty."""
-    if per_hour <= 0.0:
+def _flow(flow_id: str, route: str, end: float, per_hour: float, lane: int, skip_empty: bool = True) -> list[str]:
+    """A flow of random arrivals (``per_hour`` veh/h) on ``lane`` of the route's first edge.
+
+    A flow of no arrivals is left out unless ``skip_empty`` is false.
+    """
+    if skip_empty and per_hour <= 0.0:
         return []
     return [
         f'  <flow id="{flow_id}" type="mix" route="{route}" begin="0" end="{end:.2f}" '
@@ -156,14 +153,15 @@ def write_interchange_routes(site: InterchangeSite, traffic: TrafficSpec, durati
     for lane in range(n):
         flows += _flow(f"main{lane}", "through", end, traffic.main_flow - exit_per_lane[lane], lane)
         flows += _flow(f"diverge{lane}", "diverge", end, exit_per_lane[lane], lane)
+    main_in, _, main_out = MAIN_EDGES
     routes = [
-        '  <route id="through" edges="main_in main_aux main_out"/>',
-        '  <route id="diverge" edges="main_in main_aux exit"/>',
+        f'  <route id="through" edges="{main_in} {MAIN_AUX_EDGE} {main_out}"/>',
+        f'  <route id="diverge" edges="{main_in} {MAIN_AUX_EDGE} {EXIT_EDGE}"/>',
     ]
     if site.has_slip_road:
         routes += [
-            '  <route id="merge" edges="ramp main_aux main_out"/>',
-            '  <route id="ramp_exit" edges="ramp main_aux exit"/>',
+            f'  <route id="merge" edges="{RAMP_EDGE} {MAIN_AUX_EDGE} {main_out}"/>',
+            f'  <route id="ramp_exit" edges="{RAMP_EDGE} {MAIN_AUX_EDGE} {EXIT_EDGE}"/>',
         ]
         flows += _flow("ramp", "merge", end, traffic.ramp_flow * (1.0 - site.ramp_exit_share), 0)
         flows += _flow("ramp_exit", "ramp_exit", end, traffic.ramp_flow * site.ramp_exit_share, 0)
