@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from machine import machine
+from povl.features import EXISTS_COLUMNS, N_FEATURES
 from povl.models import MODEL_PRESETS, POVL, ModelConfig
 
 
@@ -39,7 +40,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=20)
     args = parser.parse_args()
     torch.manual_seed(0)
-    obs = torch.randn(args.vehicles, 15, 28)
+    obs = torch.randn(args.vehicles, 15, N_FEATURES)
+    obs[..., list(EXISTS_COLUMNS)] = 1.0  # every surrounding slot holds a real vehicle
     lengths = torch.randint(2, 16, (args.vehicles,))
     mask = torch.arange(15)[None, :] < (15 - lengths)[:, None]
     results = []

@@ -47,9 +47,10 @@ def test_surrounding_slots_ghosts_and_values_on_a_straight_road() -> None:
         10.0, -3.5, -5.0, -3.2, 40.0, -3.0, -40.0, -3.3,  # right close pre/fol, right far pre/fol
         20.0, 3.8, -400.0, 3.5, 400.0, 3.5, -400.0, 3.5,  # left close pre, then three ghosts
         3.5, 1.0, 1.0,  # lane width, right and left lane type (normal)
+        1, 1, 1, 1, 1, 1, 1, 0, 0, 0,  # existence flags: the seven real vehicles, then the three ghosts
     ]
     np.testing.assert_allclose(feats[(2, 1)], expected, atol=1e-5)
-    assert len(FEATURE_NAMES) == len(expected) == 28
+    assert len(FEATURE_NAMES) == len(expected) == 38
 
     rightmost = feats[(2, 5)]  # no lane to its right: type 0 and right ghosts
     np.testing.assert_allclose(rightmost[[26, 27]], [0.0, 1.0])

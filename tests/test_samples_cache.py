@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from povl.errors import PovlInputError
 from povl.features import FeatureConfig, make_batch, open_prepared, prepare, sample_index
 from tests.conftest import run_povl
 
@@ -31,7 +32,7 @@ def test_sample_index_counts_every_track_step_and_length() -> None:
 def test_batch_pads_in_front_and_slices_the_future() -> None:
     config = FeatureConfig()
     n = 60
-    features = np.arange(n * 28, dtype=np.float32).reshape(n, 28)
+    features = np.arange(n * 38, dtype=np.float32).reshape(n, 38)
     frenet = np.zeros((n, 4))
     frenet[:, 0] = np.arange(n) * 2.0  # s_main grows 2 m a step
     frenet[:, 1] = 1.0
@@ -40,7 +41,7 @@ def test_batch_pads_in_front_and_slices_the_future() -> None:
     path = np.zeros(n, np.int8)
     path[20] = 1
     batch = make_batch(features, frenet, path, np.array([10, 20]), np.array([3, 15]), config)
-    assert batch.observation.shape == (2, 15, 28) and batch.future.shape == (2, 25, 2)
+    assert batch.observation.shape == (2, 15, 38) and batch.future.shape == (2, 25, 2)
     np.testing.assert_array_equal(batch.padding_mask[0], [True] * 12 + [False] * 3)
     np.testing.assert_array_equal(batch.observation[0, -1], features[10])  # most recent step last
     np.testing.assert_array_equal(batch.observation[0, -3], features[8])
@@ -80,9 +81,21 @@ def test_splits_are_by_recording_and_normalisation_uses_training_only(
     for rec in recordings:  # every feature of every row is a finite number, ghosts included
         assert np.isfinite(np.asarray(rec.arrays["features"])).all()
         assert np.isin(np.asarray(rec.arrays["features"])[:, 26:28], [0, 1, 2, 3]).all()
-    np.testing.assert_allclose(manifest["normalisation"]["mean"], feats.mean(axis=0), rtol=1e-6, atol=1e-6)
-    np.testing.assert_allclose(manifest["normalisation"]["std"], np.where(feats.std(0) < 1e-6, 1, feats.std(0)),
+    assert np.isin(feats[:, 28:], [0, 1]).all() and 0 < feats[:, 28:].mean() < 1  # flags: real and ghost slots
+    norm = manifest["normalisation"]
+    np.testing.assert_allclose(norm["mean_with_ghosts"], feats.mean(axis=0), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(norm["std_with_ghosts"], np.where(feats.std(0) < 1e-6, 1, feats.std(0)),
                                rtol=1e-5, atol=1e-6)
+    # the surrounding vehicles' statistics are over real vehicles only: no +-400 m ghost inside
+    for slot in range(10):
+        real = feats[:, 28 + slot] == 1
+        ds = feats[real, 5 + 2 * slot]
+        assert np.abs(ds).max() <= 150.0
+        assert norm["mean"][5 + 2 * slot] == pytest.approx(ds.mean(), rel=1e-6, abs=1e-6)
+        assert norm["std"][5 + 2 * slot] == pytest.approx(ds.std(), rel=1e-5)
+        assert norm["std"][5 + 2 * slot] < norm["std_with_ghosts"][5 + 2 * slot]
+    assert norm["mean"][:5] == pytest.approx(norm["mean_with_ghosts"][:5])
+    assert manifest["feature_version"] == 2
 
 
 def test_cache_is_reused_and_rebuilds_what_changed(short_dataset: Path, tmp_path: Path, split_file: Path) -> None:
@@ -115,3 +128,43 @@ def test_prepare_cli_and_bad_input(short_dataset: Path, tmp_path: Path) -> None:
     proc = run_povl("prepare", "--data", str(short_dataset), "--out", str(tmp_path / "p"), "--splits", str(bad_splits))
     assert proc.returncode == 2 and "have no split" in proc.stderr
     assert not (tmp_path / "p" / "manifest.json").exists()
+
+
+def test_several_dataset_folders_prepare_as_one(short_dataset: Path, tmp_path: Path, split_file: Path) -> None:
+    whole, _ = prepare(short_dataset, tmp_path / "whole", splits_file=split_file, progress=False)
+    parts = []
+    for name, ids in (("a", (1, 2)), ("b", (3,))):
+        folder = tmp_path / name
+        shutil.copytree(short_dataset / "maps", folder / "maps")
+        (folder / "data").mkdir()
+        for rid in ids:
+            for f in (short_dataset / "data").glob(f"{rid:02d}_*.csv"):
+                shutil.copy(f, folder / "data" / f.name)
+        parts.append(folder)
+    combined, _ = prepare(parts, tmp_path / "combined", splits_file=split_file, progress=False)
+    assert [(r["recording_id"], r["key"], r["split"]) for r in combined["recordings"]] == [
+        (r["recording_id"], r["key"], r["split"]) for r in whole["recordings"]]
+    assert combined["normalisation"] == whole["normalisation"] and combined["dataset"] == [str(p) for p in parts]
+    with pytest.raises(PovlInputError, match=r"recording ids \[3\]"):
+        prepare([short_dataset, parts[1]], tmp_path / "clash", splits_file=split_file, progress=False)
+
+
+def test_a_folder_of_another_feature_version_is_refused_and_rebuilt(
+    short_dataset: Path, tmp_path: Path, split_file: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import json
+
+    from povl.features import cache
+
+    first, _ = prepare(short_dataset, tmp_path / "prep", splits_file=split_file, progress=False)
+    manifest_path = tmp_path / "prep" / "manifest.json"
+    old = json.loads(manifest_path.read_text())
+    old["feature_version"] = 1
+    manifest_path.write_text(json.dumps(old))
+    with pytest.raises(PovlInputError, match="feature version 1") as info:
+        open_prepared(tmp_path / "prep")
+    assert "\n" not in str(info.value)
+    monkeypatch.setattr(cache, "FEATURE_VERSION", 99)  # another version of the features: every key changes
+    again, cached = prepare(short_dataset, tmp_path / "prep", splits_file=split_file, progress=False)
+    assert not cached and again["feature_version"] == 99
+    assert not {r["key"] for r in again["recordings"]} & {r["key"] for r in first["recordings"]}

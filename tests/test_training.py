@@ -30,7 +30,10 @@ def test_a_short_training_run_lowers_the_validation_loss(short_prepared: Path, t
     assert log["val_nll"].iloc[-1] < log["val_nll"].iloc[0]
     assert log["val_rmse"].min() == pytest.approx(result.best_val_rmse)
     meta = json.loads((tmp_path / "run" / "best" / "config.json").read_text())
-    assert meta["data_config_hash"] and len(meta["normalisation"]["mean"]) == 28
+    assert meta["data_config_hash"] and len(meta["normalisation"]["mean"]) == 38
+    assert meta["feature_version"] == 2 and meta["val"]["rmse_5s"] == pytest.approx(result.best_val_rmse)
+    assert 0.2 < min(meta["val"]["sigma_calibration"]) and max(meta["val"]["sigma_calibration"]) < 5
+    assert list(log["learning_rate"].iloc[:1]) != list(log["learning_rate"].iloc[-1:])  # the schedule decays
     assert any((tmp_path / "run" / "tensorboard").iterdir())
 
 

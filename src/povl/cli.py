@@ -95,8 +95,10 @@ def simulate(
 
 
 @cli.command()
-@click.option("--data", "data_dir", type=click.Path(file_okay=False, path_type=Path), default=DEFAULT_DATA_DIR,
-              show_default=True, help="Dataset folder holding data/NN_tracks.csv (exiD or highD format).")
+@click.option("--data", "data_dirs", type=click.Path(file_okay=False, path_type=Path), multiple=True,
+              default=[DEFAULT_DATA_DIR], show_default=True,
+              help="Dataset folder holding data/NN_tracks.csv (exiD or highD format); repeat to combine folders "
+                   "(recording ids must differ).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=DEFAULT_PREPARED_DIR,
               show_default=True, help="Folder of the prepared samples (cache).")
 @click.option("--splits", "splits_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
@@ -106,10 +108,11 @@ def simulate(
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel recordings (default: cores).")
 @click.option("--json", "as_json", is_flag=True, help="Print the totals as JSON.")
 def prepare(
-    data_dir: Path, out_dir: Path, splits_file: Path | None, perception_range: float, workers: int | None,
-    as_json: bool,
+    data_dirs: tuple[Path, ...], out_dir: Path, splits_file: Path | None, perception_range: float,
+    workers: int | None, as_json: bool,
 ) -> None:
-    """Turn recordings into cached samples: 28 features per step, 5 Hz, observations 2..15 steps.
+    """Turn recordings into cached samples: 38 features per step (the paper's 28 and 10 existence
+    flags), 5 Hz, observations 2..15 steps.
 
     A second run with the same inputs and options is instant; a changed recording or option
     rebuilds what it affects.
@@ -117,10 +120,11 @@ def prepare(
     from povl.features import FeatureConfig
     from povl.features import prepare as run_prepare
 
-    if not data_dir.is_dir():
-        raise PovlInputError(f"{data_dir}: no such dataset folder (run povl simulate first)")
+    for data_dir in data_dirs:
+        if not data_dir.is_dir():
+            raise PovlInputError(f"{data_dir}: no such dataset folder (run povl simulate first)")
     config = FeatureConfig(perception_range_m=perception_range)
-    manifest, cached = run_prepare(data_dir, out_dir, config, splits_file, workers, progress=not as_json)
+    manifest, cached = run_prepare(list(data_dirs), out_dir, config, splits_file, workers, progress=not as_json)
     if as_json:
         click.echo(json.dumps({"out": str(out_dir), "cached": cached, "totals": manifest["totals"],
                                "off_road_rows": sum(r.get("off_road_rows", 0) for r in manifest["recordings"])},
@@ -143,22 +147,36 @@ def prepare(
 @click.option("--fixed-length", is_flag=True, help="Train on 15-step observations only (the baseline).")
 @click.option("--iterations", type=click.IntRange(min=1), default=None, help="Override the preset's budget.")
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--schedule", type=click.Choice(["warmup_cosine", "constant"]), default=None,
+              help="Learning-rate schedule (default: the preset's; paper: constant).")
+@click.option("--prior", type=click.Choice(["cv", "none"]), default="cv", show_default=True,
+              help="Mean = constant velocity + learned residual (cv), or the paper's whole displacement (none).")
+@click.option("--no-flags", is_flag=True, help="Ablation: the paper's 28 features, ghosts at +-400 m, no flags.")
+@click.option("--no-state-to-head", is_flag=True,
+              help="Ablation: the current state reaches the head through attention only.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 def train(
     prepared_dir: Path, out_dir: Path | None, preset: str, decoder: str, fixed_length: bool,
-    iterations: int | None, seed: int, resume: bool,
+    iterations: int | None, seed: int, schedule: str | None, prior: str, no_flags: bool, no_state_to_head: bool,
+    resume: bool,
 ) -> None:
     """Train POVL (NLL, Adam) with validation, best/last checkpoints and early stopping.
 
-    Under torchrun it trains data-parallel (gloo on CPU, nccl on GPU).
+    The best checkpoint is selected on the validation split's cumulative Cartesian RMSE to 5 s and
+    saved with its sigma calibration fitted on that split. Under torchrun it trains data-parallel
+    (gloo on CPU, nccl on GPU).
     """
     from dataclasses import replace
 
     from povl.models import MODEL_PRESETS, TRAIN_PRESETS
     from povl.train import train as run_train
 
-    model_config = replace(MODEL_PRESETS[preset], decoder=decoder)
+    model_config = replace(MODEL_PRESETS[preset], decoder=decoder, prior=prior, existence_flags=not no_flags,
+                           state_to_head=not no_state_to_head)
     train_config = replace(TRAIN_PRESETS[preset], fixed_length=fixed_length, seed=seed)
+    if schedule is not None:
+        warmup = train_config.warmup_iterations or max(1, train_config.max_iterations // 25)
+        train_config = replace(train_config, schedule=schedule, warmup_iterations=warmup)
     if iterations is not None:
         train_config = replace(train_config, max_iterations=iterations)
     if out_dir is None:

@@ -18,7 +18,7 @@ from tqdm import tqdm
 from povl.atomic import atomic_path, write_json_atomic, write_text_atomic
 from povl.data import ExidRoad, Recording, read_recording
 from povl.errors import PovlInputError
-from povl.eval.metrics import ade_fde, gaussian_nll, rmse_at_step, rmse_cumulative
+from povl.eval.metrics import ade_fde, gaussian_nll, rmse_at_step, rmse_cumulative, squared_mahalanobis
 from povl.features import FeatureConfig, make_batch, open_prepared, road_of
 from povl.models import (
     KinematicPredictor,
@@ -27,13 +27,16 @@ from povl.models import (
     Prediction,
     Predictor,
     load_checkpoint,
+    require_matching_features,
 )
+from povl.models.baselines import V_S
 from povl.train.data import SplitSamples
 
 CALIBRATION_SAMPLES = 20_000
 BOOTSTRAP_DRAWS = 1000
 TRACK_CODE = 10_000_000  # sample track code: recording id * TRACK_CODE + track id
 CHUNK = 8192
+SPEED_BINS_MPS = (2.0, 8.0)  # current longitudinal speed groups: slow (queues), crawling, moving
 PAPER_RMSE = {  # the paper's published RMSE [m] at 1..5 s
     "highD CV": [0.10, 0.33, 0.69, 1.17, 1.76], "highD POVL": [0.12, 0.18, 0.22, 0.53, 1.15],
     "exiD CV": [0.25, 0.63, 1.19, 1.92, 2.82], "exiD POVL": [0.17, 0.41, 0.76, 1.21, 1.75],
@@ -99,7 +102,8 @@ def evaluate(
     linear.fit(calib)
     predictors.append(linear)
     for name, folder in checkpoints.items():
-        model, _ = load_checkpoint(folder)
+        model, meta = load_checkpoint(folder)
+        require_matching_features(meta, manifest, folder)
         predictors.append(NeuralPredictor(model, name=name))
 
     names = [p.name for p in predictors]
@@ -110,6 +114,7 @@ def evaluate(
     lengths_all: list[np.ndarray] = []
     examples: list[dict[str, Any]] = []
     sites_all: list[np.ndarray] = []
+    speeds_all: list[np.ndarray] = []
     jobs = list(_test_data(manifest, recordings, config, max_samples, seed))
     bar = tqdm(total=sum(len(j[2]) for j in jobs), desc="evaluate", unit="sample", disable=not progress)
     for record, rec, local, roads, site in jobs:
@@ -136,12 +141,14 @@ def evaluate(
                                      "cov": cov_xy[0].tolist(), "origin": batch.origin[0].tolist(),
                                      "path": int(batch.path[0]), "length": int(lengths[0])})
             lengths_all.append(lengths)
+            speeds_all.append(np.abs(batch.observation[:, -1, V_S]))
             tracks_all.append(int(record["recording_id"]) * TRACK_CODE + np.asarray(a["track_id"])[rows])
             sites_all.append(sample_sites(record, site, sample_direction.astype(np.int64), ramp[rows]))
             bar.update(len(rows))
     bar.close()
     lengths = np.concatenate(lengths_all)
     sites = np.concatenate(sites_all)
+    speed_group = speed_groups(np.concatenate(speeds_all))
     _, track_index = np.unique(np.concatenate(tracks_all), return_inverse=True)
     weights = bootstrap_weights(int(track_index.max()) + 1, np.random.default_rng([seed, 17]))
     horizon_steps = [round(t * config.sample_rate_hz) for t in (1, 2, 3, 4, 5)]
@@ -174,10 +181,17 @@ def evaluate(
             sel = se[sites == label]
             by_site[label] = {"samples": len(sel), "at_step": rmse_at_step(sel, horizon_steps),
                               "cumulative": rmse_cumulative(sel, horizon_steps)}
+        by_speed = {}
+        for label in speed_labels():
+            sel = se[speed_group == label]
+            if len(sel):
+                by_speed[label] = {"samples": len(sel), "at_step": rmse_at_step(sel, horizon_steps),
+                                   "cumulative": rmse_cumulative(sel, horizon_steps)}
         results["models"][name] = {
             "rmse_at_step": rmse_at_step(se, horizon_steps),
             "rmse_cumulative": rmse_cumulative(se, horizon_steps),
             "ade": ade, "fde": fde, "nll": nll, "by_observation_length": by_length, "by_site": by_site,
+            "by_speed": by_speed,
             "ci95": bootstrap_rmse(se, track_index, weights, horizon_steps),
             "calibration": ellipse_coverage(np.concatenate(mahalanobis[name]), horizon_steps),
         }
@@ -195,19 +209,21 @@ def evaluate(
     return results
 
 
-def squared_mahalanobis(mean: NDArray[np.float64], cov: NDArray[np.float64], truth: NDArray[np.floating]
-                        ) -> NDArray[np.float64]:
-    """``(B, H)`` squared Mahalanobis distance of the true displacement from each predicted Gaussian."""
-    err = np.asarray(truth, np.float64) - mean
-    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
-    det = np.maximum(a * c - b * b, 1e-18)
-    return (c * err[..., 0] ** 2 - 2 * b * err[..., 0] * err[..., 1] + a * err[..., 1] ** 2) / det
-
-
 def ellipse_coverage(mahalanobis_sq: NDArray[np.float64], horizon_steps: list[int]) -> dict[str, list[float]]:
     """Share of truths inside the 1-sigma and 2-sigma ellipses at each horizon step (ideal 0.393 / 0.865)."""
     at = mahalanobis_sq[:, [k - 1 for k in horizon_steps]]
     return {"within_1sigma": np.mean(at <= 1.0, axis=0).tolist(), "within_2sigma": np.mean(at <= 4.0, axis=0).tolist()}
+
+
+def speed_labels() -> list[str]:
+    """Names of the current-speed groups of :data:`SPEED_BINS_MPS`."""
+    lo, hi = SPEED_BINS_MPS
+    return [f"< {lo:g} m/s", f"{lo:g}-{hi:g} m/s", f">= {hi:g} m/s"]
+
+
+def speed_groups(speed: NDArray[np.floating]) -> NDArray[np.object_]:
+    """The speed group of each sample's current longitudinal speed [m/s]."""
+    return np.asarray(speed_labels(), dtype=object)[np.digitize(speed, SPEED_BINS_MPS)]
 
 
 def bootstrap_weights(n_tracks: int, rng: np.random.Generator) -> NDArray[np.float64]:
@@ -270,7 +286,8 @@ def markdown_table(results: dict[str, Any]) -> str:
 
 
 def site_table(results: dict[str, Any]) -> str:
-    """Cumulative RMSE at 1 and 5 s per site, carriageway and ramp (``site/carriageway/ramp``), per model."""
+    """Cumulative RMSE at 1 and 5 s per site, carriageway and ramp (``site/carriageway/ramp``) and per
+    current speed, per model."""
     names = list(results["models"])
     labels = list(next(iter(results["models"].values()))["by_site"]) if names else []
     lines = ["**cumulative RMSE [m] per site/carriageway/ramp** (a main-lane sample belongs to the nearest ramp)",
@@ -283,6 +300,15 @@ def site_table(results: dict[str, Any]) -> str:
             cells += [f"{v[0]:.2f}", f"{v[-1]:.2f}"]
         samples = results["models"][names[0]]["by_site"][label]["samples"]
         lines.append(f"| {label} | {samples:,} | " + " | ".join(cells) + " |")
+    lines += ["", "**cumulative RMSE [m] per current speed** (the target's longitudinal speed at the current step)",
+              "", "| speed | samples | " + " | ".join(f"{n} 1 s | {n} 5 s" for n in names) + " |",
+              "|---|---|" + "---|---|" * len(names)]
+    for label in speed_labels():
+        groups = [results["models"][n]["by_speed"].get(label) for n in names]
+        if groups[0] is None:
+            continue
+        cells = [f"{g['cumulative'][i]:.2f}" for g in groups for i in (0, -1)]
+        lines.append(f"| {label} | {groups[0]['samples']:,} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -296,6 +322,7 @@ def _write_csvs(results: dict[str, Any], out: Path) -> None:
                     w.writerow([name, key.removeprefix("rmse_"), t, f"{v:.5f}"])
     _write_grouped(results, "by_site", "site", out / "metrics_site.csv")
     _write_grouped(results, "by_observation_length", "observation_steps", out / "metrics_observation_length.csv")
+    _write_grouped(results, "by_speed", "speed", out / "metrics_speed.csv")
 
 
 def _write_grouped(results: dict[str, Any], group: str, column: str, path: Path) -> None:

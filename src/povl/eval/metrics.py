@@ -38,3 +38,12 @@ def gaussian_nll(mean: NDArray[np.float64], cov: NDArray[np.float64], target: ND
     dx, dy = target[..., 0] - mean[..., 0], target[..., 1] - mean[..., 1]
     quad = (c * dx * dx - 2 * b * dx * dy + a * dy * dy) / det
     return float(np.mean(math.log(2 * math.pi) + 0.5 * np.log(det) + 0.5 * quad))
+
+
+def squared_mahalanobis(mean: NDArray[np.float64], cov: NDArray[np.float64], truth: NDArray[np.floating]
+                        ) -> NDArray[np.float64]:
+    """``(B, H)`` squared Mahalanobis distance of the true displacement from each predicted Gaussian."""
+    err = np.asarray(truth, np.float64) - mean
+    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+    det = np.maximum(a * c - b * b, 1e-18)
+    return (c * err[..., 0] ** 2 - 2 * b * err[..., 0] * err[..., 1] + a * err[..., 1] ** 2) / det

@@ -3,8 +3,9 @@
 Layout of a prepared folder::
 
     manifest.json                 config and its hash, per recording: split, source file hashes,
-                                  counts and folder; normalisation statistics of the training split
-    rec_NN_<key>/features.npy     (N, 28) float32
+                                  counts and folder; normalisation statistics of the training split;
+                                  the feature version
+    rec_NN_<key>/features.npy     (N, 38) float32 (feature version 2: the paper's 28 + 10 flags)
                  frenet.npy       (N, 4) float64: s_main, d_main, s_ramp, d_ramp [m]
                  xy.npy           (N, 2) float64: centre x, y [m]
                  path.npy, segment.npy, track_id.npy, step.npy
@@ -37,7 +38,14 @@ from povl.atomic import config_hash, file_sha256, temporary_directory_beside, wr
 from povl.data import read_recording
 from povl.data.exid import sibling
 from povl.errors import PovlInputError
-from povl.features.config import FEATURE_NAMES, N_FEATURES, FeatureConfig
+from povl.features.config import (
+    EXISTS_COLUMNS,
+    FEATURE_NAMES,
+    FEATURE_VERSION,
+    N_FEATURES,
+    SURROUNDING_COLUMNS,
+    FeatureConfig,
+)
 from povl.features.features import compute_features
 from povl.features.samples import sample_index
 from povl.features.scene import build_scenes
@@ -45,7 +53,8 @@ from povl.features.scene import build_scenes
 MANIFEST = "manifest.json"
 PIPELINE_VERSION = 1  # bump when the arrays change for the same inputs and configuration
 SPLITS = ("train", "val", "test")
-RECORD_COUNTS = ("rows", "tracks", "samples", "feature_sum", "feature_sumsq", "off_road_rows", "roads")
+RECORD_COUNTS = ("rows", "tracks", "samples", "feature_sum", "feature_sumsq", "real_count", "real_sum", "real_sumsq",
+                 "off_road_rows", "roads")
 ARRAYS = ("features", "frenet", "xy", "path", "segment", "track_id", "step", "direction", "ramp", "sample_row",
           "sample_len")
 
@@ -143,53 +152,92 @@ def _prepare_one(args: tuple[Path, FeatureConfig, Path]) -> dict[str, Any]:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     feats = arrays["features"].astype(np.float64)
+    real = _real_vehicle_mask(feats)
+    real_feats = np.where(real, feats, 0.0)
     return {
         "rows": len(feats),
         "tracks": len(np.unique(arrays["track_id"])),
         "samples": len(arrays["sample_row"]),
         "feature_sum": feats.sum(axis=0).tolist(),
         "feature_sumsq": (feats * feats).sum(axis=0).tolist(),
+        "real_count": real.sum(axis=0).tolist(),
+        "real_sum": real_feats.sum(axis=0).tolist(),
+        "real_sumsq": (real_feats * real_feats).sum(axis=0).tolist(),
         "off_road_rows": report.get("off_road_rows", 0),
         "roads": {str(scene.direction): {"name": scene.road.name, "ramps": [r.name for r in scene.road.ramps]}
                   for scene in scenes},
     }
 
 
+def _real_vehicle_mask(features: np.ndarray) -> np.ndarray:
+    """``(N, F)`` bool: the entries that describe something real (a ghost's ds, dd do not)."""
+    mask = np.ones(features.shape, dtype=bool)
+    for ds_column, flag_column in zip(SURROUNDING_COLUMNS, EXISTS_COLUMNS, strict=True):
+        exists = features[:, flag_column] > 0.5
+        mask[:, ds_column] = mask[:, ds_column + 1] = exists
+    return mask
+
+
+def _mean_std(total: np.ndarray, total_sq: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    count = np.maximum(count, 1)
+    mean = total / count
+    std = np.sqrt(np.maximum(total_sq / count - mean**2, 0.0))
+    return mean, np.where(std < 1e-6, 1.0, std)
+
+
 def _normalisation(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Feature statistics of the training split.
+
+    ``mean``/``std`` use real vehicles only for the surrounding vehicles' ``(ds, dd)`` (ghosts at
+    +-400 m would otherwise dominate them); ``mean_with_ghosts``/``std_with_ghosts`` are over all
+    rows, as the paper's normalisation (the no-flags ablation uses them).
+    """
     train = [r for r in records if r["split"] == "train"]
     if not train:
         raise PovlInputError("no training recording: normalisation statistics need one")
     count = sum(r["rows"] for r in train)
-    total = np.sum([r["feature_sum"] for r in train], axis=0)
-    total_sq = np.sum([r["feature_sumsq"] for r in train], axis=0)
-    mean = total / count
-    std = np.sqrt(np.maximum(total_sq / count - mean**2, 0.0))
-    std = np.where(std < 1e-6, 1.0, std)
+    mean, std = _mean_std(np.sum([r["real_sum"] for r in train], axis=0),
+                          np.sum([r["real_sumsq"] for r in train], axis=0),
+                          np.sum([r["real_count"] for r in train], axis=0))
+    mean_all, std_all = _mean_std(np.sum([r["feature_sum"] for r in train], axis=0),
+                                  np.sum([r["feature_sumsq"] for r in train], axis=0), np.full(N_FEATURES, count))
     return {"from": "train", "rows": int(count), "features": list(FEATURE_NAMES),
-            "mean": mean.tolist(), "std": std.tolist()}
+            "mean": mean.tolist(), "std": std.tolist(),
+            "mean_with_ghosts": mean_all.tolist(), "std_with_ghosts": std_all.tolist()}
 
 
 def prepare(
-    dataset_dir: str | os.PathLike[str],
+    dataset_dir: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
     out_dir: str | os.PathLike[str],
     config: FeatureConfig | None = None,
     splits_file: Path | None = None,
     workers: int | None = None,
     progress: bool = True,
 ) -> tuple[dict[str, Any], bool]:
-    """Prepare (or reuse) the samples of every recording of ``dataset_dir``; return the manifest
-    and whether nothing had to be rebuilt."""
-    dataset = Path(dataset_dir)
+    """Prepare (or reuse) the samples of every recording of ``dataset_dir`` (one folder or several,
+    whose recording ids differ); return the manifest and whether nothing had to be rebuilt.
+
+    Splits come from ``splits_file`` for every folder, else from each folder's own benchmark
+    splits (see :func:`assign_splits`)."""
+    datasets = [Path(dataset_dir)] if isinstance(dataset_dir, str | os.PathLike) else [Path(d) for d in dataset_dir]
     out = Path(out_dir)
     config = config or FeatureConfig()
-    config_digest = config_hash({"pipeline": PIPELINE_VERSION, "features": config.to_json()})
-    recordings = find_recordings(dataset)
-    ids = [_recording_id(t) for t in recordings]
-    splits = assign_splits(dataset, ids, splits_file)
+    config_digest = config_hash({"pipeline": PIPELINE_VERSION, "feature_version": FEATURE_VERSION,
+                                 "features": config.to_json()})
+    found: list[tuple[Path, int, Path]] = []  # (tracks file, recording id, its dataset folder)
+    splits: dict[int, str] = {}
+    for dataset in datasets:
+        tracks_files = find_recordings(dataset)
+        ids = [_recording_id(t) for t in tracks_files]
+        clash = sorted(set(ids) & set(splits))
+        if clash:
+            raise PovlInputError(f"{dataset}: recording ids {clash} also occur in another --data folder")
+        splits.update(assign_splits(dataset, ids, splits_file))
+        found += [(t, rid, dataset) for t, rid in zip(tracks_files, ids, strict=True)]
 
     previous = _load_manifest(out)
     records, jobs = [], []
-    for tracks, rid in zip(recordings, ids, strict=True):
+    for tracks, rid, dataset in found:
         hashes = {_source_name(f, dataset): file_sha256(f) for f in source_files(tracks)}
         key = config_hash({"config": config_digest, "files": hashes})
         folder = f"rec_{rid:02d}_{key}"
@@ -227,9 +275,10 @@ def prepare(
             shutil.rmtree(stale, ignore_errors=True)
     manifest = {
         "povl_version": __version__,
+        "feature_version": FEATURE_VERSION,
         "config_hash": config_digest,
         "config": config.to_json(),
-        "dataset": str(dataset),
+        "dataset": str(datasets[0]) if len(datasets) == 1 else [str(d) for d in datasets],
         "recordings": records,
         "normalisation": _normalisation(records),
         "totals": {split: {"recordings": sum(r["split"] == split for r in records),
@@ -267,7 +316,14 @@ def open_prepared(out_dir: str | os.PathLike[str]) -> tuple[dict[str, Any], list
     path = out / MANIFEST
     if not path.is_file():
         raise PovlInputError(f"{out}: not a prepared folder (no {MANIFEST}; run povl prepare)")
-    manifest = json.loads(path.read_text(encoding="utf-8"))
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise PovlInputError(f"{path}: unreadable manifest ({exc})") from None
+    version = manifest.get("feature_version", 1)
+    if version != FEATURE_VERSION:
+        raise PovlInputError(f"{out}: prepared with feature version {version}, this povl uses {FEATURE_VERSION} "
+                             f"(run povl prepare again; it rebuilds the folder)")
     recordings = []
     for record in manifest["recordings"]:
         folder = out / record["dir"]

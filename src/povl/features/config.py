@@ -6,29 +6,37 @@ from dataclasses import asdict, dataclass, fields
 
 from povl.errors import PovlInputError
 
-N_FEATURES = 28
+# version of the feature set: stored in every manifest and checkpoint; a checkpoint refuses a
+# prepared folder of another version (1: the paper's 28 features; 2: + 10 existence flags)
+FEATURE_VERSION = 2
+N_PAPER_FEATURES = 28
 N_SURROUNDING = 10
-# names of the 28 input features, in order (units in FEATURE_UNITS)
+N_FEATURES = N_PAPER_FEATURES + N_SURROUNDING
+SURROUNDING_NAMES: tuple[str, ...] = (
+    "preceding", "following",
+    "right_close_preceding", "right_close_following", "right_far_preceding", "right_far_following",
+    "left_close_preceding", "left_close_following", "left_far_preceding", "left_far_following",
+)
+# names of the 38 input features, in order (units in FEATURE_UNITS): the paper's 28, then one
+# existence flag per surrounding-vehicle slot (1: a real vehicle within the perception range,
+# 0: a ghost)
 FEATURE_NAMES: tuple[str, ...] = (
     "lateral_position_in_lane",
     "lateral_velocity",
     "longitudinal_velocity",
     "lateral_acceleration",
     "longitudinal_acceleration",
-    *(
-        f"{sv}_{axis}"
-        for sv in (
-            "preceding", "following",
-            "right_close_preceding", "right_close_following", "right_far_preceding", "right_far_following",
-            "left_close_preceding", "left_close_following", "left_far_preceding", "left_far_following",
-        )
-        for axis in ("ds", "dd")
-    ),
+    *(f"{sv}_{axis}" for sv in SURROUNDING_NAMES for axis in ("ds", "dd")),
     "lane_width",
     "right_lane_type",
     "left_lane_type",
+    *(f"{sv}_exists" for sv in SURROUNDING_NAMES),
 )
-FEATURE_UNITS: tuple[str, ...] = ("m", "m/s", "m/s", "m/s^2", "m/s^2", *(["m"] * 20), "m", "type", "type")
+FEATURE_UNITS: tuple[str, ...] = ("m", "m/s", "m/s", "m/s^2", "m/s^2", *(["m"] * 20), "m", "type", "type",
+                                  *(["flag"] * N_SURROUNDING))
+# column of the first (ds) of each surrounding slot's (ds, dd) pair, and of its existence flag
+SURROUNDING_COLUMNS: tuple[int, ...] = tuple(5 + 2 * k for k in range(N_SURROUNDING))
+EXISTS_COLUMNS: tuple[int, ...] = tuple(N_PAPER_FEATURES + k for k in range(N_SURROUNDING))
 # surrounding-vehicle slots: (lane offset from the target's lane, ahead?, rank in that direction)
 SURROUNDING_SLOTS: tuple[tuple[int, bool, int], ...] = (
     (0, True, 0), (0, False, 0),

@@ -1,4 +1,4 @@
-"""The 28 input features of every target vehicle at every step of a scene.
+"""The 38 input features of every target vehicle at every step of a scene.
 
 | # | feature | unit |
 |---|---|---|
@@ -8,6 +8,11 @@
 | 5-24 | (ds, dd) of the 10 surrounding vehicles to the target, main frame | m |
 | 25 | width of the target's lane | m |
 | 26, 27 | type (0-3) of the lane to the right and to the left | - |
+| 28-37 | existence flag of each of the 10 surrounding-vehicle slots (1 real, 0 ghost) | - |
+
+Features 0-27 are the paper's. A missing surrounding vehicle, or one beyond the perception range,
+is a ghost at (+-400 m, lane offset x 3.5 m) as in the paper; the flags (feature version 2) say
+which slots are ghosts, so that normalisation and the model can use real vehicles only.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from povl.features.config import N_FEATURES, SURROUNDING_SLOTS, FeatureConfig
+from povl.features.config import EXISTS_COLUMNS, N_FEATURES, SURROUNDING_SLOTS, FeatureConfig
 from povl.features.scene import Scene
 from povl.features.surrounding import surrounding_rows
 from povl.road import PATH_MAIN
@@ -32,7 +37,7 @@ def _path_heading(scene: Scene) -> NDArray[np.float64]:
 
 
 def compute_features(scene: Scene, config: FeatureConfig) -> NDArray[np.float32]:
-    """``(N, 28)`` float32 features of every row of ``scene`` as the target vehicle."""
+    """``(N, 38)`` float32 features of every row of ``scene`` as the target vehicle."""
     road = scene.road
     n = len(scene)
     out = np.zeros((n, N_FEATURES), dtype=np.float64)
@@ -63,6 +68,7 @@ def compute_features(scene: Scene, config: FeatureConfig) -> NDArray[np.float32]
         ghost = ~has | (np.abs(ds) > config.perception_range_m)
         out[:, 5 + 2 * column] = np.where(ghost, config.ghost_ds_m if ahead else -config.ghost_ds_m, ds)
         out[:, 6 + 2 * column] = np.where(ghost, lane_offset * config.ghost_dd_m, dd)
+        out[:, EXISTS_COLUMNS[column]] = ~ghost
 
     out[:, 25] = width
     out[:, 26] = road.slot_type(scene.slot - 1, scene.s_main)

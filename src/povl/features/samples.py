@@ -45,7 +45,7 @@ class Batch:
     """The single contract between data and model.
 
     Attributes:
-        observation: ``(B, T_max, 28)`` float32 features, zero in padded steps; the most recent
+        observation: ``(B, T_max, 38)`` float32 features, zero in padded steps; the most recent
             step is always the last slot.
         padding_mask: ``(B, T_max)`` bool, True where a step is padding.
         observation_length: ``(B,)`` int, observed steps (2..T_max).
@@ -112,7 +112,7 @@ def make_batch(
     """Slice a batch of samples ``(rows, lengths)`` out of one recording's per-row arrays.
 
     Args:
-        features: ``(N, 28)`` per-row features.
+        features: ``(N, 38)`` per-row features.
         frenet: ``(N, 4)`` per-row ``s_main, d_main, s_ramp, d_ramp`` [m] (ramp: see ``Scene.s_slip``).
         path: ``(N,)`` per-row associated path.
     """

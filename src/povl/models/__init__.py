@@ -1,7 +1,7 @@
 """Prediction models: POVL, kinematic baselines, one Predictor interface, checkpoints."""
 
 from povl.models.baselines import constant_acceleration, constant_velocity
-from povl.models.checkpoint import load_checkpoint, save_checkpoint
+from povl.models.checkpoint import load_checkpoint, require_matching_features, save_checkpoint
 from povl.models.config import MODEL_PRESETS, TRAIN_PRESETS, ModelConfig, TrainConfig
 from povl.models.povl import POVL, bivariate_nll
 from povl.models.predictor import (
@@ -27,5 +27,6 @@ __all__ = [
     "constant_acceleration",
     "constant_velocity",
     "load_checkpoint",
+    "require_matching_features",
     "save_checkpoint",
 ]

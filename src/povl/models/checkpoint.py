@@ -13,6 +13,7 @@ from safetensors.torch import load_file, save
 
 from povl.atomic import atomic_directory
 from povl.errors import PovlInputError
+from povl.features.config import FEATURE_VERSION
 from povl.models.config import ModelConfig
 from povl.models.povl import POVL
 
@@ -27,7 +28,7 @@ def save_checkpoint(
     """Write ``folder`` (weights, JSON metadata and optionally Adam's state) atomically."""
     with atomic_directory(folder) as tmp:
         _write_tensors({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, tmp / WEIGHTS)
-        payload = {**meta, "model": model.config.to_json()}
+        payload = {**meta, "feature_version": FEATURE_VERSION, "model": model.config.to_json()}
         if optimizer is not None:
             tensors, layout = _flatten_optimizer(optimizer)
             _write_tensors(tensors, tmp / OPTIMIZER)
@@ -66,12 +67,27 @@ def load_checkpoint(folder: str | os.PathLike[str]) -> tuple[POVL, dict[str, Any
         raise PovlInputError(f"{folder / META}: unreadable checkpoint metadata ({exc})") from None
     except (SafetensorError, OSError, ValueError) as exc:
         raise PovlInputError(f"{folder / WEIGHTS}: corrupt weights ({str(exc).splitlines()[0]})") from None
+    version = meta.get("feature_version", 1)
+    if version != FEATURE_VERSION:
+        raise PovlInputError(f"{folder}: trained on feature version {version}, this povl uses {FEATURE_VERSION} "
+                             "(train it again on a folder prepared by this povl)")
     model = POVL(config)
     try:
         model.load_state_dict(weights, strict=True)
     except RuntimeError as exc:
         raise PovlInputError(f"{folder / WEIGHTS}: weights do not fit the model ({str(exc).splitlines()[0]})") from None
     return model, meta
+
+
+def require_matching_features(meta: dict[str, Any], manifest: dict[str, Any], folder: str | os.PathLike[str]) -> None:
+    """Refuse a prepared folder whose features differ from those checkpoint ``folder`` was trained on."""
+    version = manifest.get("feature_version", 1)
+    if version != meta.get("feature_version", 1):
+        raise PovlInputError(f"{folder}: trained on feature version {meta.get('feature_version', 1)}, "
+                             f"the prepared folder holds version {version}")
+    if "features" in meta and meta["features"] != manifest.get("config"):
+        changed = sorted(k for k in meta["features"] if meta["features"][k] != manifest.get("config", {}).get(k))
+        raise PovlInputError(f"{folder}: trained on features prepared with other settings ({', '.join(changed)})")
 
 
 def load_optimizer(folder: Path, optimizer: torch.optim.Optimizer, meta: dict[str, Any]) -> None:

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from povl.errors import PovlInputError
 
 DECODERS = ("one_pass", "autoregressive")
+PRIORS = ("cv", "none")
+SCHEDULES = ("warmup_cosine", "constant")
 
 
 @dataclass(frozen=True)
@@ -22,9 +25,19 @@ class ModelConfig:
         dropout: dropout probability.
         decoder: ``one_pass`` (25 learned queries, one decoder pass) or ``autoregressive`` (the
             authors' decoder: each step conditioned on the previous displacements; teacher forcing in training).
-        n_features: input features per step.
+        n_features: features per step of the prepared samples (38 in feature version 2).
         max_observation: observation window [steps].
         horizon: predicted steps.
+        step_s: time between predicted steps [s].
+        prior: ``cv``: the mean is constant velocity from the last observed ``(v_s, v_d)`` plus a
+            learned residual (an untrained model predicts exactly the prior); ``none``: the
+            paper's head, the whole displacement regressed.
+        existence_flags: use the 10 existence flags: ghosts' ``(ds, dd)`` enter as 0 (the real
+            vehicles' mean) beside a flag; without them the paper's 28 features with ghosts at
+            +-400 m, normalised over all rows.
+        state_to_head: the current step's normalised features reach the output head directly
+            (added to every query's decoder output, then a two-layer head); the decoder queries
+            stay input-independent.
     """
 
     d_model: int = 512
@@ -34,13 +47,19 @@ class ModelConfig:
     feed_forward: int = 128
     dropout: float = 0.1
     decoder: str = "one_pass"
-    n_features: int = 28
+    n_features: int = 38
     max_observation: int = 15
     horizon: int = 25
+    step_s: float = 0.2
+    prior: str = "cv"
+    existence_flags: bool = True
+    state_to_head: bool = True
 
     def __post_init__(self) -> None:
         if self.decoder not in DECODERS:
             raise PovlInputError(f"decoder must be one of {DECODERS}, got {self.decoder!r}")
+        if self.prior not in PRIORS:
+            raise PovlInputError(f"prior must be one of {PRIORS}, got {self.prior!r}")
         if self.d_model % self.n_heads:
             raise PovlInputError("d_model must be a multiple of n_heads")
 
@@ -64,7 +83,11 @@ class TrainConfig:
 
     Attributes:
         batch_size: samples per optimiser step (over all processes).
-        learning_rate: Adam's learning rate.
+        learning_rate: Adam's (peak) learning rate.
+        schedule: ``warmup_cosine``: linear warm-up over ``warmup_iterations``, then cosine decay
+            to ``final_lr_ratio`` x the peak at ``max_iterations``; ``constant``: the paper's.
+        warmup_iterations: warm-up length [optimiser steps].
+        final_lr_ratio: learning rate at the end of the decay, relative to the peak.
         max_iterations: optimiser steps at most.
         val_every: optimiser steps between validations (and checkpoints).
         val_samples: validation samples (a fixed, seeded subset of the validation split).
@@ -76,6 +99,9 @@ class TrainConfig:
 
     batch_size: int = 2000
     learning_rate: float = 1e-4
+    schedule: str = "constant"
+    warmup_iterations: int = 0
+    final_lr_ratio: float = 0.05
     max_iterations: int = 100_000
     val_every: int = 1000
     val_samples: int = 20_000
@@ -84,9 +110,33 @@ class TrainConfig:
     grad_clip: float = 1.0
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        if self.schedule not in SCHEDULES:
+            raise PovlInputError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
+
+    def learning_rate_at(self, iteration: int) -> float:
+        """Learning rate of optimiser step ``iteration`` (0-based); a pure function, so resuming is exact."""
+        if self.schedule == "constant":
+            return self.learning_rate
+        if iteration < self.warmup_iterations:
+            return self.learning_rate * (iteration + 1) / self.warmup_iterations
+        span = max(self.max_iterations - self.warmup_iterations, 1)
+        progress = min((iteration - self.warmup_iterations) / span, 1.0)
+        ratio = self.final_lr_ratio + (1.0 - self.final_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+        return self.learning_rate * ratio
+
     def to_json(self) -> dict[str, Any]:
         """Plain-JSON form."""
         return asdict(self)
+
+    @classmethod
+    def from_json(cls, payload: dict[str, Any]) -> TrainConfig:
+        """Inverse of :meth:`to_json` (unknown keys are an error)."""
+        known = {f.name for f in fields(cls)}
+        unknown = set(payload) - known
+        if unknown:
+            raise PovlInputError(f"unknown training settings {sorted(unknown)}")
+        return cls(**payload)
 
 
 MODEL_PRESETS: dict[str, ModelConfig] = {
@@ -98,9 +148,10 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     "tiny": ModelConfig(d_model=16, n_heads=2, encoder_layers=1, decoder_layers=1, feed_forward=32),
 }
 TRAIN_PRESETS: dict[str, TrainConfig] = {
+    # the paper's optimiser settings: Adam at a constant 1e-4 (--schedule warmup_cosine for ours)
     "paper": TrainConfig(),
-    "small": TrainConfig(batch_size=256, learning_rate=1e-3, max_iterations=9_000, val_every=500,
-                         val_samples=4_000, patience=6),
-    "tiny": TrainConfig(batch_size=64, learning_rate=1e-3, max_iterations=60, val_every=20, val_samples=256,
-                        patience=100),
+    "small": TrainConfig(batch_size=256, learning_rate=1e-3, schedule="warmup_cosine", warmup_iterations=300,
+                         max_iterations=10_000, val_every=500, val_samples=4_000, patience=100),
+    "tiny": TrainConfig(batch_size=64, learning_rate=1e-3, schedule="warmup_cosine", warmup_iterations=10,
+                        max_iterations=60, val_every=20, val_samples=256, patience=100),
 }

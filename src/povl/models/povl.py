@@ -1,4 +1,14 @@
-"""POVL: a transformer encoder-decoder that predicts 25 bivariate Gaussians from 2..15 observed steps."""
+"""POVL: a transformer encoder-decoder that predicts 25 bivariate Gaussians from 2..15 observed steps.
+
+Relative to the paper (which regresses the whole displacement), the mean is by default a kinematic
+prior plus a learned residual: ``mu_k = v * t_k + r_k * scale_k``, with ``v = (v_s, v_d)`` the last
+observed velocity in the path's frame, ``t_k = k * step_s`` and ``scale_k`` the root-mean-square
+of the residual over the prior on the training split; ``sigma_k`` is scaled the same way. The
+head's mean outputs start at zero, so an untrained model predicts exactly the prior (constant
+velocity). Ghost surrounding vehicles enter as zeros beside existence flags, and the current
+step's features reach the head directly. Each is a :class:`ModelConfig` switch, so the paper's
+model is one configuration away (``prior="none"``, ``existence_flags=False``, ``state_to_head=False``).
+"""
 
 from __future__ import annotations
 
@@ -7,11 +17,14 @@ import math
 import torch
 from torch import Tensor, nn
 
+from povl.features.config import EXISTS_COLUMNS, FEATURE_NAMES, N_PAPER_FEATURES
 from povl.models.config import ModelConfig
 
 N_PARAMS = 5  # mu_s, mu_d, sigma_s, sigma_d, rho
 MIN_SIGMA = 1e-3
 MAX_RHO = 0.95
+V_D, V_S = FEATURE_NAMES.index("lateral_velocity"), FEATURE_NAMES.index("longitudinal_velocity")
+FIRST_SV, LAST_SV = 5, 5 + 2 * len(EXISTS_COLUMNS)  # the surrounding vehicles' (ds, dd) columns
 
 
 def sinusoidal_encoding(length: int, d_model: int) -> Tensor:
@@ -36,12 +49,16 @@ class POVL(nn.Module):
         super().__init__()
         self.config = config
         d = config.d_model
-        self.register_buffer("feature_mean", torch.zeros(config.n_features))
-        self.register_buffer("feature_std", torch.ones(config.n_features))
+        self.n_inputs = config.n_features if config.existence_flags else N_PAPER_FEATURES
+        self.register_buffer("feature_mean", torch.zeros(self.n_inputs))
+        self.register_buffer("feature_std", torch.ones(self.n_inputs))
         self.register_buffer("target_scale", torch.ones(config.horizon, 2))
+        # per-step factor on sigma fitted on the validation split after training (1 while training)
+        self.register_buffer("sigma_calibration", torch.ones(config.horizon))
+        self.register_buffer("prior_time", config.step_s * torch.arange(1, config.horizon + 1, dtype=torch.float32))
         self.register_buffer("obs_encoding", sinusoidal_encoding(config.max_observation, d))
         self.register_buffer("future_encoding", sinusoidal_encoding(config.horizon, d))
-        self.input_projection = nn.Linear(config.n_features, d)
+        self.input_projection = nn.Linear(self.n_inputs, d)
         self.encoder = nn.TransformerEncoder(
             nn.TransformerEncoderLayer(d, config.n_heads, config.feed_forward, config.dropout, batch_first=True),
             config.encoder_layers,
@@ -56,26 +73,55 @@ class POVL(nn.Module):
         else:
             self.target_projection = nn.Linear(2, d)
             self.register_buffer("causal_mask", nn.Transformer.generate_square_subsequent_mask(config.horizon))
-        self.head = nn.Linear(d, N_PARAMS)
+        if config.state_to_head:
+            self.state_projection = nn.Linear(self.n_inputs, d)
+            self.head: nn.Module = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, N_PARAMS))
+        else:
+            self.head = nn.Linear(d, N_PARAMS)
+        if config.prior != "none":
+            last = self.head[-1] if isinstance(self.head, nn.Sequential) else self.head
+            with torch.no_grad():  # the mean starts as the prior exactly
+                last.weight[:2].zero_()
+                last.bias[:2].zero_()
 
     def set_normalisation(self, mean: Tensor, std: Tensor, target_scale: Tensor) -> None:
-        """Store the training split's feature statistics and the per-step displacement scale."""
-        self.feature_mean.copy_(mean)
-        self.feature_std.copy_(std)
+        """Store the training split's feature statistics ``(n_inputs,)`` and the per-step scale
+        ``(H, 2)`` [m] of what the head regresses (the residual over the prior, or the displacement)."""
+        self.feature_mean.copy_(mean[: self.n_inputs])
+        self.feature_std.copy_(std[: self.n_inputs])
         self.target_scale.copy_(target_scale)
 
-    def encode(self, observation: Tensor, padding_mask: Tensor) -> Tensor:
-        """``(B, T, 28)`` features and ``(B, T)`` padding mask -> ``(B, T, d_model)`` memory."""
-        x = (observation - self.feature_mean) / self.feature_std
-        x = x.masked_fill(padding_mask[..., None], 0.0)
-        x = self.input_projection(x) + self.obs_encoding
-        return self.encoder(x, src_key_padding_mask=padding_mask)
+    def prior(self, observation: Tensor) -> Tensor:
+        """``(B, H, 2)`` [m]: constant velocity from the last observed step (zeros with ``prior="none"``)."""
+        if self.config.prior == "none":
+            return observation.new_zeros(observation.shape[0], self.config.horizon, 2)
+        last = observation[:, -1]
+        velocity = torch.stack([last[:, V_S], last[:, V_D]], dim=-1)
+        return velocity[:, None, :] * self.prior_time[None, :, None]
 
-    def _params(self, hidden: Tensor, steps: slice = slice(None)) -> Tensor:
+    def normalise(self, observation: Tensor, padding_mask: Tensor) -> Tensor:
+        """``(B, T, n_features)`` raw -> ``(B, T, n_inputs)`` normalised features, zero where padded.
+
+        With existence flags, a ghost's ``(ds, dd)`` becomes 0 (the real vehicles' mean).
+        """
+        x = observation[..., : self.n_inputs]
+        x = (x - self.feature_mean) / self.feature_std
+        if self.config.existence_flags:
+            gate = observation[..., list(EXISTS_COLUMNS)].repeat_interleave(2, dim=-1)
+            x = torch.cat([x[..., :FIRST_SV], x[..., FIRST_SV:LAST_SV] * gate, x[..., LAST_SV:]], dim=-1)
+        return x.masked_fill(padding_mask[..., None], 0.0)
+
+    def encode(self, x: Tensor, padding_mask: Tensor) -> Tensor:
+        """``(B, T, n_inputs)`` normalised features and ``(B, T)`` padding mask -> ``(B, T, d_model)`` memory."""
+        return self.encoder(self.input_projection(x) + self.obs_encoding, src_key_padding_mask=padding_mask)
+
+    def _params(self, hidden: Tensor, state: Tensor | None, prior: Tensor, steps: slice = slice(None)) -> Tensor:
+        if state is not None:
+            hidden = hidden + state[:, None, :]
         raw = self.head(hidden)
         scale = self.target_scale[steps]
-        mu = raw[..., 0:2] * scale
-        sigma = (nn.functional.softplus(raw[..., 2:4]) + MIN_SIGMA) * scale
+        mu = prior[:, steps] + raw[..., 0:2] * scale
+        sigma = (nn.functional.softplus(raw[..., 2:4]) + MIN_SIGMA) * scale * self.sigma_calibration[steps, None]
         rho = torch.tanh(raw[..., 4:5]) * MAX_RHO
         return torch.cat([mu, sigma, rho], dim=-1)
 
@@ -85,21 +131,25 @@ class POVL(nn.Module):
         With the autoregressive decoder, ``future`` ``(B, H, 2)`` [m] is the teacher-forcing
         input during training; without it the decoder feeds back its own means.
         """
-        memory = self.encode(observation, padding_mask)
+        x = self.normalise(observation, padding_mask)
+        memory = self.encode(x, padding_mask)
+        state = self.state_projection(x[:, -1]) if self.config.state_to_head else None
+        prior = self.prior(observation)
         batch = observation.shape[0]
         if self.config.decoder == "one_pass":
             queries = (self.queries + self.future_encoding).expand(batch, -1, -1)
             hidden = self.decoder(queries, memory, memory_key_padding_mask=padding_mask)
-            return self._params(hidden)
-        if future is not None:
-            previous = torch.cat([torch.zeros_like(future[:, :1]), future[:, :-1]], dim=1) / self.target_scale
+            return self._params(hidden, state, prior)
+        if future is not None:  # teacher forcing: the previous steps' true residuals, scaled
+            residual = (future - prior) / self.target_scale
+            previous = torch.cat([torch.zeros_like(residual[:, :1]), residual[:, :-1]], dim=1)
             tokens = self.target_projection(previous) + self.future_encoding
             hidden = self.decoder(tokens, memory, tgt_mask=self.causal_mask, tgt_is_causal=True,
                                   memory_key_padding_mask=padding_mask)
-            return self._params(hidden)
-        return self._generate(memory, padding_mask)
+            return self._params(hidden, state, prior)
+        return self._generate(memory, padding_mask, state, prior)
 
-    def _generate(self, memory: Tensor, padding_mask: Tensor) -> Tensor:
+    def _generate(self, memory: Tensor, padding_mask: Tensor, state: Tensor | None, prior: Tensor) -> Tensor:
         """Autoregressive decoding with a key/value cache.
 
         Under the causal mask a token's hidden states never change once computed, so each step runs
@@ -116,14 +166,14 @@ class POVL(nn.Module):
         previous = torch.zeros(memory.shape[0], 1, 2, device=memory.device, dtype=memory.dtype)
         outputs = []
         for k in range(horizon):
-            x = self.target_projection(previous / self.target_scale[k]) + self.future_encoding[k]
+            x = self.target_projection(previous) + self.future_encoding[k]
             for index, layer in enumerate(layers):
                 x = _cached_decoder_layer(layer, x, keys[index], values[index], cross[index], key_mask, heads)
             if self.decoder.norm is not None:
                 x = self.decoder.norm(x)
-            step = self._params(x, slice(k, k + 1))
+            step = self._params(x, state, prior, slice(k, k + 1))
             outputs.append(step)
-            previous = step[..., :2]
+            previous = (step[..., :2] - prior[:, k : k + 1]) / self.target_scale[k]
         return torch.cat(outputs, dim=1)
 
 

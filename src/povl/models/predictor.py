@@ -62,7 +62,8 @@ class Predictor(Protocol):
         ...
 
 
-def _cov(sigma: NDArray[np.float64], rho: NDArray[np.float64]) -> NDArray[np.float64]:
+def covariance(sigma: NDArray[np.float64], rho: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(..., 2, 2)`` covariance [m^2] from standard deviations ``(..., 2)`` [m] and correlation ``(...)``."""
     cov = np.empty((*sigma.shape[:-1], 2, 2))
     cov[..., 0, 0] = sigma[..., 0] ** 2
     cov[..., 1, 1] = sigma[..., 1] ** 2
@@ -95,7 +96,7 @@ class KinematicPredictor:
     def predict(self, batch: Batch) -> Prediction:
         mean = self.displacement(batch)
         sigma = np.broadcast_to(self.sigma, mean.shape)
-        return Prediction(mean, _cov(sigma, np.zeros(mean.shape[:-1])))
+        return Prediction(mean, covariance(sigma, np.zeros(mean.shape[:-1])))
 
 
 LINEAR_INPUTS = (
@@ -140,7 +141,7 @@ class LinearResidualPredictor:
     def predict(self, batch: Batch) -> Prediction:
         cv = constant_velocity(batch.observation, self.horizon, self.dt)
         mean = cv + (self._design(batch) @ self.weights).reshape(cv.shape)
-        return Prediction(mean, _cov(np.broadcast_to(self.sigma, mean.shape), np.zeros(mean.shape[:-1])))
+        return Prediction(mean, covariance(np.broadcast_to(self.sigma, mean.shape), np.zeros(mean.shape[:-1])))
 
 
 class NeuralPredictor:
@@ -160,4 +161,4 @@ class NeuralPredictor:
             mask = torch.from_numpy(np.ascontiguousarray(batch.padding_mask[i : i + self.batch_size])).to(self.device)
             outs.append(self.model(obs, mask).double().cpu().numpy())
         params = np.concatenate(outs) if outs else np.zeros((0, self.model.config.horizon, 5))
-        return Prediction(params[..., :2], _cov(params[..., 2:4], params[..., 4]))
+        return Prediction(params[..., :2], covariance(params[..., 2:4], params[..., 4]))

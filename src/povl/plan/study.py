@@ -126,9 +126,10 @@ def run_study(
     if checkpoint is not None:
         if not (Path(checkpoint) / "config.json").is_file():
             raise PovlInputError(f"{checkpoint}: not a checkpoint folder (no config.json)")
-        from povl.models import load_checkpoint
+        from povl.models import load_checkpoint, require_matching_features
 
-        load_checkpoint(checkpoint)  # a corrupt one fails here, with its one-line error, not in a worker
+        _, meta = load_checkpoint(checkpoint)  # a corrupt one fails here, with its one-line error, not in a worker
+        require_matching_features(meta, open_prepared(prepared_dir)[0], checkpoint)
     scenarios = scenarios_of(prepared_dir, start_offsets, max_scenarios)
     if not scenarios:
         raise PovlInputError(f"{prepared_dir}: the test recordings have no vehicle merging from an acceleration lane")

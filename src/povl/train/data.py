@@ -34,6 +34,15 @@ class SplitSamples:
         chosen = picks if self.eligible is None else self.eligible[picks]
         return np.sort(chosen)
 
+    def current_rows(self, indices: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Each sample's recording position in the list and its current row in that recording."""
+        which = np.searchsorted(self.offsets, indices, side="right") - 1
+        rows = np.empty(len(indices), np.int64)
+        for position in np.unique(which):
+            local = indices[which == position] - self.offsets[position]
+            rows[which == position] = np.asarray(self.recordings[position].arrays["sample_row"][local])
+        return which, rows
+
     def batch(self, indices: NDArray[np.int64]) -> tuple[Batch, NDArray[np.int64]]:
         """The batch of global ``indices`` (sorted) and each sample's recording position in the list."""
         which = np.searchsorted(self.offsets, indices, side="right") - 1

@@ -1,4 +1,10 @@
-"""The training loop: NLL, Adam, seeded sampling, validation, best/last checkpoints, resume, DDP.
+"""The training loop: NLL, Adam with warm-up and cosine decay, seeded sampling, validation,
+best/last checkpoints, resume, DDP.
+
+The best checkpoint is the one with the lowest validation cumulative Cartesian RMSE to 5 s; it is
+saved with the per-step sigma calibration fitted on the validation split at that point
+(:func:`povl.train.validation.validate`). ``last/`` keeps the uncalibrated model and Adam's
+state for ``--resume``.
 
 Every optimiser step ``i`` draws its batch from a generator seeded with ``(seed, i, rank)`` and
 seeds dropout with ``(seed, i, rank)`` too, so a run resumed from its last checkpoint takes
@@ -27,6 +33,7 @@ from povl.features import FeatureConfig, open_prepared
 from povl.models import POVL, ModelConfig, TrainConfig, bivariate_nll, load_checkpoint, save_checkpoint
 from povl.models.checkpoint import load_optimizer
 from povl.train.data import SplitSamples
+from povl.train.validation import ValidationSet, validate
 
 BEST, LAST = "best", "last"
 SCALE_SAMPLES = 20_000
@@ -34,7 +41,7 @@ SCALE_SAMPLES = 20_000
 
 @dataclass
 class TrainResult:
-    """What a training run ends with."""
+    """What a training run ends with (``best_val_rmse``: cumulative Cartesian RMSE to 5 s [m])."""
 
     out_dir: Path
     iterations: int
@@ -48,27 +55,14 @@ def _dist_env() -> tuple[int, int]:
     return rank, world
 
 
-def _target_scale(train: SplitSamples, seed: int, horizon: int) -> torch.Tensor:
-    """Per-step RMS of the displacements ``(H, 2)`` [m] on a seeded subset of the training split."""
+def _target_scale(model: POVL, train: SplitSamples, seed: int) -> torch.Tensor:
+    """Per-step RMS ``(H, 2)`` [m] of what the head regresses (the residual over the model's prior)
+    on a seeded subset of the training split."""
     batch, _ = train.batch(train.draw(np.random.default_rng([seed, 7]), min(SCALE_SAMPLES, len(train))))
-    rms = np.sqrt(np.mean(batch.future.astype(np.float64) ** 2, axis=0))
-    return torch.tensor(np.maximum(rms, 0.05), dtype=torch.float32)[:horizon]
-
-
-def evaluate_split(model: POVL, samples: SplitSamples, indices: np.ndarray, chunk: int = 4096) -> dict[str, float]:
-    """Mean NLL and displacement RMSE [m] (Frenet, over all steps) of ``model`` on ``indices``."""
-    model.eval()
-    nll_sum = se_sum = 0.0
-    count = 0
-    with torch.inference_mode():
-        for i in range(0, len(indices), chunk):
-            batch, _ = samples.batch(indices[i : i + chunk])
-            params = model(torch.from_numpy(batch.observation), torch.from_numpy(batch.padding_mask))
-            future = torch.from_numpy(batch.future)
-            nll_sum += float(bivariate_nll(params, future).sum())
-            se_sum += float(((params[..., :2] - future) ** 2).sum(-1).sum())
-            count += future.shape[0] * future.shape[1]
-    return {"nll": nll_sum / count, "rmse": float(np.sqrt(se_sum / count))}
+    with torch.no_grad():
+        prior = model.prior(torch.from_numpy(batch.observation)).double().numpy()
+    rms = np.sqrt(np.mean((batch.future.astype(np.float64) - prior) ** 2, axis=0))
+    return torch.tensor(np.maximum(rms, 0.01), dtype=torch.float32)
 
 
 def train(
@@ -99,19 +93,27 @@ def train(
         raise PovlInputError("the model's horizon/observation window differ from the prepared samples'")
     train_samples = SplitSamples([r for r in recordings if r.split == "train"], feature_config,
                                  train_config.fixed_length)
-    val_samples = SplitSamples([r for r in recordings if r.split == "val"], feature_config)
+    val_records = [(record, r) for record, r in zip(manifest["recordings"], recordings, strict=True)
+                   if r.split == "val"]
+    val_samples = SplitSamples([r for _, r in val_records], feature_config)
     if len(train_samples) == 0 or len(val_samples) == 0:
         raise PovlInputError(f"{prepared_dir}: training needs samples in both the train and the val split")
+    if abs(model_config.step_s * feature_config.sample_rate_hz - 1.0) > 1e-9:
+        raise PovlInputError(f"the model's step of {model_config.step_s} s differs from the samples' "
+                             f"{1.0 / feature_config.sample_rate_hz} s")
     val_indices = np.sort(np.random.default_rng([train_config.seed, 3]).choice(
         len(val_samples), min(train_config.val_samples, len(val_samples)), replace=False))
+    val_set = ValidationSet.build(val_samples, [record["tracks_file"] for record, _ in val_records], val_indices) \
+        if rank == 0 else None
 
     torch.manual_seed(train_config.seed)
     model = POVL(model_config)
     norm = manifest["normalisation"]
-    model.set_normalisation(torch.tensor(norm["mean"], dtype=torch.float32),
-                            torch.tensor(norm["std"], dtype=torch.float32),
-                            _target_scale(train_samples, train_config.seed, model_config.horizon))
-    optimizer = torch.optim.Adam(model.parameters(), lr=train_config.learning_rate)
+    stats = ("mean", "std") if model_config.existence_flags else ("mean_with_ghosts", "std_with_ghosts")
+    model.set_normalisation(torch.tensor(norm[stats[0]], dtype=torch.float32),
+                            torch.tensor(norm[stats[1]], dtype=torch.float32), torch.ones(model_config.horizon, 2))
+    model.target_scale.copy_(_target_scale(model, train_samples, train_config.seed))
+    optimizer = torch.optim.Adam(model.parameters(), lr=train_config.learning_rate_at(0))
     state = {"iteration": 0, "best_val_rmse": float("inf"), "bad_validations": 0, "elapsed_s": 0.0}
     if resume and (out / LAST / "config.json").is_file():
         loaded, meta = load_checkpoint(out / LAST)
@@ -128,6 +130,8 @@ def train(
         "features": feature_config.to_json(),
         "data_config_hash": manifest["config_hash"],
         "data_recordings": {r["recording_id"]: r["key"] for r in manifest["recordings"]},
+        "data_splits": {r["recording_id"]: r["split"] for r in manifest["recordings"]},
+        "selection": "lowest validation cumulative Cartesian RMSE to 5 s",
         "normalisation": norm,
         "target_scale": model.target_scale.tolist(),
     }
@@ -139,7 +143,8 @@ def train(
         writer = SummaryWriter(str(out / "tensorboard"))
         if state["iteration"] == 0 or not log_path.exists():
             with open(log_path, "w", newline="") as handle:
-                csv.writer(handle).writerow(["iteration", "train_nll", "val_nll", "val_rmse", "elapsed_s"])
+                csv.writer(handle).writerow(["iteration", "learning_rate", "train_nll", "val_nll", "val_rmse_frenet",
+                                             "val_rmse_1s", "val_rmse", "elapsed_s"])
         (out / "run.json").write_text(json.dumps({**meta_base, "model": model_config.to_json()}, indent=2) + "\n")
 
     per_rank = train_config.batch_size // world
@@ -158,6 +163,9 @@ def train(
         torch.manual_seed(train_config.seed * 1_000_003 + i * 101 + rank)
         obs, mask = torch.from_numpy(batch.observation), torch.from_numpy(batch.padding_mask)
         future = torch.from_numpy(batch.future)
+        learning_rate = train_config.learning_rate_at(i)
+        for group in optimizer.param_groups:
+            group["lr"] = learning_rate
         params = net(obs, mask, future) if model_config.decoder == "autoregressive" else net(obs, mask)
         loss = bivariate_nll(params, future).mean()
         optimizer.zero_grad(set_to_none=True)
@@ -171,26 +179,31 @@ def train(
         if state["iteration"] % train_config.val_every == 0 or state["iteration"] == end:
             state["elapsed_s"] = time.perf_counter() - start_clock
             if rank == 0:
-                val = evaluate_split(model, val_samples, val_indices)
-                improved = val["rmse"] < state["best_val_rmse"]
+                assert val_set is not None and writer is not None
+                val = validate(model, val_set)
+                improved = val["rmse_5s"] < state["best_val_rmse"]
                 if improved:
-                    state["best_val_rmse"] = val["rmse"]
+                    state["best_val_rmse"] = val["rmse_5s"]
                     state["bad_validations"] = 0
                 else:
                     state["bad_validations"] += 1
                 meta = {**meta_base, "train_state": dict(state), "val": val}
                 if improved:
+                    model.sigma_calibration.copy_(torch.tensor(val["sigma_calibration"]))
                     save_checkpoint(out / BEST, model, meta)
+                    model.sigma_calibration.fill_(1.0)
                 save_checkpoint(out / LAST, model, meta, optimizer)
+                train_nll = running / max(running_n, 1)
                 with open(log_path, "a", newline="") as handle:
-                    csv.writer(handle).writerow([state["iteration"], running / max(running_n, 1), val["nll"],
-                                                 val["rmse"], round(state["elapsed_s"], 1)])
-                assert writer is not None
-                writer.add_scalar("train/nll", running / max(running_n, 1), state["iteration"])
-                writer.add_scalar("val/nll", val["nll"], state["iteration"])
-                writer.add_scalar("val/rmse", val["rmse"], state["iteration"])
+                    csv.writer(handle).writerow([state["iteration"], f"{learning_rate:.3g}", train_nll, val["nll"],
+                                                 val["rmse_frenet"], val["rmse_1s"], val["rmse_5s"],
+                                                 round(state["elapsed_s"], 1)])
+                writer.add_scalar("train/nll", train_nll, state["iteration"])
+                writer.add_scalar("train/learning_rate", learning_rate, state["iteration"])
+                for key in ("nll", "rmse_frenet", "rmse_1s", "rmse_5s"):
+                    writer.add_scalar(f"val/{key}", val[key], state["iteration"])
                 writer.flush()
-                bar.set_postfix(val_rmse=f"{val['rmse']:.3f}", best=f"{state['best_val_rmse']:.3f}")
+                bar.set_postfix(val_5s=f"{val['rmse_5s']:.3f}", best=f"{state['best_val_rmse']:.3f}")
             running, running_n = 0.0, 0
             stop = torch.tensor([state["bad_validations"] >= train_config.patience], dtype=torch.int32)
             if distributed:
