@@ -33,6 +33,7 @@ def test_a_short_training_run_lowers_the_validation_loss(short_prepared: Path, t
     assert meta["data_config_hash"] and len(meta["normalisation"]["mean"]) == 38
     assert meta["feature_version"] == 2 and meta["val"]["rmse_5s"] == pytest.approx(result.best_val_rmse)
     assert 0.2 < min(meta["val"]["sigma_calibration"]) and max(meta["val"]["sigma_calibration"]) < 5
+    assert min(meta["val"]["sigma_floor"]) >= 0
     assert list(log["learning_rate"].iloc[:1]) != list(log["learning_rate"].iloc[-1:])  # the schedule decays
     assert any((tmp_path / "run" / "tensorboard").iterdir())
 
@@ -100,3 +101,25 @@ def test_evaluate_with_a_corrupt_checkpoint_exits_cleanly(short_prepared: Path, 
     proc = run_povl("evaluate", "--data", str(short_prepared), "--model", f"POVL={bad}", "--out", str(tmp_path / "e"))
     assert proc.returncode == 2 and "corrupt weights" in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "e" / "metrics.json").exists()
+
+
+def test_foreign_recordings_are_tested_against_baselines_fitted_on_the_training_data(
+    short_dataset: Path, short_prepared: Path, tmp_path: Path
+) -> None:
+    from povl.features import prepare
+
+    splits = tmp_path / "test_only.yaml"
+    splits.write_text("test: [1, 2, 3]\n")
+    manifest, _ = prepare(short_dataset, tmp_path / "foreign", splits_file=splits, progress=False)
+    assert manifest["normalisation"] is None  # nothing to train on, only to test
+    train(short_prepared, tmp_path / "run", TINY_MODEL, TINY_TRAIN, progress=False)
+    no_fit = run_povl("evaluate", "--data", str(tmp_path / "foreign"), "--out", str(tmp_path / "e0"))
+    assert no_fit.returncode == 2 and "--fit-on" in no_fit.stderr and "Traceback" not in no_fit.stderr
+    proc = run_povl("evaluate", "--data", str(tmp_path / "foreign"), "--fit-on", str(short_prepared),
+                    "--model", f"POVL={tmp_path / 'run' / 'best'}", "--out", str(tmp_path / "e1"),
+                    "--max-samples", "500")
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((tmp_path / "e1" / "metrics.json").read_text())
+    assert metrics["samples"] == 500 and set(metrics["models"]) == {"CV", "CA", "LS", "POVL"}
+    speeds = metrics["models"]["CV"]["by_speed"]
+    assert sum(v["samples"] for v in speeds.values()) == 500

@@ -85,13 +85,24 @@ def evaluate(
     max_samples: int = 200_000,
     seed: int = 0,
     progress: bool = True,
+    fit_dir: str | os.PathLike[str] | None = None,
 ) -> dict[str, Any]:
-    """Evaluate CV, CA and every checkpoint on (a seeded subset of) the test split; write all outputs."""
+    """Evaluate CV, CA, LS and every checkpoint on (a seeded subset of) the test split; write all outputs.
+
+    The baselines' error scales and the least-squares fit come from the train split of ``fit_dir``
+    (default: ``prepared_dir``), so that recordings of a foreign site or dataset can be tested
+    against baselines fitted on the models' own training data.
+    """
     out = Path(out_dir)
     manifest, recordings = open_prepared(prepared_dir)
     config = FeatureConfig.from_json(manifest["config"])
     dt = 1.0 / config.sample_rate_hz
-    train = SplitSamples([r for r in recordings if r.split == "train"], config)
+    fit_manifest, fit_recordings = (manifest, recordings) if fit_dir is None else open_prepared(fit_dir)
+    if FeatureConfig.from_json(fit_manifest["config"]) != config:
+        raise PovlInputError(f"{fit_dir}: prepared with other feature settings than {prepared_dir}")
+    train = SplitSamples([r for r in fit_recordings if r.split == "train"], config)
+    if len(train) == 0:
+        raise PovlInputError(f"{fit_dir or prepared_dir}: no training samples to fit the baselines on (--fit-on)")
     calib, _ = train.batch(train.draw(np.random.default_rng([seed, 5]), min(CALIBRATION_SAMPLES, len(train))))
     predictors: list[Predictor] = []
     for kind in ("cv", "ca"):

@@ -185,16 +185,17 @@ def _mean_std(total: np.ndarray, total_sq: np.ndarray, count: np.ndarray) -> tup
     return mean, np.where(std < 1e-6, 1.0, std)
 
 
-def _normalisation(records: list[dict[str, Any]]) -> dict[str, Any]:
+def _normalisation(records: list[dict[str, Any]]) -> dict[str, Any] | None:
     """Feature statistics of the training split.
 
     ``mean``/``std`` use real vehicles only for the surrounding vehicles' ``(ds, dd)`` (ghosts at
     +-400 m would otherwise dominate them); ``mean_with_ghosts``/``std_with_ghosts`` are over all
-    rows, as the paper's normalisation (the no-flags ablation uses them).
+    rows, as the paper's normalisation (the no-flags ablation uses them). ``None`` without a train
+    split (such a folder can be tested on, not trained on).
     """
     train = [r for r in records if r["split"] == "train"]
     if not train:
-        raise PovlInputError("no training recording: normalisation statistics need one")
+        return None
     count = sum(r["rows"] for r in train)
     mean, std = _mean_std(np.sum([r["real_sum"] for r in train], axis=0),
                           np.sum([r["real_sumsq"] for r in train], axis=0),

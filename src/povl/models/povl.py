@@ -53,8 +53,10 @@ class POVL(nn.Module):
         self.register_buffer("feature_mean", torch.zeros(self.n_inputs))
         self.register_buffer("feature_std", torch.ones(self.n_inputs))
         self.register_buffer("target_scale", torch.ones(config.horizon, 2))
-        # per-step factor on sigma fitted on the validation split after training (1 while training)
+        # per-step calibration fitted on the validation split after training (identity while
+        # training): covariance -> factor^2 * covariance + (floor * scale)^2 on each axis
         self.register_buffer("sigma_calibration", torch.ones(config.horizon))
+        self.register_buffer("sigma_floor", torch.zeros(config.horizon))
         self.register_buffer("prior_time", config.step_s * torch.arange(1, config.horizon + 1, dtype=torch.float32))
         self.register_buffer("obs_encoding", sinusoidal_encoding(config.max_observation, d))
         self.register_buffer("future_encoding", sinusoidal_encoding(config.horizon, d))
@@ -121,9 +123,15 @@ class POVL(nn.Module):
         raw = self.head(hidden)
         scale = self.target_scale[steps]
         mu = prior[:, steps] + raw[..., 0:2] * scale
-        sigma = (nn.functional.softplus(raw[..., 2:4]) + MIN_SIGMA) * scale * self.sigma_calibration[steps, None]
+        sigma = (nn.functional.softplus(raw[..., 2:4]) + MIN_SIGMA) * scale
         rho = torch.tanh(raw[..., 4:5]) * MAX_RHO
+        sigma, rho = calibrate(sigma, rho, self.sigma_calibration[steps, None], self.sigma_floor[steps, None] * scale)
         return torch.cat([mu, sigma, rho], dim=-1)
+
+    def reset_calibration(self) -> None:
+        """The identity calibration (training runs without one)."""
+        self.sigma_calibration.fill_(1.0)
+        self.sigma_floor.fill_(0.0)
 
     def forward(self, observation: Tensor, padding_mask: Tensor, future: Tensor | None = None) -> Tensor:
         """``(B, H, 5)`` Gaussian parameters (mu_s, mu_d [m], sigma_s, sigma_d [m], rho).
@@ -175,6 +183,17 @@ class POVL(nn.Module):
             outputs.append(step)
             previous = (step[..., :2] - prior[:, k : k + 1]) / self.target_scale[k]
         return torch.cat(outputs, dim=1)
+
+
+def calibrate(sigma: Tensor, rho: Tensor, factor: Tensor, floor: Tensor) -> tuple[Tensor, Tensor]:
+    """Covariance ``factor^2 * C + diag(floor^2)``: its standard deviations and correlation.
+
+    ``sigma`` ``(..., 2)`` [m], ``rho`` ``(..., 1)``; ``factor`` and ``floor`` [m] broadcast to
+    ``sigma``. Factor 1 and floor 0 return ``sigma`` and ``rho`` unchanged.
+    """
+    scaled = sigma * factor
+    widened = torch.sqrt(scaled**2 + floor**2)
+    return widened, rho * (scaled[..., :1] * scaled[..., 1:2]) / (widened[..., :1] * widened[..., 1:2])
 
 
 def _heads(x: Tensor, heads: int) -> Tensor:

@@ -2,6 +2,6 @@
 
 from povl.train.data import SplitSamples
 from povl.train.loop import TrainResult, train
-from povl.train.validation import ValidationSet, validate
+from povl.train.validation import Validation, ValidationSet, fit_sigma_calibration, validate
 
-__all__ = ["SplitSamples", "TrainResult", "ValidationSet", "train", "validate"]
+__all__ = ["SplitSamples", "TrainResult", "Validation", "ValidationSet", "fit_sigma_calibration", "train", "validate"]

@@ -180,18 +180,22 @@ def train(
             state["elapsed_s"] = time.perf_counter() - start_clock
             if rank == 0:
                 assert val_set is not None and writer is not None
-                val = validate(model, val_set)
+                validation = validate(model, val_set)
+                val: dict[str, Any] = dict(validation.metrics)
                 improved = val["rmse_5s"] < state["best_val_rmse"]
                 if improved:
                     state["best_val_rmse"] = val["rmse_5s"]
                     state["bad_validations"] = 0
                 else:
                     state["bad_validations"] += 1
-                meta = {**meta_base, "train_state": dict(state), "val": val}
                 if improved:
-                    model.sigma_calibration.copy_(torch.tensor(val["sigma_calibration"]))
-                    save_checkpoint(out / BEST, model, meta)
-                    model.sigma_calibration.fill_(1.0)
+                    factor, floor = validation.calibration()
+                    val.update(sigma_calibration=factor.tolist(), sigma_floor=floor.tolist())
+                    model.sigma_calibration.copy_(torch.from_numpy(factor))
+                    model.sigma_floor.copy_(torch.from_numpy(floor))
+                    save_checkpoint(out / BEST, model, {**meta_base, "train_state": dict(state), "val": val})
+                    model.reset_calibration()
+                meta = {**meta_base, "train_state": dict(state), "val": val}
                 save_checkpoint(out / LAST, model, meta, optimizer)
                 train_nll = running / max(running_n, 1)
                 with open(log_path, "a", newline="") as handle:

@@ -10,14 +10,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
 
 from povl.data import read_recording
-from povl.eval.metrics import squared_mahalanobis
 from povl.features import Batch, road_of
 from povl.models import POVL, bivariate_nll
 from povl.models.predictor import Prediction, covariance
@@ -26,7 +24,10 @@ from povl.train.data import SplitSamples
 
 # a bivariate Gaussian holds 1 - exp(-k^2 / 2) of its mass inside its k-sigma ellipse
 IDEAL_COVERAGE = (1.0 - math.exp(-0.5), 1.0 - math.exp(-2.0))  # 39.3 %, 86.5 %
-CALIBRATION_GRID = np.exp(np.linspace(math.log(0.25), math.log(4.0), 241))  # candidate sigma factors
+FACTOR_GRID = np.exp(np.linspace(math.log(0.25), math.log(4.0), 61))  # candidate factors on sigma
+# a floor must buy more than sampling noise: 2e-4 of squared coverage error per unit of floor
+FLOOR_PENALTY = 2e-4
+FLOOR_GRID = np.concatenate([[0.0], np.exp(np.linspace(math.log(0.005), math.log(1.0), 25))])  # x residual scale
 
 
 @dataclass
@@ -49,19 +50,34 @@ class ValidationSet:
         return cls(samples, indices, [road_of(read_recording(path)) for path in tracks_files])
 
 
-def validate(model: POVL, val: ValidationSet, chunk: int = 4096) -> dict[str, Any]:
-    """Validation metrics of ``model`` (uncalibrated sigma) and the per-step sigma factor that
-    would calibrate it.
+@dataclass
+class Validation:
+    """Validation metrics of a model (uncalibrated) and what its calibration is fitted on.
 
-    Returns ``nll`` (nats per step), ``rmse_frenet`` (all steps, [m]), ``rmse_1s`` and ``rmse_5s``
-    (cumulative Cartesian [m], 5 s meaning the whole horizon) and ``sigma_calibration``
-    ``(H,)`` from :func:`fit_sigma_calibration`.
+    Attributes:
+        metrics: ``nll`` (nats per step), ``rmse_frenet`` (all steps, [m]), ``rmse_1s`` and
+            ``rmse_5s`` (cumulative Cartesian [m], 5 s meaning the whole horizon).
+        error, sigma, rho, scale: the inputs of :func:`fit_sigma_calibration`.
     """
+
+    metrics: dict[str, float]
+    error: NDArray[np.float64]
+    sigma: NDArray[np.float64]
+    rho: NDArray[np.float64]
+    scale: NDArray[np.float64]
+
+    def calibration(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The per-step ``(factor, floor)`` fitted on these samples."""
+        return fit_sigma_calibration(self.error, self.sigma, self.rho, self.scale)
+
+
+def validate(model: POVL, val: ValidationSet, chunk: int = 4096) -> Validation:
+    """Run ``model`` (without its calibration) on the validation samples."""
     model.eval()
-    saved = model.sigma_calibration.clone()
-    model.sigma_calibration.fill_(1.0)
+    saved = model.sigma_calibration.clone(), model.sigma_floor.clone()
+    model.reset_calibration()
     nll_sum = frenet_sum = 0.0
-    squared, mahalanobis = [], []
+    squared, errors, sigmas, rhos = [], [], [], []
     horizon = model.config.horizon
     try:
         with torch.inference_mode():
@@ -74,39 +90,58 @@ def validate(model: POVL, val: ValidationSet, chunk: int = 4096) -> dict[str, An
                 frenet_sum += float(((params[..., :2] - future) ** 2).sum())
                 p = params.double().numpy()
                 pred = Prediction(p[..., :2], covariance(p[..., 2:4], p[..., 4]))
-                mahalanobis.append(squared_mahalanobis(pred.mean, pred.cov, batch.future))
+                errors.append(batch.future - p[..., :2])
+                sigmas.append(p[..., 2:4])
+                rhos.append(p[..., 4])
                 squared.append(_cartesian_squared_error(pred, batch, indices, val))
     finally:
-        model.sigma_calibration.copy_(saved)
+        model.sigma_calibration.copy_(saved[0])
+        model.sigma_floor.copy_(saved[1])
     se = np.concatenate(squared)
-    m2 = np.concatenate(mahalanobis)
     count = se.size
     steps_1s = max(1, round(horizon / 5))
-    return {
+    metrics = {
         "nll": nll_sum / count,
         "rmse_frenet": math.sqrt(frenet_sum / count),
         "rmse_1s": float(np.sqrt(se[:, :steps_1s].mean())),
         "rmse_5s": float(np.sqrt(se.mean())),
-        "sigma_calibration": fit_sigma_calibration(m2).tolist(),
     }
+    return Validation(metrics, np.concatenate(errors), np.concatenate(sigmas), np.concatenate(rhos),
+                      model.target_scale.double().numpy())
 
 
-def fit_sigma_calibration(mahalanobis_sq: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Per-step factor ``(H,)`` on sigma that brings the shares of truths inside the 1-sigma and
-    2-sigma ellipses closest (least squares over both) to a Gaussian's 39.3 % and 86.5 %.
+def fit_sigma_calibration(error: NDArray[np.float64], sigma: NDArray[np.float64], rho: NDArray[np.float64],
+                          scale: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per-step ``factor`` and ``floor`` ``(H,)`` of the covariance ``factor^2 C + diag((floor * scale)^2)``.
 
-    Errors of real traffic are heavier-tailed than a Gaussian, so one factor cannot match both;
-    this one balances them. ``mahalanobis_sq`` is ``(N, H)`` at factor 1.
+    Chosen on a grid, per step, so that the shares of truths inside the 1-sigma and 2-sigma
+    ellipses come closest (least squares over both) to a Gaussian's 39.3 % and 86.5 %, a small
+    penalty on the floor deciding between fits that sampling noise cannot tell apart. Prediction
+    errors of traffic are heavier-tailed than a Gaussian (most samples very accurate, a few very
+    badly wrong); a factor alone cannot match both shares, the floor widens the over-confident
+    small ellipses most.
+
+    Args:
+        error: ``(N, H, 2)`` truth minus mean [m]; sigma: ``(N, H, 2)`` [m]; rho: ``(N, H)``;
+        scale: ``(H, 2)`` [m] the model's residual scale.
     """
-    ordered = np.sort(mahalanobis_sq, axis=0)
-    n = len(ordered)
-    factors = np.empty(ordered.shape[1])
-    for k in range(ordered.shape[1]):
-        inside = [np.searchsorted(ordered[:, k], CALIBRATION_GRID**2 * radius**2, side="right") / n
-                  for radius in (1.0, 2.0)]
-        loss = (inside[0] - IDEAL_COVERAGE[0]) ** 2 + (inside[1] - IDEAL_COVERAGE[1]) ** 2
-        factors[k] = CALIBRATION_GRID[int(np.argmin(loss))]
-    return factors
+    horizon = error.shape[1]
+    factor, floor = np.ones(horizon), np.zeros(horizon)
+    c2 = FACTOR_GRID[:, None, None] ** 2
+    f2 = FLOOR_GRID[None, :, None] ** 2
+    for k in range(horizon):
+        e, s, r = error[:, k], sigma[:, k], rho[:, k]
+        var_s = c2 * s[:, 0] ** 2 + f2 * scale[k, 0] ** 2  # (factors, floors, N)
+        var_d = c2 * s[:, 1] ** 2 + f2 * scale[k, 1] ** 2
+        cov = c2 * r * s[:, 0] * s[:, 1]
+        det = np.maximum(var_s * var_d - cov**2, 1e-18)
+        m2 = (var_d * e[:, 0] ** 2 - 2 * cov * e[:, 0] * e[:, 1] + var_s * e[:, 1] ** 2) / det
+        inside = [np.mean(m2 <= radius**2, axis=-1) for radius in (1.0, 2.0)]
+        loss = ((inside[0] - IDEAL_COVERAGE[0]) ** 2 + (inside[1] - IDEAL_COVERAGE[1]) ** 2
+                + FLOOR_PENALTY * FLOOR_GRID[None, :])
+        i, j = np.unravel_index(int(np.argmin(loss)), loss.shape)
+        factor[k], floor[k] = FACTOR_GRID[i], FLOOR_GRID[j]
+    return factor, floor
 
 
 def _cartesian_squared_error(pred: Prediction, batch: Batch, indices: NDArray[np.int64], val: ValidationSet
