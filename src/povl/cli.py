@@ -11,7 +11,7 @@ from typing import Any
 import click
 
 from povl import __version__
-from povl.defaults import DEFAULT_CHECKPOINT, DEFAULT_DATA_DIR, DEFAULT_PREPARED_DIR
+from povl.defaults import DEFAULT_CHECKPOINT, DEFAULT_DATA_DIR, DEFAULT_PREPARED_DIR, DEFAULT_WIDE_DATA_DIR
 from povl.errors import PovlInputError, SimulationError
 from povl.sim.sites import ALL_SITES
 
@@ -37,32 +37,39 @@ def cli() -> None:
 @cli.command()
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=DEFAULT_DATA_DIR,
               show_default=True,
-              help="Dataset folder (exiD layout: data/, maps/); with --extended: povl_data/benchmark-extended.")
+              help="Dataset folder (exiD layout: data/, maps/); with --extended: povl_data/benchmark-extended; "
+                   f"with --wide: {DEFAULT_WIDE_DATA_DIR}.")
 @click.option("--site", type=click.Choice(sorted(ALL_SITES)),
               default=None, help="Simulate one recording of this site instead of the default benchmark.")
 @click.option("--extended", is_flag=True,
               help="Simulate the extended benchmark: the default one plus five recordings each of the "
                    "weaving and exit sites (25 recordings).")
+@click.option("--wide", type=click.IntRange(min=1, max=60), default=None, metavar="N",
+              help="Simulate the wide benchmark: N recordings (ids 21..20+N), each at its own on-ramp site "
+                   "drawn from ranges, with drawn demand, mixed car-following models and tracking noise "
+                   "(train/val only).")
 @click.option("--minutes", type=click.FloatRange(min=0.1, max=240), default=None,
-              help="Recorded minutes per recording (default: benchmark 6, single recording 10).")
+              help="Recorded minutes per recording (default: benchmark 6, wide 5, single recording 10).")
 @click.option("--main-flow", type=click.FloatRange(min=50, max=3000), default=1400.0, show_default=True,
               help="Single recording: main carriageway demand [veh/h/lane].")
 @click.option("--ramp-flow", type=click.FloatRange(min=10, max=2500), default=700.0, show_default=True,
               help="Single recording: slip road demand [veh/h] (exit site: off-ramp demand).")
-@click.option("--seed", type=int, default=1, show_default=True, help="Single recording: SUMO seed.")
+@click.option("--seed", type=int, default=1, show_default=True,
+              help="Single recording: SUMO seed; --wide: seed of the drawn sites and traffic.")
 @click.option("--recording-id", type=click.IntRange(min=0, max=99), default=1, show_default=True,
               help="Single recording: levelX recordingId.")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel SUMO runs (default: cores).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def simulate(
-    out_dir: Path, site: str | None, extended: bool, minutes: float | None, main_flow: float, ramp_flow: float,
-    seed: int, recording_id: int, workers: int | None, as_json: bool,
+    out_dir: Path, site: str | None, extended: bool, wide: int | None, minutes: float | None, main_flow: float,
+    ramp_flow: float, seed: int, recording_id: int, workers: int | None, as_json: bool,
 ) -> None:
     """Simulate highway recordings with SUMO and write them in exiD format.
 
     With no options, generates the embedded default benchmark (three on-ramp sites, five
     recordings each, split by recording into train/val/test) and prints a summary; a second call
-    is instant. --extended adds the weaving and exit sites; --site simulates one recording.
+    is instant. --extended adds the weaving and exit sites; --site simulates one recording;
+    --wide N simulates N recordings at drawn on-ramp sites (docs/wide-benchmark.md).
     """
     from povl.sim import (
         RecordingSpec,
@@ -75,6 +82,11 @@ def simulate(
 
     if extended and site is not None:
         raise click.UsageError("--extended and --site exclude each other")
+    if wide is not None and (extended or site is not None):
+        raise click.UsageError("--wide excludes --extended and --site")
+    if wide is not None:
+        _simulate_wide(out_dir, wide, seed, minutes, workers, as_json)
+        return
     if site is None:
         recordings = extended_recordings if extended else default_recordings
         specs = recordings() if minutes is None else recordings(minutes * 60.0)
@@ -92,6 +104,24 @@ def simulate(
     state = "cached" if cached else "generated"
     click.echo(f"{state}: {out_dir} ({len(manifest['recordings'])} recordings)")
     click.echo(_table([{k: "-" if v is None else v for k, v in row.items()} for row in summary]))
+
+
+def _simulate_wide(out_dir: Path, n: int, seed: int, minutes: float | None, workers: int | None, as_json: bool) -> None:
+    """``povl simulate --wide N``: generate (or reuse) the wide benchmark and print one row per recording."""
+    from povl.sim import generate_benchmark
+    from povl.sim.wide import DEFAULT_WIDE_DURATION_S, wide_recordings, wide_summary
+
+    if click.get_current_context().get_parameter_source("out_dir") == click.core.ParameterSource.DEFAULT:
+        out_dir = DEFAULT_WIDE_DATA_DIR
+    duration_s = DEFAULT_WIDE_DURATION_S if minutes is None else minutes * 60.0
+    specs = wide_recordings(n, seed, duration_s)
+    manifest, cached = generate_benchmark(out_dir, specs, workers=workers, progress=not as_json)
+    rows = wide_summary(manifest)
+    if as_json:
+        click.echo(json.dumps({"out": str(out_dir), "cached": cached, "recordings": rows}, indent=2))
+        return
+    click.echo(f"{'cached' if cached else 'generated'}: {out_dir} ({len(rows)} recordings, seed {seed})")
+    click.echo(_table(rows))
 
 
 @cli.command()
@@ -198,8 +228,12 @@ def train(
 @click.option("--max-samples", type=click.IntRange(min=100), default=200_000, show_default=True,
               help="A seeded subset of the test samples of at most this size.")
 @click.option("--seed", type=int, default=0, show_default=True)
-def evaluate(prepared_dir: Path, models: tuple[str, ...], out_dir: Path, max_samples: int, seed: int) -> None:
-    """Evaluate CV, CA and trained models on the test recordings: tables (MD/CSV/JSON) and figures."""
+@click.option("--fit-on", "fit_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Prepared folder whose train split fits the baselines' error scales and LS "
+                   "(default: --data's; use the models' training data to test on foreign recordings).")
+def evaluate(prepared_dir: Path, models: tuple[str, ...], out_dir: Path, max_samples: int, seed: int,
+             fit_dir: Path | None) -> None:
+    """Evaluate CV, CA, LS and trained models on the test recordings: tables (MD/CSV/JSON) and figures."""
     from povl.eval import evaluate as run_evaluate
 
     checkpoints: dict[str, Path] = {}
@@ -208,7 +242,7 @@ def evaluate(prepared_dir: Path, models: tuple[str, ...], out_dir: Path, max_sam
         if not sep or not name or not folder:
             raise PovlInputError(f"--model expects NAME=CHECKPOINT, got {item!r}")
         checkpoints[name] = Path(folder)
-    run_evaluate(prepared_dir, out_dir, checkpoints, max_samples=max_samples, seed=seed)
+    run_evaluate(prepared_dir, out_dir, checkpoints, max_samples=max_samples, seed=seed, fit_dir=fit_dir)
     click.echo((out_dir / "table.md").read_text(encoding="utf-8"))
 
 

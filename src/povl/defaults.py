@@ -5,3 +5,4 @@ from pathlib import Path
 DEFAULT_DATA_DIR = Path("povl_data") / "benchmark"
 DEFAULT_PREPARED_DIR = Path("povl_data") / "prepared"
 DEFAULT_CHECKPOINT = Path("checkpoints") / "small"
+DEFAULT_WIDE_DATA_DIR = Path("povl_data") / "benchmark-wide"  # povl simulate --wide N

@@ -151,7 +151,7 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     # the paper's optimiser settings: Adam at a constant 1e-4 (--schedule warmup_cosine for ours)
     "paper": TrainConfig(),
     "small": TrainConfig(batch_size=256, learning_rate=1e-3, schedule="warmup_cosine", warmup_iterations=300,
-                         max_iterations=10_000, val_every=500, val_samples=4_000, patience=100),
+                         max_iterations=8_000, val_every=500, val_samples=4_000, patience=100),
     "tiny": TrainConfig(batch_size=64, learning_rate=1e-3, schedule="warmup_cosine", warmup_iterations=10,
                         max_iterations=60, val_every=20, val_samples=256, patience=100),
 }

@@ -2,7 +2,8 @@
 
 Each location has five recordings from free flow to congested; three train, one validates and
 one tests, so no track of a test recording is ever seen in training. The default benchmark holds
-the three on-ramp sites; the extended one adds the interchange sites (weaving section, exit). Generation is
+the three on-ramp sites; the extended one adds the interchange sites (weaving section, exit); the
+wide one (:mod:`povl.sim.wide`) is one recording at each of N drawn on-ramp sites. Generation is
 deterministic, runs in parallel over recordings and is cached: a manifest holding the hash of the
 configuration is written last, and a later call with the same configuration returns at once.
 """
@@ -27,6 +28,9 @@ from povl.sim.traffic import TrafficSpec
 
 MANIFEST = "benchmark.json"
 GENERATOR_VERSION = 2  # bump when the generator's output changes for the same configuration
+# bump when the output of drawn-site (wide) recordings changes for the same configuration; part of
+# the configuration only where a drawn site is, so the fixed benchmarks' configurations stay as they were
+DRAWN_GENERATOR_VERSION = 1
 
 # (main carriageway veh/h/lane, slip road veh/h) from free flow to congested, and the split
 _DEMANDS = (
@@ -75,12 +79,15 @@ def extended_recordings(duration_s: float = DEFAULT_DURATION_S) -> list[Recordin
 def _config(specs: Sequence[RecordingSpec]) -> dict[str, Any]:
     sites: dict[str, Any] = {name: site.to_json() for name, site in SITES.items()}
     # interchange sites enter the configuration only where used, so the default one is unchanged
-    sites.update({s.site: ALL_SITES[s.site].to_json() for s in specs if s.site not in SITES})
-    return {
+    sites.update({s.site: s.resolve_site().to_json() for s in specs if s.site not in SITES})
+    config: dict[str, Any] = {
         "generator_version": GENERATOR_VERSION,
         "recordings": [s.to_json() for s in specs],
         "sites": sites,
     }
+    if any(s.site_def is not None for s in specs):
+        config["drawn_generator_version"] = DRAWN_GENERATOR_VERSION
+    return config
 
 
 def load_manifest(out_dir: Path) -> dict[str, Any] | None:

@@ -18,18 +18,29 @@ EDGE_MARGIN_S = 4.0
 
 
 def run_simulation(
-    net_file: Path, route_file: Path, duration_s: float, seed: int, lane_width: float, workdir: Path
+    net_file: Path, route_file: Path, duration_s: float, seed: int, lane_width: float, workdir: Path,
+    ballistic: bool = False, remove_stuck_s: float | None = None,
 ) -> Path:
     """Simulate warm-up plus ``duration_s`` at 25 Hz with the sublane model; return the FCD parquet.
 
     Each lane is split into four sublanes, so that sublane borders fall on the lane markings.
+    ``ballistic`` selects SUMO's ballistic position update, which SUMO needs (and would switch
+    to by itself) as soon as a driver's ``actionStepLength`` exceeds the simulation step.
+    ``remove_stuck_s`` [s]: a vehicle that has waited this long on a lane that ends on a fast road
+    (SUMO's ``--time-to-teleport.highways``; the acceleration lane, a lane drop) is removed, where
+    it would otherwise wait, blocking the lane beside it, for ever (a merge deadlock); nobody is
+    ever teleported.
     """
     fcd = workdir / "fcd.parquet"
+    update = ["--step-method.ballistic", "true"] if ballistic else []
+    if remove_stuck_s is not None:
+        update += ["--time-to-teleport.highways", f"{remove_stuck_s:g}", "--time-to-teleport.remove", "true"]
     run_sumo_tool(
         "sumo",
         [
             "--net-file", net_file.name, "--route-files", route_file.name,
             "--step-length", f"{STEP_LENGTH_S}", "--lateral-resolution", f"{lane_width / 4.0:.4f}",
+            *update,
             "--seed", str(seed), "--begin", "0", "--end", f"{WARMUP_S + duration_s + EDGE_MARGIN_S:.2f}",
             "--fcd-output", fcd.name, "--fcd-output.attributes", ",".join(FCD_ATTRIBUTES),
             "--device.fcd.begin", f"{WARMUP_S - EDGE_MARGIN_S:.2f}",

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from povl.sim.exid_writer import write_map, write_recording
+from povl.sim.exid_writer import TrackingNoise, add_tracking_noise, write_map, write_recording
 from povl.sim.fcd import read_fcd, run_simulation
 from povl.sim.lanelet_location import locate_lanelets
 from povl.sim.map_builder import build_site_map
@@ -29,11 +29,19 @@ class RecordingSpec:
 
     Attributes:
         recording_id: levelX ``recordingId`` (also the file prefix ``NN_``).
-        site: name of a site in :data:`povl.sim.sites.ALL_SITES`.
+        site: name of a site in :data:`povl.sim.sites.ALL_SITES`, or of ``site_def``.
         traffic: demand and driver mix.
         duration_s: recorded duration [s] (after a warm-up that is not recorded).
         seed: SUMO's random seed.
         split: ``train``, ``val`` or ``test``.
+        site_def: the site itself where it is not one of ``ALL_SITES`` (a drawn site).
+        tracking_noise: the position error the exiD writer adds (``None``: exact positions).
+        resolve_stuck: handle vehicles stuck where a lane ends, as congested traffic needs: SUMO
+            removes a vehicle that has waited ``STUCK_REMOVAL_S`` on a lane that ends (the end of
+            the acceleration lane, a lane drop) instead of letting it block its neighbours for the
+            rest of the run, and lateral offsets are smoothed by a local linear fit over windows
+            cut at the track ends (:func:`povl.sim.trajectories.local_linear_distance_smooth`), so
+            that standing vehicles do not slide sideways. Off for the default and extended benchmarks.
     """
 
     recording_id: int
@@ -42,13 +50,29 @@ class RecordingSpec:
     duration_s: float
     seed: int
     split: str = "train"
+    site_def: AnySite | None = None
+    tracking_noise: TrackingNoise | None = None
+    resolve_stuck: bool = False
+
+    def __post_init__(self) -> None:
+        if self.site_def is not None and self.site_def.name != self.site:
+            raise ValueError(f"site {self.site!r} differs from its definition's name {self.site_def.name!r}")
+
+    def resolve_site(self) -> AnySite:
+        """The site to simulate: ``site_def``, else the named one of ``ALL_SITES``."""
+        return self.site_def if self.site_def is not None else ALL_SITES[self.site]
 
     def to_json(self) -> dict[str, object]:
-        """Plain-JSON form."""
-        return {
+        """Plain-JSON form (the options after ``split`` only where set; a drawn site's geometry is the benchmark's)."""
+        out: dict[str, object] = {
             "recording_id": self.recording_id, "site": self.site, "traffic": self.traffic.to_json(),
             "duration_s": self.duration_s, "seed": self.seed, "split": self.split,
         }
+        if self.tracking_noise is not None:
+            out["tracking_noise"] = self.tracking_noise.to_json()
+        if self.resolve_stuck:
+            out["resolve_stuck"] = True
+        return out
 
 
 def _end_roles(tracks: pd.DataFrame, lanelet_ids: np.ndarray, site_map: SiteMap) -> tuple[np.ndarray, np.ndarray]:
@@ -74,6 +98,20 @@ def count_exits(tracks: pd.DataFrame, lanelet_ids: np.ndarray, site_map: SiteMap
     return int(np.sum(end_role == ROLE_EXIT))
 
 
+SLOW_SPEED_MS = 2.0  # rows slower than this [m/s] count as queued
+STUCK_REMOVAL_S = 60.0  # with resolve_stuck: wait on an ending lane after which SUMO removes a vehicle
+
+
+def slow_main_share(tracks: pd.DataFrame, lanelet_ids: np.ndarray, site_map: SiteMap) -> float:
+    """Share of the rows on main-carriageway lanelets whose speed is below ``SLOW_SPEED_MS`` (0 without such rows)."""
+    main = np.array([fp.lanelet_id for fp in site_map.footprints if fp.role == ROLE_MAIN])
+    on_main = np.isin(lanelet_ids, main)
+    if not on_main.any():
+        return 0.0
+    speed = np.hypot(tracks["vx"].to_numpy(), tracks["vy"].to_numpy())
+    return float(np.mean(speed[on_main] < SLOW_SPEED_MS))
+
+
 def _prepare(site: AnySite, traffic: TrafficSpec, duration_s: float, work: Path) -> tuple[SiteNetwork, Path]:
     """The site's SUMO network (read back into the main frame) and its route file, written in ``work``."""
     if isinstance(site, InterchangeSite):
@@ -94,9 +132,11 @@ def simulate_recording(spec: RecordingSpec, dataset_dir: Path) -> dict[str, obje
     """Simulate ``spec`` and write it (CSVs, map, site file) under ``dataset_dir``; return a summary.
 
     The summary holds the spec, ``location_id``, ``tracks``, ``rows``, ``merges``, ``exits`` (sites
-    with an off-ramp only), ``driving_hours``, the written ``files`` and per-stage ``timing_s``.
+    with an off-ramp only), ``driving_hours``, the written ``files`` and per-stage ``timing_s``; a
+    recording of a drawn site (``spec.site_def``) also holds ``slow_main_share`` (see
+    :func:`slow_main_share`).
     """
-    site = ALL_SITES[spec.site]
+    site = spec.resolve_site()
     clock = time.perf_counter()
     timing: dict[str, float] = {}
 
@@ -110,11 +150,16 @@ def simulate_recording(spec: RecordingSpec, dataset_dir: Path) -> dict[str, obje
         work = Path(tmp)
         network, routes = _prepare(site, spec.traffic, spec.duration_s, work)
         lap("netconvert")
-        fcd_file = run_simulation(network.net_file, routes, spec.duration_s, spec.seed, site.lane_width, work)
+        fcd_file = run_simulation(
+            network.net_file, routes, spec.duration_s, spec.seed, site.lane_width, work,
+            ballistic=spec.traffic.drivers is not None, remove_stuck_s=STUCK_REMOVAL_S if spec.resolve_stuck else None,
+        )
         lap("sumo")
         fcd = read_fcd(fcd_file)
     duration_frames = round(spec.duration_s * FRAME_RATE)
-    tracks = build_tracks(fcd, network, site, duration_frames)
+    tracks = build_tracks(fcd, network, site, duration_frames, spec.resolve_stuck)
+    if spec.tracking_noise is not None:
+        tracks = add_tracking_noise(tracks, site.main_path(), spec.tracking_noise)
     lap("trajectories")
     site_map = _site_map(site, network)
     lanelets = locate_lanelets(
@@ -133,6 +178,8 @@ def simulate_recording(spec: RecordingSpec, dataset_dir: Path) -> dict[str, obje
         "rows": len(tracks),
         "merges": count_merges(tracks, lanelets.lanelet_id, site_map),
         **({"exits": count_exits(tracks, lanelets.lanelet_id, site_map)} if site_map.exit_lanelets else {}),
+        **({"slow_main_share": round(slow_main_share(tracks, lanelets.lanelet_id, site_map), 4)}
+           if spec.site_def is not None else {}),
         "driving_hours": len(tracks) / FRAME_RATE / 3600.0,
         "files": [str(p.relative_to(dataset_dir)) for p in [*files, map_path, site_file]],
         "timing_s": timing,

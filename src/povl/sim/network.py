@@ -2,7 +2,10 @@
 
 Edges: ``main_in`` (upstream, ``n`` lanes), ``main_acc`` (``n + 1`` lanes, lane 0 is the
 acceleration lane), ``main_out`` (``n`` lanes) and the single-lane ``ramp``. The acceleration lane
-has no successor, so SUMO makes every merging vehicle change lanes before its end. The networks
+has no successor, so SUMO makes every merging vehicle change lanes before its end. A drawn site
+with a downstream bottleneck (:class:`povl.sim.sites.Bottleneck`) ends in a further edge
+``main_neck`` (``m <= n`` lanes at a lower speed limit) into which only the ``m`` leftmost lanes of
+``main_out`` lead, so the vehicles on its other lanes change lanes to the left before it. The networks
 of interchange sites are written by :mod:`povl.sim.network_interchange`; :func:`read_network`
 reads both.
 """
@@ -16,12 +19,20 @@ import numpy as np
 import sumolib
 
 from povl.road import ReferencePath
-from povl.sim.sites import Site
+from povl.sim.sites import DrawnSite, Site
 from povl.sim.sumo_tools import run_sumo_tool
 
 MAIN_EDGES = ("main_in", "main_acc", "main_out")
 MAIN_AUX_EDGE = "main_aux"  # an interchange site's section with the auxiliary lane
 RAMP_EDGE = "ramp"
+NECK_EDGE = "main_neck"  # a drawn site's downstream bottleneck
+
+
+def main_route_edges(site: Site) -> tuple[str, ...]:
+    """The main carriageway's edges of an entry site, upstream first (with ``main_neck`` where it has a bottleneck)."""
+    if isinstance(site, DrawnSite) and site.bottleneck is not None:
+        return (*MAIN_EDGES, NECK_EDGE)
+    return MAIN_EDGES
 
 
 def shape_attribute(points_x: np.ndarray, points_y: np.ndarray) -> str:
@@ -101,6 +112,9 @@ def write_network(site: Site, workdir: Path) -> Path:
         "C": site.acceleration_length,
         "D": site.acceleration_length + site.downstream,
     }
+    neck = site.bottleneck if isinstance(site, DrawnSite) else None
+    if neck is not None:
+        s_nodes = {**s_nodes, "E": neck.start}
     ramp_s, ramp_d = site.ramp_centre_frenet()
     ramp_x, ramp_y = main.to_cartesian(ramp_s, ramp_d)
     node_xy = {name: main.to_cartesian(s, 0.0) for name, s in s_nodes.items()}
@@ -114,13 +128,26 @@ def write_network(site: Site, workdir: Path) -> Path:
     edges = [
         main_edge("main_in", "A", "B", n),
         main_edge("main_acc", "B", "C", n + 1),
-        main_edge("main_out", "C", "D", n),
+        main_edge("main_out", "C", "E" if neck is not None else "D", n),
         ramp_edge_element(RAMP_EDGE, ("R", "B"), site.ramp_speed, site.lane_width, ramp_x, ramp_y),
     ]
-    write_elements(workdir / "site.edg.xml", "edges", edges)
     connections = [connection_element(RAMP_EDGE, "main_acc", 0, 0), *main_connections("main_acc", n)]
+    if neck is not None:
+        edges.append(main_edge_element(main, s_nodes, neck.speed, site.lane_width, NECK_EDGE, ("E", "D"), neck.lanes))
+        connections += bottleneck_connections(n, neck.lanes)
+    write_elements(workdir / "site.edg.xml", "edges", edges)
     write_elements(workdir / "site.con.xml", "connections", connections)
     return run_netconvert(workdir)
+
+
+def bottleneck_connections(n_lanes: int, neck_lanes: int) -> list[str]:
+    """Connections of ``main_out`` into ``main_neck``: the ``neck_lanes`` leftmost lanes go straight on.
+
+    Both edges hang to the right of the carriageway's left edge, so lane ``k`` of ``main_out``
+    continues as lane ``k - (n_lanes - neck_lanes)`` of the bottleneck; the rightmost lanes end.
+    """
+    dropped = n_lanes - neck_lanes
+    return [connection_element("main_out", NECK_EDGE, k, k - dropped) for k in range(dropped, n_lanes)]
 
 
 def run_netconvert(workdir: Path) -> Path:
@@ -213,7 +240,7 @@ def read_network(
             )
 
     def on_main(lane: sumolib.net.lane.Lane) -> bool:
-        return lane.getEdge().getID() in (*MAIN_EDGES, MAIN_AUX_EDGE)
+        return lane.getEdge().getID() in (*MAIN_EDGES, MAIN_AUX_EDGE, NECK_EDGE)
 
     def follow(lane_id: str) -> list[str]:
         """The lanes from ``lane_id`` downstream; a main lane goes on along main lanes where it can."""

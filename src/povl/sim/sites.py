@@ -306,3 +306,37 @@ INTERCHANGE_SITES: dict[str, InterchangeSite] = {
 
 ALL_SITES: dict[str, AnySite] = {**SITES, **INTERCHANGE_SITES}
 """Every site the generator knows, by name."""
+
+
+@dataclass(frozen=True)
+class Bottleneck:
+    """A capacity drop on the main carriageway downstream of the recorded area.
+
+    From ``s = start`` to the end of the simulated road the carriageway has ``lanes`` lanes (its
+    rightmost lanes end there, so their vehicles change lanes to the left before it) and the
+    speed limit ``speed``, as at a work zone. Above its capacity the queue grows upstream into
+    the recorded area.
+
+    Attributes:
+        start: main-frame ``s`` [m] where the bottleneck begins (beyond the site's map).
+        lanes: lanes through the bottleneck (at most the site's ``n_main_lanes``).
+        speed: speed limit [m/s] through the bottleneck.
+    """
+
+    start: float
+    lanes: int
+    speed: float
+
+
+@dataclass(frozen=True)
+class DrawnSite(Site):
+    """An on-ramp site whose parameters were drawn from ranges (see :mod:`povl.sim.random_sites`).
+
+    It is a :class:`Site` in every respect (network, map and site file are built the same way),
+    with an optional downstream :class:`Bottleneck`.
+
+    Attributes:
+        bottleneck: the capacity drop beyond the recorded area, or ``None``.
+    """
+
+    bottleneck: Bottleneck | None = None

@@ -1,13 +1,36 @@
-"""Traffic demand and driver population of a simulated recording, written as a SUMO route file."""
+"""Traffic demand and driver population of a simulated recording, written as a SUMO route file.
+
+The default population (that of the default and extended benchmarks) is Krauss drivers in three
+``sigma`` classes per vehicle body. A :class:`DriverMix` replaces it by drawn driver profiles:
+per body, ``profiles`` vTypes, each with a car-following model drawn from a mix of SUMO's
+``Krauss``, ``IDM``, ``EIDM`` and ``W99`` (Wiedemann 99) and its own desired time headway,
+acceleration, deceleration, minimum gap, mean desired-speed factor and reaction time. The
+attributes written are the ones SUMO reads for each model:
+
+- ``Krauss``: ``accel``, ``decel``, ``tau``, ``sigma`` (dawdling, with ``sigmaStep``); no
+  ``actionStepLength``: Krauss's safe speed already assumes a reaction time of ``tau``, and
+  deciding only every few steps on top of it made its drivers brake at up to 5 m/s^2 in free
+  flow (99th percentile, against 2.5-2.9 m/s^2 without);
+- ``IDM``: ``accel``, ``decel``, ``tau``, ``delta`` (acceleration exponent) and
+  ``actionStepLength`` (the driver decides only every action step: a reaction delay);
+- ``EIDM``: as ``IDM`` plus ``treaction`` (its own maximal reaction time, which it models
+  internally, so no ``actionStepLength``) and ``sigmaerror`` (driving-error magnitude);
+- ``W99``: ``cc1`` (headway time, SUMO's ``tau`` for this model), ``cc2`` (following variation
+  [m]), ``cc8`` (standstill acceleration, its maximum acceleration), ``decel`` and
+  ``actionStepLength``; ``minGap`` is its ``cc0``.
+
+Action steps longer than the simulation step need SUMO's ballistic position update, so a drawn
+population is simulated with it (see :func:`povl.sim.fcd.run_simulation`).
+"""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from povl.sim.network import MAIN_AUX_EDGE, MAIN_EDGES, RAMP_EDGE
+from povl.sim.network import MAIN_AUX_EDGE, MAIN_EDGES, RAMP_EDGE, main_route_edges
 from povl.sim.network_interchange import EXIT_EDGE
 from povl.sim.sites import InterchangeSite, Site
 
@@ -31,6 +54,52 @@ SIGMAS = ((0.2, 0.4), (0.45, 0.4), (0.7, 0.2))
 # vehicles heading for an off-ramp arrive more often in the right lanes: lane k (0 = rightmost)
 # carries a share proportional to EXIT_LANE_DECAY**k of them
 EXIT_LANE_DECAY = 0.3
+CAR_FOLLOWING_MODELS = ("Krauss", "IDM", "EIDM", "W99")
+MAX_PROFILES = 64  # driver profiles per vehicle body at most (their vType ids are known in advance)
+
+
+@dataclass(frozen=True)
+class DriverMix:
+    """A heterogeneous driver population of drawn profiles (see the module doc).
+
+    Attributes:
+        models: ``(SUMO carFollowModel, share)`` pairs; shares are normalised.
+        profiles: driver profiles per vehicle body (each one vType), at most ``MAX_PROFILES``.
+        tau: range [s] of the desired time headway of car drivers (``cc1`` for ``W99``).
+        truck_tau_offset: added to a truck driver's headway [s].
+        accel_spread: relative half-width of the uniform factor on the body's acceleration.
+        decel_spread: relative half-width of the uniform factor on the body's deceleration.
+        sigma: range of Krauss dawdling ``sigma``.
+        action_step: range [s] of the ``actionStepLength`` of IDM and W99 drivers (rounded to
+            whole simulation steps, at most the profile's headway).
+        treaction: range [s] of the EIDM's maximal reaction time.
+        min_gap: range [m] of the standstill gap of cars (trucks: +0.5 m).
+        speed_mean_spread: a profile's mean desired-speed factor is ``1 +- speed_mean_spread``
+            (uniform); each vehicle then draws around it with the traffic's ``speed_spread``.
+        seed: seed of the profile draw.
+    """
+
+    models: tuple[tuple[str, float], ...] = (("Krauss", 0.35), ("IDM", 0.25), ("EIDM", 0.2), ("W99", 0.2))
+    profiles: int = 12
+    tau: tuple[float, float] = (0.6, 1.6)
+    truck_tau_offset: float = 0.3
+    accel_spread: float = 0.25
+    decel_spread: float = 0.2
+    sigma: tuple[float, float] = (0.1, 0.7)
+    action_step: tuple[float, float] = (0.04, 0.3)
+    treaction: tuple[float, float] = (0.3, 1.0)
+    min_gap: tuple[float, float] = (1.8, 3.0)
+    speed_mean_spread: float = 0.05
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        unknown = sorted({m for m, _ in self.models} - set(CAR_FOLLOWING_MODELS))
+        if unknown:
+            raise ValueError(f"unknown car-following models {unknown} (known: {', '.join(CAR_FOLLOWING_MODELS)})")
+        if not 1 <= self.profiles <= MAX_PROFILES:
+            raise ValueError(f"profiles must lie in 1..{MAX_PROFILES}, not {self.profiles}")
+        if sum(share for _, share in self.models) <= 0.0:
+            raise ValueError("the model shares must sum to more than 0")
 
 
 @dataclass(frozen=True)
@@ -43,31 +112,53 @@ class TrafficSpec:
             hour of the main carriageway's arrivals that take the off-ramp.
         truck_share: fraction of trucks (cars and vans otherwise).
         speed_spread: standard deviation of the drivers' desired-speed factor.
+        drivers: drawn driver profiles instead of the default Krauss population (``None``).
     """
 
     main_flow: float
     ramp_flow: float
     truck_share: float = 0.12
     speed_spread: float = 0.10
+    drivers: DriverMix | None = field(default=None)
 
-    def to_json(self) -> dict[str, float]:
-        """Plain-JSON form."""
-        return asdict(self)
+    def to_json(self) -> dict[str, object]:
+        """Plain-JSON form (``drivers`` only where set, so the default population's form is unchanged)."""
+        out = asdict(self)
+        if self.drivers is None:
+            del out["drivers"]
+        return out
 
 
 def vehicle_classes() -> dict[str, tuple[str, float, float]]:
-    """SUMO vType id -> (levelX class, length [m], width [m]) for every type the routes use."""
+    """SUMO vType id -> (levelX class, length [m], width [m]) for every type the routes may use.
+
+    Ids are ``<body>_s<j>`` (default population, sigma class ``j``) and ``<body>_p<k>`` (drawn
+    profile ``k`` < ``MAX_PROFILES``), with ``<body>`` ``car<i>`` or ``truck<i>``.
+    """
     out: dict[str, tuple[str, float, float]] = {}
     for group, types in (("car", CAR_TYPES), ("truck", TRUCK_TYPES)):
         for i, (_, cls, length, width, _) in enumerate(types):
             for j, _ in enumerate(SIGMAS):
                 out[f"{group}{i}_s{j}"] = (cls, length, width)
+            for k in range(MAX_PROFILES):
+                out[f"{group}{i}_p{k}"] = (cls, length, width)
     return out
+
+
+def _lane_change_attributes(truck: bool, strategic: str) -> str:
+    """The SL2015 lane-change and lateral attributes shared by every driver of a body kind."""
+    return (
+        f'maxSpeedLat="{0.8 if truck else 1.0}" lcSpeedGain="{0.6 if truck else 1.0}" '
+        f'lcKeepRight="{2.0 if truck else 1.0}" lcCooperative="0.9" lcAssertive="1.3" '
+        f'lcSublane="0.6"{strategic} latAlignment="center"'
+    )
 
 
 def _vtypes(traffic: TrafficSpec, lc_strategic: float | None = None) -> list[str]:
     """The ``vType`` lines of the driver population; ``lc_strategic`` sets SUMO's ``lcStrategic`` (default 1)."""
     strategic = "" if lc_strategic is None else f' lcStrategic="{lc_strategic:g}"'
+    if traffic.drivers is not None:
+        return _profile_vtypes(traffic, traffic.drivers, strategic)
     lines = []
     spread = traffic.speed_spread
     for group, types, share in (
@@ -83,14 +174,85 @@ def _vtypes(traffic: TrafficSpec, lc_strategic: float | None = None) -> list[str
                     f'maxSpeed="{25.0 if truck else 55.0}" tau="{1.3 if truck else 1.0}" '
                     f'minGap="{3.0 if truck else 2.5}" '
                     f'speedFactor="normc(1.0,{spread * (0.4 if truck else 1.0):.3f},0.7,1.3)" '
-                    f'maxSpeedLat="{0.8 if truck else 1.0}" lcSpeedGain="{0.6 if truck else 1.0}" '
-                    f'lcKeepRight="{2.0 if truck else 1.0}" lcCooperative="0.9" lcAssertive="1.3" '
-                    f'lcSublane="0.6"{strategic} latAlignment="center"'
+                    + _lane_change_attributes(truck, strategic)
                 )
                 lines.append(
                     f'    <vType id="{group}{i}_s{j}" vClass="{vclass}" length="{length}" width="{width}" '
                     f'sigma="{sigma}" sigmaStep="1.0" carFollowModel="Krauss" laneChangeModel="SL2015" '
                     f'probability="{share * p_type * p_sigma:.6f}" {params}/>'
+                )
+    return lines
+
+
+def _profile_model_attributes(model: str, draw: dict[str, float]) -> str:
+    """The car-following attributes of one drawn profile under ``model`` (see the module doc)."""
+    action = f'actionStepLength="{draw["action_step"]:.2f}"'
+    if model == "Krauss":
+        return f'accel="{draw["accel"]:.3f}" tau="{draw["tau"]:.3f}" sigma="{draw["sigma"]:.3f}" sigmaStep="1.0"'
+    if model == "IDM":
+        return f'accel="{draw["accel"]:.3f}" tau="{draw["tau"]:.3f}" delta="{draw["delta"]:.2f}" {action}'
+    if model == "EIDM":
+        return (f'accel="{draw["accel"]:.3f}" tau="{draw["tau"]:.3f}" delta="{draw["delta"]:.2f}" '
+                f'treaction="{draw["treaction"]:.3f}" sigmaerror="{draw["sigmaerror"]:.3f}"')
+    return (f'cc1="{draw["tau"]:.3f}" cc2="{draw["cc2"]:.2f}" cc8="{draw["accel"]:.3f}" {action}')
+
+
+def _draw_profiles(mix: DriverMix, truck: bool, rng: np.random.Generator) -> list[tuple[str, dict[str, float]]]:
+    """``mix.profiles`` drawn ``(model, parameters)`` of one vehicle body kind.
+
+    Models are assigned by the largest-remainder rounding of their shares, then shuffled, so a
+    mix's models all appear once there are enough profiles.
+    """
+    names = [m for m, _ in mix.models]
+    shares = np.array([s for _, s in mix.models], dtype=np.float64)
+    shares = shares / shares.sum()
+    counts = np.floor(shares * mix.profiles).astype(int)
+    rest = np.argsort(-(shares * mix.profiles - counts), kind="stable")[: mix.profiles - counts.sum()]
+    counts[rest] += 1
+    models = rng.permutation(np.repeat(np.arange(len(names)), counts))
+    k = mix.profiles
+    step = STEP_LENGTH_S
+    tau = rng.uniform(*mix.tau, k) + (mix.truck_tau_offset if truck else 0.0)
+    action = np.minimum(np.maximum(np.round(rng.uniform(*mix.action_step, k) / step), 1.0) * step, tau)
+    columns = {
+        "tau": tau,
+        "accel": (1.1 if truck else 2.6) * rng.uniform(1.0 - mix.accel_spread, 1.0 + mix.accel_spread, k),
+        "decel": (3.5 if truck else 4.5) * rng.uniform(1.0 - mix.decel_spread, 1.0 + mix.decel_spread, k),
+        "sigma": rng.uniform(*mix.sigma, k),
+        "action_step": action,
+        "treaction": rng.uniform(*mix.treaction, k),
+        "sigmaerror": rng.uniform(0.02, 0.08, k),
+        "delta": rng.uniform(3.5, 4.5, k),
+        "cc2": rng.uniform(4.0, 8.0, k),
+        "min_gap": rng.uniform(*mix.min_gap, k) + (0.5 if truck else 0.0),
+        "speed_mean": rng.uniform(1.0 - mix.speed_mean_spread, 1.0 + mix.speed_mean_spread, k),
+    }
+    return [(names[m], {key: float(col[p]) for key, col in columns.items()}) for p, m in enumerate(models)]
+
+
+def _profile_vtypes(traffic: TrafficSpec, mix: DriverMix, strategic: str) -> list[str]:
+    """The ``vType`` lines of a drawn population: ``mix.profiles`` per vehicle body, equally likely."""
+    rng = np.random.default_rng(mix.seed)
+    lines = []
+    for group, types, share in (
+        ("car", CAR_TYPES, 1.0 - traffic.truck_share),
+        ("truck", TRUCK_TYPES, traffic.truck_share),
+    ):
+        truck = group == "truck"
+        spread = traffic.speed_spread * (0.4 if truck else 1.0)
+        for i, (vclass, _, length, width, p_type) in enumerate(types):
+            for k, (model, draw) in enumerate(_draw_profiles(mix, truck, rng)):
+                mean = draw["speed_mean"]
+                lines.append(
+                    f'    <vType id="{group}{i}_p{k}" vClass="{vclass}" length="{length}" width="{width}" '
+                    f'carFollowModel="{model}" laneChangeModel="SL2015" '
+                    f'probability="{share * p_type / mix.profiles:.6f}" '
+                    f'{_profile_model_attributes(model, draw)} decel="{draw["decel"]:.3f}" '
+                    f'emergencyDecel="{7.0 if truck else 9.0}" maxSpeed="{25.0 if truck else 55.0}" '
+                    f'minGap="{draw["min_gap"]:.2f}" '
+                    f'speedFactor="normc({mean:.3f},{spread:.3f},{mean - 0.3:.3f},{mean + 0.3:.3f})" '
+                    + _lane_change_attributes(truck, strategic)
+                    + "/>"
                 )
     return lines
 
@@ -102,12 +264,13 @@ def write_routes(site: Site, traffic: TrafficSpec, duration_s: float, workdir: P
     for lane in range(site.n_main_lanes):
         flows += _flow(f"main{lane}", "through", end, traffic.main_flow, lane, skip_empty=False)
     flows += _flow("ramp", "merge", end, traffic.ramp_flow, 0, skip_empty=False)
+    main_edges = main_route_edges(site)
     text = (
         "<routes>\n  <vTypeDistribution id=\"mix\">\n"
         + "\n".join(_vtypes(traffic))
         + "\n  </vTypeDistribution>\n"
-        f'  <route id="through" edges="{" ".join(MAIN_EDGES)}"/>\n'
-        f'  <route id="merge" edges="{RAMP_EDGE} {" ".join(MAIN_EDGES[1:])}"/>\n'
+        f'  <route id="through" edges="{" ".join(main_edges)}"/>\n'
+        f'  <route id="merge" edges="{RAMP_EDGE} {" ".join(main_edges[1:])}"/>\n'
         + "\n".join(flows)
         + "\n</routes>\n"
     )

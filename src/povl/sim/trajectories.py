@@ -40,11 +40,61 @@ def _fill_heading(heading: np.ndarray, valid: np.ndarray, first: np.ndarray, las
     return np.where(np.isnan(out), back, out)
 
 
-def build_tracks(fcd: pd.DataFrame, network: SiteNetwork, site: AnySite, duration_frames: int) -> pd.DataFrame:
+def local_linear_distance_smooth(
+    values: np.ndarray, travelled: np.ndarray, first: np.ndarray, last: np.ndarray, half_width: float
+) -> np.ndarray:
+    """Local linear fit of ``values`` against distance ``travelled`` over ``[-half_width, +half_width]`` [m].
+
+    Away from a track's ends the window is symmetric and the fit is the plain distance-weighted
+    average of :func:`povl.trackops.distance_average`. Near the ends that function shrinks its
+    window symmetrically to nothing, so a vehicle standing until the end of the simulation
+    (stuck at the end of the acceleration lane, or queued) follows SUMO's sideways slides at
+    standstill. Here the window is cut at the track's first and last position instead, and a
+    straight line fitted over it (least squares in distance) is evaluated at the row, which
+    keeps the estimate unbiased where ``values`` change with distance (a slip road bending
+    away) although the window is one-sided. Lateral motion stays bounded by distance
+    travelled: rows at the same position get the same value. ``travelled`` must be
+    non-decreasing within a track.
+    """
+    n = len(values)
+    if n == 0:
+        return values.copy()
+    idx = np.arange(n)
+    ds = np.diff(travelled, prepend=travelled[:1])
+    ds[first == idx] = 0.0
+    local = np.cumsum(ds)
+    local = local - local[first]  # distance from the track's first row [m]
+    gap = np.where(first == idx, 4.0 * half_width + 1.0, 0.0)  # keeps tracks apart on one coordinate
+    coord = np.cumsum(ds + gap)
+    lo = np.maximum(coord - half_width, coord[first])
+    hi = np.minimum(coord + half_width, coord[last])
+
+    def window(integrand: np.ndarray) -> np.ndarray:
+        """Trapezoid integral of ``integrand`` over distance between ``lo`` and ``hi`` of each row."""
+        total = np.cumsum(0.5 * (integrand + np.roll(integrand, 1)) * ds)
+        return np.interp(hi, coord, total) - np.interp(lo, coord, total)
+
+    # moments about each row's own position, all with the same rule, so a line is fitted exactly
+    m0 = hi - lo
+    i1, i2 = window(local), window(local * local)
+    m1 = i1 - local * m0
+    m2 = i2 - 2.0 * local * i1 + local * local * m0
+    s0 = window(values)
+    s1 = window(values * local) - local * s0
+    det = m0 * m2 - m1 * m1
+    fit = (m2 * s0 - m1 * s1) / np.where(det > 0.0, det, 1.0)
+    return np.where((m0 > 1e-3) & (det > 1e-9 * np.maximum(m0, 1.0) ** 4), fit, values)
+
+
+def build_tracks(
+    fcd: pd.DataFrame, network: SiteNetwork, site: AnySite, duration_frames: int, local_linear_lateral: bool = False
+) -> pd.DataFrame:
     """Trajectories of every vehicle while it is inside ``site.view`` during frames ``[0, duration_frames)``.
 
     Args:
         fcd: rows of :func:`povl.sim.fcd.read_fcd`, grouped by vehicle and sorted by frame.
+        local_linear_lateral: smooth the lateral offset with :func:`local_linear_distance_smooth`
+            instead of the symmetric, shrinking window (off: the default benchmark's trajectories).
 
     Returns:
         One row per vehicle and frame, grouped by ``track_id`` (0.. in order of appearance) and
@@ -68,8 +118,9 @@ def build_tracks(fcd: pd.DataFrame, network: SiteNetwork, site: AnySite, duratio
     for _ in range(3):
         s = moving_average(s, first, last, LONGITUDINAL_HALF_WINDOW)
     s = cumulative_max(s, first)
+    lateral = local_linear_distance_smooth if local_linear_lateral else distance_average
     for _ in range(2):
-        d = distance_average(d, s, first, last, LATERAL_HALF_WIDTH_M)
+        d = lateral(d, s, first, last, LATERAL_HALF_WIDTH_M)
 
     x, y = main.to_cartesian(s, d)
     vx, vy = gradient(x, first, last, STEP_LENGTH_S), gradient(y, first, last, STEP_LENGTH_S)
