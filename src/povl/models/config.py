@@ -129,15 +129,6 @@ class TrainConfig:
         """Plain-JSON form."""
         return asdict(self)
 
-    @classmethod
-    def from_json(cls, payload: dict[str, Any]) -> TrainConfig:
-        """Inverse of :meth:`to_json` (unknown keys are an error)."""
-        known = {f.name for f in fields(cls)}
-        unknown = set(payload) - known
-        if unknown:
-            raise PovlInputError(f"unknown training settings {sorted(unknown)}")
-        return cls(**payload)
-
 
 MODEL_PRESETS: dict[str, ModelConfig] = {
     # the paper: 2 + 2 layers, 8 heads, d_model 512, feed-forward 128, dropout 0.1
