@@ -19,6 +19,7 @@ so it leaves the main road at an angle and runs parallel to the auxiliary lane f
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass
 from typing import Literal
 
@@ -57,7 +58,7 @@ def _diverging_centre(
     return s, d_lane - offset * u**exponent
 
 
-class _SiteBase:
+class _SiteBase(ABC):
     """What every site derives from its fields: the main carriageway, its lanes and the slip road.
 
     A subclass is a dataclass with (at least) the fields annotated here and gives
@@ -75,9 +76,9 @@ class _SiteBase:
     heading: float
 
     @property
+    @abstractmethod
     def main_end(self) -> float:
         """``s`` [m] where the simulated main carriageway ends."""
-        raise NotImplementedError
 
     @property
     def aux_lane_d(self) -> float:
