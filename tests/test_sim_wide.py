@@ -34,7 +34,7 @@ from povl.sim.random_sites import (
     view_window,
 )
 from povl.sim.traffic import STEP_LENGTH_S, DriverMix, vehicle_classes, write_interchange_routes, write_routes
-from povl.sim.wide import wide_recordings
+from povl.sim.wide import WideTraffic, wide_recordings
 
 # sha256 (first 16 hex digits) of what the generator wrote for the fixed sites before the wide
 # benchmark was added: routes for two demands, site JSON, netconvert inputs, lanelet2 map, site file
@@ -186,6 +186,17 @@ def test_wide_recordings_split_train_and_val_only() -> None:
     val = np.array([s.split == "val" for s in specs])
     assert flows[val].min() < np.median(flows) < flows[val].max(), "validation spans the demand"
     assert flows.min() < 800.0 and flows.max() > 1600.0, "demand from free flow to congestion"
+
+
+def test_plain_traffic_keeps_sites_demand_and_splits() -> None:
+    mixed = wide_recordings(8, 1)
+    plain = wide_recordings(8, 1, traffic=WideTraffic(mixed_traffic=False))
+    for m, p in zip(mixed, plain, strict=True):
+        assert (p.site_def, p.split, p.seed) == (m.site_def, m.split, m.seed)
+        assert (p.traffic.main_flow, p.traffic.ramp_flow, p.traffic.truck_share, p.traffic.speed_spread) == (
+            m.traffic.main_flow, m.traffic.ramp_flow, m.traffic.truck_share, m.traffic.speed_spread)
+        assert m.traffic.drivers is not None and m.tracking_noise is not None
+        assert p.traffic.drivers is None and p.tracking_noise is None
 
 
 # -- the driver population ------------------------------------------------------------------------

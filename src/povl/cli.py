@@ -48,6 +48,9 @@ def cli() -> None:
               help="Simulate the wide benchmark: N recordings (ids 21..20+N), each at its own on-ramp site "
                    "drawn from ranges, with drawn demand, mixed car-following models and tracking noise "
                    "(train/val only).")
+@click.option("--plain-traffic", is_flag=True,
+              help="With --wide: the same sites, demand and splits with SUMO's default Krauss drivers and exact "
+                   "positions (the traffic-mix ablation; default folder: povl_data/benchmark-wide-plain).")
 @click.option("--minutes", type=click.FloatRange(min=0.1, max=240), default=None,
               help="Recorded minutes per recording (default: benchmark 6, wide 5, single recording 10).")
 @click.option("--main-flow", type=click.FloatRange(min=50, max=3000), default=1400.0, show_default=True,
@@ -62,7 +65,7 @@ def cli() -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def simulate(
     out_dir: Path, site: str | None, extended: bool, wide: int | None, minutes: float | None, main_flow: float,
-    ramp_flow: float, seed: int, recording_id: int, workers: int | None, as_json: bool,
+    ramp_flow: float, seed: int, recording_id: int, workers: int | None, as_json: bool, plain_traffic: bool,
 ) -> None:
     """Simulate highway recordings with SUMO and write them in exiD format.
 
@@ -84,8 +87,10 @@ def simulate(
         raise click.UsageError("--extended and --site exclude each other")
     if wide is not None and (extended or site is not None):
         raise click.UsageError("--wide excludes --extended and --site")
+    if plain_traffic and wide is None:
+        raise click.UsageError("--plain-traffic needs --wide")
     if wide is not None:
-        _simulate_wide(out_dir, wide, seed, minutes, workers, as_json)
+        _simulate_wide(out_dir, wide, seed, minutes, workers, as_json, plain_traffic)
         return
     if site is None:
         recordings = extended_recordings if extended else default_recordings
@@ -106,15 +111,17 @@ def simulate(
     click.echo(_table([{k: "-" if v is None else v for k, v in row.items()} for row in summary]))
 
 
-def _simulate_wide(out_dir: Path, n: int, seed: int, minutes: float | None, workers: int | None, as_json: bool) -> None:
+def _simulate_wide(out_dir: Path, n: int, seed: int, minutes: float | None, workers: int | None, as_json: bool,
+                   plain_traffic: bool = False) -> None:
     """``povl simulate --wide N``: generate (or reuse) the wide benchmark and print one row per recording."""
     from povl.sim import generate_benchmark
-    from povl.sim.wide import DEFAULT_WIDE_DURATION_S, wide_recordings, wide_summary
+    from povl.sim.wide import DEFAULT_WIDE_DURATION_S, WideTraffic, wide_recordings, wide_summary
 
     if click.get_current_context().get_parameter_source("out_dir") == click.core.ParameterSource.DEFAULT:
-        out_dir = DEFAULT_WIDE_DATA_DIR
+        out_dir = DEFAULT_WIDE_DATA_DIR.with_name(DEFAULT_WIDE_DATA_DIR.name + "-plain") if plain_traffic \
+            else DEFAULT_WIDE_DATA_DIR
     duration_s = DEFAULT_WIDE_DURATION_S if minutes is None else minutes * 60.0
-    specs = wide_recordings(n, seed, duration_s)
+    specs = wide_recordings(n, seed, duration_s, traffic=WideTraffic(mixed_traffic=not plain_traffic))
     manifest, cached = generate_benchmark(out_dir, specs, workers=workers, progress=not as_json)
     rows = wide_summary(manifest)
     if as_json:

@@ -39,6 +39,9 @@ class WideTraffic:
         speed_spread: standard deviation of a driver's desired-speed factor around its profile's.
         noise_sigma: standard deviation [m] of the tracking-like position error.
         val_share: share of recordings in the validation split.
+        mixed_traffic: the drawn driver population and the tracking noise; ``False`` keeps the same
+            sites, demand and splits with SUMO's default Krauss population and exact positions (the
+            traffic-mix ablation).
     """
 
     load: tuple[float, float] = (0.0, 1.0)
@@ -49,6 +52,7 @@ class WideTraffic:
     speed_spread: tuple[float, float] = (0.06, 0.14)
     noise_sigma: tuple[float, float] = (0.03, 0.10)
     val_share: float = 0.2
+    mixed_traffic: bool = True
 
 
 def draw_traffic(site: DrawnSite, seed: int, ranges: WideTraffic | None = None) -> tuple[float, TrafficSpec]:
@@ -58,11 +62,12 @@ def draw_traffic(site: DrawnSite, seed: int, ranges: WideTraffic | None = None) 
     load = float(rng.uniform(*(ranges.load if site.bottleneck is None else ranges.congested_load)))
     main_flow = ranges.main_flow[0] + load * (ranges.main_flow[1] - ranges.main_flow[0])
     ramp_flow = (ranges.ramp_flow[0] + load * (ranges.ramp_flow[1] - ranges.ramp_flow[0])) * rng.uniform(0.7, 1.3)
+    truck_share = round(float(rng.uniform(*ranges.truck_share)), 3)
+    speed_spread = round(float(rng.uniform(*ranges.speed_spread)), 3)
+    drivers = DriverMix(seed=int(rng.integers(1 << 31)))  # drawn either way, so the plain variant's draws match
     traffic = TrafficSpec(
         main_flow=round(main_flow, -1), ramp_flow=round(float(ramp_flow), -1),
-        truck_share=round(float(rng.uniform(*ranges.truck_share)), 3),
-        speed_spread=round(float(rng.uniform(*ranges.speed_spread)), 3),
-        drivers=DriverMix(seed=int(rng.integers(1 << 31))),
+        truck_share=truck_share, speed_spread=speed_spread, drivers=drivers if ranges.mixed_traffic else None,
     )
     return load, traffic
 
@@ -100,7 +105,7 @@ def wide_recordings(
         specs.append(RecordingSpec(
             recording_id=site.location_id, site=site.name, traffic=spec_traffic, duration_s=duration_s,
             seed=100_000 + 1000 * seed + site.location_id, split="val" if val[i] else "train",
-            site_def=site, tracking_noise=noise, resolve_stuck=True,
+            site_def=site, tracking_noise=noise if traffic.mixed_traffic else None, resolve_stuck=True,
         ))
     return specs
 
