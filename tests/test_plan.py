@@ -1,4 +1,5 @@
-"""The planner's parts on real solves: bicycle model against closed forms, the field, MPC behaviour, iTTC."""
+"""The planner's parts on real solves: bicycle model against closed forms (straight and curved frames),
+the field, MPC behaviour in both modes, the safe mode's guarantees, the fail-safe, iTTC."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import pytest
 
 from povl.plan import (
     FieldParams,
+    MPCParams,
     MPCPlanner,
     VehicleParams,
     dynamics,
@@ -19,6 +21,9 @@ from povl.plan import (
     simulate,
     vehicle_field,
 )
+from povl.plan.closed_loop import ClosedLoop
+from povl.plan.mpc import paper_objective
+from povl.plan.safety import Others, leader_limit
 
 P = VehicleParams()
 
@@ -34,7 +39,7 @@ def test_steady_state_cornering_matches_the_bicycle_yaw_rate() -> None:
     step = rk4_step(P, 0.01)
     x, delta, speed = np.array([0.0, 20.0, 0.0, 0.0, 0.0, 0.0]), 0.02, 20.0
     for _ in range(3000):  # hold the speed: the force cancels the v*r term
-        x = np.asarray(step(x, [-P.mass * x[3] * x[5], delta])).ravel()
+        x = np.asarray(step(x, [-P.mass * x[3] * x[5], delta], 0.0)).ravel()
     expected = speed * delta / (P.wheelbase + P.understeer_gradient * speed**2)
     assert x[5] == pytest.approx(expected, rel=1e-4)
     assert x[1] == pytest.approx(speed, abs=1e-3)
@@ -45,15 +50,41 @@ def test_linearisation_is_exact_to_first_order_and_stable_at_low_speed() -> None
     x0, u0 = np.array([0.0, 25.0, 1.0, 0.3, 0.05, 0.02]), np.array([500.0, 0.01])
     a, b, c = lin(x0, u0)
     # at the operating point the discrete model is the exact flow of the affine model: close to RK4
-    exact = np.asarray(rk4_step(P, 0.05, substeps=50)(x0, u0)).ravel()
+    exact = np.asarray(rk4_step(P, 0.05, substeps=50)(x0, u0, 0.0)).ravel()
     np.testing.assert_allclose(a @ x0 + b @ u0 + c, exact, atol=2e-4)
     # the first-order term: A_d ~ I + A dt for a small step
     a_small, _, _ = linearised(P, 1e-5)(x0, u0)
-    jac = np.asarray(ca.Function("j", [X := ca.SX.sym("x", 6)], [ca.jacobian(dynamics(P)(X, u0), X)])(x0))
+    jac = np.asarray(ca.Function("j", [X := ca.SX.sym("x", 6)], [ca.jacobian(dynamics(P)(X, u0, 0.0), X)])(x0))
     np.testing.assert_allclose((a_small - np.eye(6)) / 1e-5, jac, rtol=1e-3, atol=1e-3)
     # at 4 m/s the 0.2-s step stays stable (Euler would have an eigenvalue beyond the unit circle)
     a_slow, _, _ = linearised(P, 0.2)(np.array([0.0, 4.0, 0.0, 0.0, 0.0, 0.0]), np.zeros(2))
     assert np.abs(np.linalg.eigvals(a_slow)).max() <= 1.0 + 1e-9
+    # the batched linearisation along a plan equals one at a time, curvature included
+    xs, us, kappas = np.tile(x0, (4, 1)), np.tile(u0, (4, 1)), np.array([0.0, 1e-3, -2e-3, 5e-3])
+    many = lin.along(xs, us, kappas)
+    for k in range(4):
+        for batched, single in zip(many, lin(xs[k], us[k], kappas[k]), strict=True):
+            np.testing.assert_allclose(batched[k], single, rtol=1e-12, atol=1e-12)
+
+
+def test_frenet_model_follows_a_curve_at_its_steady_state_steering() -> None:
+    """On a 250-m left bend the steady-state steering angle keeps the car on the path (d, psi ~ 0)."""
+    radius, speed = 250.0, 20.0
+    kappa = 1.0 / radius
+    delta = (P.wheelbase + P.understeer_gradient * speed**2) * kappa
+    step = rk4_step(P, 0.01)
+    x = np.array([0.0, speed, 0.0, 0.0, 0.0, 0.0])
+    for _ in range(2000):  # settle the body's sideslip and yaw rate at this steering angle
+        x = np.asarray(step(x, [-P.mass * x[3] * x[5], delta], 0.0)).ravel()
+    assert x[5] == pytest.approx(speed * kappa, rel=1e-3)
+    x = np.array([0.0, x[1], 0.0, x[3], -np.arctan2(x[3], x[1]), x[5]])  # on the path, moving along it
+    for _ in range(1000):  # 10 s, 200 m along the bend
+        x = np.asarray(step(x, [-P.mass * x[3] * x[5], delta], kappa)).ravel()
+    assert x[0] == pytest.approx(speed * 10.0, rel=0.01)
+    assert abs(x[2]) < 0.05 and abs(x[4] + np.arctan2(x[3], x[1])) < 1e-3
+    straight = simulate(P, np.array([0.0, speed, 0.0, 0.0, 0.0, speed * kappa]), np.tile([0.0, delta], (100, 1)),
+                        0.1, substeps=10)
+    assert straight[-1, 2] > 20.0, "the same steering on a straight frame turns away from the axis"
 
 
 def test_field_peaks_at_the_obstacle_and_vanishes_beyond_the_boundary_reach() -> None:
@@ -76,9 +107,9 @@ def _closed_loop(planner: MPCPlanner, x: np.ndarray, obstacles, steps: int, spee
     for k in range(steps):
         obs = obstacles(k) if callable(obstacles) else obstacles
         result = planner.plan(x, u, obs, list(markings), bounds, target_y, speed)
-        times.append(result.solve_time_s)
+        times.append(result.plan_time_s)
         u = result.control
-        x = np.asarray(step(x, u)).ravel()
+        x = np.asarray(step(x, u, 0.0)).ravel()
         trace.append(x)
     return np.array(trace), times
 
@@ -122,6 +153,71 @@ def test_mpc_merges_into_a_gap_on_a_two_lane_scene() -> None:
         gap = np.abs(offset + speed * t - trace[:, 0])
         assert (gap > P.length + 2.0).all(), "never closer than a car length plus 2 m to either car"
     assert np.median(times) < 0.2
+
+
+@pytest.mark.parametrize("speed", [5.0, 10.0, 15.0, 20.0, 25.0, 30.0])
+def test_safe_mode_never_hits_a_stopped_vehicle_at_braking_distance_and_never_reverses(speed: float) -> None:
+    """A stopped car in the EV's lane at v^2 / (2 * 4.5 m/s^2) + 10 m (centre to centre) is never hit."""
+    loop = ClosedLoop()
+    planner = loop.planner
+    distance = speed**2 / (2 * 4.5) + 10.0
+    others = Others(np.array([distance]), np.array([1.75]), np.tile([[distance, 1.75]], (25, 1))[None],
+                    np.zeros((1, 25, 2)), np.zeros((1, 25)), np.array([P.length]), np.array([P.width]),
+                    np.ones((1, 25), np.int64))
+    x, u = np.array([0.0, speed, 1.75, 0.0, 0.0, 0.0]), np.zeros(2)
+    trace = [x]
+    for _ in range(60):
+        lead = leader_limit(others, x[0], P.length, (1.75 - 1.2, 1.75 + 1.2), planner.params.safety, 1.0)
+        result = planner.plan(x, u, others.positions, [0.0, 3.5], (-1.75, 5.25), 1.75, speed,
+                              leader_limit=lead)
+        u = result.control
+        x = loop.advance(x, u, 0.0)
+        trace.append(x)
+    states = np.array(trace)
+    gap = distance - states[:, 0] - P.length
+    assert gap.min() > 0.5, f"bumper gap {gap.min():.2f} m"
+    assert states[-1, 1] < 1.0, "(nearly) stopped behind it after 12 s"
+    assert (states[:, 1] >= 0.0).all(), "never reverses"
+    # at walking pace the tyre model lets the body slip sideways by millimetres; it does not back up
+    assert (np.maximum.accumulate(states[:, 0]) - states[:, 0]).max() < 0.01
+
+
+def test_a_solver_failure_or_unusable_input_yields_the_failsafe(monkeypatch: pytest.MonkeyPatch) -> None:
+    planner = MPCPlanner()
+    x = np.array([0.0, 20.0, 1.75, 0.0, 0.01, 0.0])
+
+    def fail() -> None:
+        raise RuntimeError("Infeasible_Problem_Detected")
+
+    monkeypatch.setattr(planner._opti, "solve", fail)
+    result = planner.plan(x, np.zeros(2), np.zeros((0, 25, 2)), [0.0, 3.5], (-1.75, 5.25), 1.75, 20.0)
+    assert not result.solved and result.failsafe
+    np.testing.assert_array_equal(result.control, planner.failsafe_control(x, 0.0))
+    assert result.control[0] == pytest.approx(-8.0 * P.mass)
+    assert (np.diff(result.states[:, 1]) <= 1e-9).all() and result.states[-1, 1] == 0.0, "brakes to a stop"
+    monkeypatch.undo()
+    broken = planner.plan(x, np.zeros(2), np.full((1, 25, 2), np.nan), [0.0, 3.5], (-1.75, 5.25), 1.75, 20.0)
+    assert broken.failsafe and np.isfinite(broken.control).all()
+
+
+def test_paper_mode_minimises_the_papers_cost() -> None:
+    params = MPCParams(mode="paper")
+    planner = MPCPlanner(params)
+    horizon = 0.2 * np.arange(1, 26)
+    obstacles = np.stack([np.stack([30.0 + 18.0 * horizon, np.full(25, 1.75)], axis=1),
+                          np.stack([-20.0 + 22.0 * horizon, np.full(25, 5.25)], axis=1)])
+    sizes = np.array([[4.7, 1.85], [12.0, 2.5]])
+    bounds = np.tile([-1.75, 7.0], (25, 1))
+    x, u_prev = np.array([0.0, 20.0, 1.2, 0.0, 0.0, 0.0]), np.array([200.0, 0.001])
+    result = planner.plan(x, u_prev, obstacles, [0.0, 3.5], bounds, 1.75, 20.0, sizes)
+    assert result.solved and not result.failsafe
+    expected = paper_objective(params, result.states, result.inputs, u_prev, obstacles, sizes, np.array([0.0, 3.5]),
+                               bounds, 1.75, 20.0)
+    assert result.cost == pytest.approx(expected, rel=1e-6)
+    # the safe mode adds to it (slack and the forecast's spread); with neither, its cost is the paper's too
+    safe = MPCPlanner(MPCParams()).plan(x, u_prev, obstacles, [0.0, 3.5], bounds, 1.75, 20.0, sizes)
+    assert safe.cost == pytest.approx(paper_objective(params, safe.states, safe.inputs, u_prev, obstacles, sizes,
+                                                      np.array([0.0, 3.5]), bounds, 1.75, 20.0), rel=1e-4)
 
 
 def test_inverse_ttc() -> None:

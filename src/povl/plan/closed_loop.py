@@ -1,13 +1,16 @@
 """One closed-loop merging scenario: the EV plans with the MPC at 5 Hz while the others replay.
 
 At every step the EV perceives the vehicles within ``perception_range`` (centre distance), predicts
-the nearest ones with a :class:`~povl.plan.forecast.Forecaster` from the frames it has observed of
-each (at most 15, as many as it has seen since the vehicle came into range or appeared), plans,
-applies the first input for one step on the bicycle model (RK4) and is scored against the recorded
-positions of the others at the next step.
+each with a :class:`~povl.plan.forecast.Forecaster` from the frames it has observed of it (at most
+15, as many as it has seen since the vehicle came into range or appeared), decides its target lane
+(gap acceptance), sets the safe mode's leader and lag limits from the forecasts
+(:mod:`povl.plan.safety`), plans, applies the first input for one step on the bicycle model and is
+scored against the recorded positions of the others at the next step (oriented boxes, nuPlan-like
+fault rule, :mod:`povl.plan.collisions`).
 
-Planning frame: the main carriageway's Frenet frame taken as a straight road (``x = s``, ``y = d``);
-the sites' curvature (radius >= 650 m) is neglected over the 5-s horizon.
+Planning frame: the main carriageway's Frenet frame with its curvature (``s`` along the reference
+path, ``d`` to the left); the EV moves on the Frenet-frame bicycle model with the path's curvature at
+its position, in 10-ms RK4 sub-steps; its brakes hold it at standstill (it never reverses).
 """
 
 from __future__ import annotations
@@ -18,13 +21,28 @@ import numpy as np
 from numpy.typing import NDArray
 
 from povl.models.baselines import V_D, V_S
+from povl.plan.collisions import FaultRule, at_fault, box_corners, boxes_overlap
 from povl.plan.forecast import Forecaster
 from povl.plan.metrics import inverse_ttc
-from povl.plan.mpc import MPCParams, MPCPlanner
+from povl.plan.mpc import MPCParams, MPCPlanner, PlanResult
+from povl.plan.safety import (
+    GapRule,
+    Others,
+    corridor_of,
+    gap_accepted,
+    lag_limit,
+    leader_limit,
+    merge_profile,
+    predicted_speed,
+    target_speed,
+)
 from povl.plan.scenarios import RecordingScene, Scenario
 from povl.plan.vehicle import rk4_step
+from povl.road import MERGE_SLOT
 
 SIM_SUBSTEPS = 20  # RK4 sub-steps of 10 ms per 0.2-s control step (stiff tyre dynamics at low speed)
+STANDSTILL_SPEED = 0.05  # [m/s] below which a braking EV stands (the tyre model does not hold at rest)
+DENSITY_WINDOW_M = 100.0  # |s| window [m] around the EV's start in which main lane 1's density is counted
 
 
 @dataclass(frozen=True)
@@ -34,12 +52,12 @@ class ClosedLoopParams:
     Attributes:
         steps: closed-loop steps (25 at 0.2 s: 5 s).
         max_observation: most frames a prediction uses.
-        perception_range: centre distance [m] within which the EV observes a vehicle.
-        obstacle_range: centre distance [m] within which a vehicle enters the planner's cost.
+        perception_range: centre distance [m] within which the EV observes (and forecasts) a vehicle;
+            every one of them enters the gap acceptance and the safe mode's limits.
+        obstacle_range: centre distance [m] within which a vehicle enters the planner's field (the
+            ``mpc.max_obstacles`` nearest).
         ittc_range: centre distance [m] within which a vehicle counts for the step's iTTC.
-        lane_speed_window: |s| distance [m] of main-lane-1 vehicles whose mean speed is the target speed.
-        speed_bounds: target speed clipped to this range [m/s].
-        gap_check_steps, gap_time, gap_min: gap acceptance for the merge (see ``_target_lane_centre``).
+        gap: gap acceptance and target speed; fault: the collision fault rule.
         mpc: the planner's parameters.
     """
 
@@ -48,11 +66,8 @@ class ClosedLoopParams:
     perception_range: float = 150.0
     obstacle_range: float = 80.0
     ittc_range: float = 50.0
-    lane_speed_window: float = 60.0
-    speed_bounds: tuple[float, float] = (8.0, 33.0)
-    gap_check_steps: int = 10
-    gap_time: float = 0.3
-    gap_min: float = 4.0
+    gap: GapRule = field(default_factory=GapRule)
+    fault: FaultRule = field(default_factory=FaultRule)
     mpc: MPCParams = field(default_factory=MPCParams)
 
 
@@ -63,17 +78,20 @@ class ScenarioTrace:
     Attributes:
         states: ``(K + 1, 6)`` EV states ``[s, u, d, v, psi, psi_dot]`` from the start [m, m/s, rad].
         controls: ``(K, 2)`` applied force [N] and steering [rad].
-        solved: ``(K,)`` whether the MPC converged; solve_time_s: ``(K,)``.
+        solved: ``(K,)`` whether the MPC converged; failsafe: ``(K,)`` whether the fail-safe acted.
+        slack: ``(K, 3)`` largest leader, lag and road slack of the step's plan [m].
+        solve_time_s, plan_time_s: ``(K,)`` wall time of the solver and of the whole ``plan()`` call.
         clearance: ``(K,)`` smallest bounding-box gap [m] to another vehicle after the step (inf: none).
         ittc: ``(K,)`` largest iTTC [1/s] over vehicles within ``ittc_range`` after the step.
         jerk: ``(K,)`` |longitudinal jerk| [m/s^3] (NaN at ``k = 0``).
-        collision: ``(K,)`` bounding boxes overlap after the step.
-        struck_from_behind: ``(K,)`` every overlapping vehicle is behind the EV's centre: a replayed
-            follower that cannot react to the EV drove into it.
-        off_road: ``(K,)`` EV centre right of the road's right boundary after the step.
-        merged: EV ends in a main lane.
+        collision: ``(K,)`` the EV's box overlaps another vehicle's after the step.
+        at_fault: ``(K,)`` that contact is the EV's fault (:func:`~povl.plan.collisions.at_fault`).
+        off_road: ``(K,)`` EV centre beyond the road's right or left boundary after the step.
+        merged: EV ends in a main lane; merge_step: first step after which it is there (-1: never).
+        recorded_merged: the replaced vehicle was in a main lane within the same steps.
+        density: main lane 1's vehicles per km within ``DENSITY_WINDOW_M`` of the EV at the start.
         plans, predictions, predicted_rows: per step, the planned states ``(H + 1, 6)``, the
-            obstacles' predictions ``(M, H, 2)`` and their rows (kept when ``record`` is set).
+            perceived vehicles' predictions ``(M, H, 2)`` and their rows (kept when ``record`` is set).
     """
 
     scenario: Scenario
@@ -81,14 +99,20 @@ class ScenarioTrace:
     states: NDArray[np.float64]
     controls: NDArray[np.float64]
     solved: NDArray[np.bool_]
+    failsafe: NDArray[np.bool_]
+    slack: NDArray[np.float64]
     solve_time_s: NDArray[np.float64]
+    plan_time_s: NDArray[np.float64]
     clearance: NDArray[np.float64]
     ittc: NDArray[np.float64]
     jerk: NDArray[np.float64]
     collision: NDArray[np.bool_]
-    struck_from_behind: NDArray[np.bool_]
+    at_fault: NDArray[np.bool_]
     off_road: NDArray[np.bool_]
     merged: bool
+    merge_step: int
+    recorded_merged: bool
+    density: float
     plans: list[NDArray[np.float64]] = field(default_factory=list)
     predictions: list[NDArray[np.float64]] = field(default_factory=list)
     predicted_rows: list[NDArray[np.int64]] = field(default_factory=list)
@@ -108,11 +132,17 @@ def ego_velocity(state: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def _gaps(scene: RecordingScene, rows: NDArray[np.int64], state: NDArray[np.float64],
-          ev_size: tuple[float, float]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Bounding-box clearance [m] (axis-aligned in the road frame) and overlap to the vehicles at ``rows``."""
+          ev_size: tuple[float, float]) -> NDArray[np.float64]:
+    """Bounding-box clearance [m] (axis-aligned in the road frame) to the vehicles at ``rows``."""
     gap_s = np.abs(scene.s[rows] - state[0]) - 0.5 * (scene.length[rows] + ev_size[0])
     gap_d = np.abs(scene.d[rows] - state[2]) - 0.5 * (scene.width[rows] + ev_size[1])
-    return np.hypot(np.maximum(gap_s, 0.0), np.maximum(gap_d, 0.0)), (gap_s < 0) & (gap_d < 0)
+    return np.hypot(np.maximum(gap_s, 0.0), np.maximum(gap_d, 0.0))
+
+
+def _headings(scene: RecordingScene, rows: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Heading [rad] relative to the road of the vehicles at ``rows``, from their velocity (0 when slow)."""
+    moving = np.hypot(scene.vs[rows], scene.vd[rows]) > 0.5
+    return np.where(moving, np.arctan2(scene.vd[rows], np.maximum(scene.vs[rows], 1e-3)), 0.0)
 
 
 class ClosedLoop:
@@ -121,106 +151,195 @@ class ClosedLoop:
     def __init__(self, params: ClosedLoopParams | None = None) -> None:
         self.params = params or ClosedLoopParams()
         self.planner = MPCPlanner(self.params.mpc)
-        self._step = rk4_step(self.params.mpc.vehicle, self.params.mpc.dt, substeps=SIM_SUBSTEPS)
+        self._substep = rk4_step(self.params.mpc.vehicle, self.params.mpc.dt / SIM_SUBSTEPS)
+
+    def advance(self, x: NDArray[np.float64], control: NDArray[np.float64], kappa: float) -> NDArray[np.float64]:
+        """The EV's state after one control step under ``control`` on a path of curvature ``kappa``;
+        the brakes hold it at standstill instead of driving it backwards."""
+        for _ in range(SIM_SUBSTEPS):
+            if x[1] < STANDSTILL_SPEED and control[0] <= 0.0:  # (nearly) standing, brakes on: it holds
+                x = x.copy()
+                x[1] = x[3] = x[5] = 0.0
+                break
+            nxt = np.asarray(self._substep(x, control, kappa)).ravel()
+            if nxt[1] <= 0.0:  # comes to a stop within the sub-step: it stays where it was
+                nxt = x.copy()
+                nxt[1] = nxt[3] = nxt[5] = 0.0
+            x = nxt
+        return x
 
     def run(self, scene: RecordingScene, scenario: Scenario, forecaster: Forecaster,
             record: bool = False) -> ScenarioTrace:
         """Close the loop for ``params.steps`` steps from the scenario's start (fewer if the recording ends)."""
         p, road = self.params, scene.road
-        vehicle = p.mpc.vehicle
-        ev_size = (vehicle.length, vehicle.width)
+        mpc = p.mpc
+        vehicle = mpc.vehicle
+        curvature = road.main_path.curvature_at
+        lane_end = self._lane_end(scene, scenario)
         self.planner.reset()
         track_id = np.asarray(scene.arrays["track_id"])
         first_seen = self._seen_before(scene, scenario)
         x = initial_state(scene, scenario.start_row)
         u = np.zeros(2)
         steps = min(p.steps, scene.last_step - scenario.start_step)
-        states, controls = [x], []
-        solved, times, clearance, ittc, collision, behind, off_road = [], [], [], [], [], [], []
+        states, controls, results = [x], [], []
+        clearance, ittc, collision, fault, off_road = [], [], [], [], []
         trace_plans, trace_preds, trace_rows = [], [], []
+        committed, slots = False, [int(road.slot_of(x[:1], x[2:3])[0])]
         for k in range(steps):
             t = scenario.start_step + k
             rows = scene.rows_at(t)
             rows = rows[track_id[rows] != scenario.track_id]
             dist = np.hypot(scene.s[rows] - x[0], scene.d[rows] - x[2])
-            for tid in track_id[rows[dist <= p.perception_range]]:
+            perceived = rows[dist <= p.perception_range]
+            perceived = perceived[np.argsort(dist[dist <= p.perception_range], kind="stable")]
+            for tid in track_id[perceived]:
                 first_seen.setdefault(int(tid), t)
-            near = rows[dist <= p.obstacle_range]
-            near = near[np.argsort(np.hypot(scene.s[near] - x[0], scene.d[near] - x[2]))][: p.mpc.max_obstacles]
-            seen = np.array([first_seen.get(int(tid), t) for tid in track_id[near]], np.int64)
-            lengths = np.minimum.reduce([np.full(len(near), p.max_observation), scene.segment_position[near] + 1,
-                                         t - seen + 1]).astype(np.int64)
-            predicted = forecaster.forecast(scene, near, lengths)
+            seen = np.array([first_seen[int(tid)] for tid in track_id[perceived]], np.int64)
+            lengths = np.minimum.reduce([np.full(len(perceived), p.max_observation),
+                                         scene.segment_position[perceived] + 1, t - seen + 1]).astype(np.int64)
+            forecast = forecaster.forecast(scene, perceived, lengths)
+            others = Others(
+                scene.s[perceived], scene.d[perceived], forecast.positions, forecast.sigma,
+                predicted_speed(scene.s[perceived], forecast.positions, mpc.dt),
+                scene.length[perceived], scene.width[perceived],
+                road.slot_of(forecast.positions[..., 0], forecast.positions[..., 1]),
+            )
             s_ahead = self.planner.expected_longitudinal(x)
+            ev_slot = slots[-1]
+            if ev_slot > MERGE_SLOT:
+                committed = True
+            elif not committed:
+                lane_speed = target_speed(others, x[0], float(x[1]), vehicle.length, (np.inf, np.inf),
+                                          MERGE_SLOT + 1, None, p.gap)
+                manoeuvre = merge_profile(float(x[0]), float(x[1]), lane_speed, p.gap.merge_accel, mpc.dt,
+                                          mpc.horizon)
+                committed = gap_accepted(others, x[0], manoeuvre, vehicle.length, MERGE_SLOT + 1, p.gap,
+                                         mpc.sigma_factor, mpc.dt)
+            target_slot = MERGE_SLOT + 1 if committed else MERGE_SLOT
+            s0 = np.array([x[0]])
+            target_y = float(0.5 * (road.boundary_d(target_slot, s0) + road.boundary_d(target_slot + 1, s0))[0])
+            corridor = corridor_of(float(x[2]), target_y, vehicle.width, p.gap.corridor_margin)
+            before_end = lane_end if (ev_slot == MERGE_SLOT and not committed) else None
+            lead = leader_limit(others, x[0], vehicle.length, corridor, mpc.safety, mpc.sigma_factor)
+            if before_end is not None:  # the lane's end is a standing obstacle
+                lead = np.minimum(lead, before_end - p.gap.end_margin - 0.5 * vehicle.length)
+            changing = committed and (ev_slot == MERGE_SLOT or self._steps_in_lane(slots) * mpc.dt
+                                      < p.fault.cut_in_s)
+            lag = lag_limit(others, x[0], vehicle.length, target_slot, mpc.safety, mpc.sigma_factor) \
+                if changing else None
+            speed = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, target_slot, before_end, p.gap)
+            field_rows = np.flatnonzero(np.hypot(others.s_now - x[0], others.d_now - x[2]) <= p.obstacle_range)
+            field_rows = field_rows[: mpc.max_obstacles]
             bounds = np.stack([road.boundary_d(0, s_ahead), road.boundary_d(road.n_slots, s_ahead)], axis=1)
-            markings = [float(road.boundary_d(i, x[0])) for i in range(1, road.n_slots)]
-            target_y = self._target_lane_centre(scene, x, s_ahead, predicted, near)
-            sizes = np.stack([scene.length[near], scene.width[near]], axis=1)
-            result = self.planner.plan(x, u, predicted, markings, bounds, target_y, self._lane_speed(scene, rows, x),
-                                       sizes)
+            markings = [float(road.boundary_d(i, s0)[0]) for i in range(1, road.n_slots)]
+            result = self.planner.plan(
+                x, u, forecast.positions[field_rows], markings, bounds, target_y, speed,
+                np.stack([others.length, others.width], axis=1)[field_rows], forecast.sigma[field_rows],
+                curvature, lead, lag,
+            )
             u = result.control
-            x = np.asarray(self._step(x, u)).ravel()
+            x = self.advance(x, u, float(curvature(np.array([x[0] + 0.5 * x[1] * mpc.dt]))[0]))
             states.append(x)
             controls.append(u)
-            solved.append(result.solved)
-            times.append(result.solve_time_s)
-            after = scene.rows_at(t + 1)
-            after = after[track_id[after] != scenario.track_id]
-            gap, overlap = _gaps(scene, after, x, ev_size)
-            clearance.append(gap.min() if len(gap) else np.inf)
-            collision.append(bool(overlap.any()))
-            behind.append(bool(overlap.any() and (scene.s[after][overlap] < x[0]).all()))
-            close = np.hypot(scene.s[after] - x[0], scene.d[after] - x[2]) <= p.ittc_range
-            others_xy = np.stack([scene.s[after][close], scene.d[after][close]], axis=1)
-            others_v = np.stack([scene.vs[after][close], scene.vd[after][close]], axis=1)
-            itt = inverse_ttc(np.array([x[0], x[2]]), ego_velocity(x), others_xy, others_v)
-            ittc.append(float(itt.max()) if len(itt) else 0.0)
-            off_road.append(bool(x[2] < road.boundary_d(0, np.array([x[0]]))[0]))
+            results.append(result)
+            slots.append(int(road.slot_of(x[:1], x[2:3])[0]))
+            gap, hit, blame = self._score(scene, scenario, t + 1, x, slots)
+            clearance.append(gap)
+            collision.append(hit)
+            fault.append(blame)
+            ittc.append(self._ittc(scene, scenario, t + 1, x))
+            off_road.append(bool(x[2] < road.boundary_d(0, x[:1])[0] or x[2] > road.boundary_d(road.n_slots, x[:1])[0]))
             if record:
                 trace_plans.append(result.states)
-                trace_preds.append(predicted)
-                trace_rows.append(near)
+                trace_preds.append(forecast.positions)
+                trace_rows.append(perceived)
+        return self._trace(scene, scenario, forecaster.name, states, controls, results, clearance, ittc, collision,
+                           fault, off_road, slots, (trace_plans, trace_preds, trace_rows))
+
+    def _trace(self, scene: RecordingScene, scenario: Scenario, name: str, states: list, controls: list,
+               results: list[PlanResult], clearance: list, ittc: list, collision: list, fault: list,
+               off_road: list, slots: list[int], recorded: tuple[list, list, list]) -> ScenarioTrace:
+        """Pack one run's per-step lists into a :class:`ScenarioTrace`."""
+        dt = self.params.mpc.dt
         states_arr = np.array(states)
-        accel = np.diff(states_arr[:, 1]) / p.mpc.dt
-        jerk = np.concatenate([[np.nan], np.abs(np.diff(accel)) / p.mpc.dt]) if len(accel) else np.zeros(0)
-        final_slot = road.slot_of(states_arr[-1:, 0], states_arr[-1:, 2])[0]
+        accel = np.diff(states_arr[:, 1]) / dt
+        jerk = np.concatenate([[np.nan], np.abs(np.diff(accel)) / dt]) if len(accel) else np.zeros(0)
+        in_main = np.array(slots[1:]) > MERGE_SLOT
+        merge_step = int(np.argmax(in_main)) if in_main.any() else -1
         return ScenarioTrace(
-            scenario, forecaster.name, states_arr, np.array(controls).reshape(-1, 2), np.array(solved, bool),
-            np.array(times), np.array(clearance), np.array(ittc), jerk, np.array(collision, bool),
-            np.array(behind, bool), np.array(off_road, bool), bool(final_slot >= 1),
-            trace_plans, trace_preds, trace_rows,
+            scenario, name, states_arr, np.array(controls).reshape(-1, 2),
+            np.array([r.solved for r in results], bool), np.array([r.failsafe for r in results], bool),
+            np.array([r.slack_m for r in results]).reshape(-1, 3),
+            np.array([r.solve_time_s for r in results]), np.array([r.plan_time_s for r in results]),
+            np.array(clearance), np.array(ittc), jerk, np.array(collision, bool), np.array(fault, bool),
+            np.array(off_road, bool), bool(slots[-1] > MERGE_SLOT), merge_step,
+            self._recorded_merge(scene, scenario, len(results)), self._density(scene, scenario), *recorded,
         )
 
-    def _target_lane_centre(self, scene: RecordingScene, x: NDArray[np.float64], s_ahead: NDArray[np.float64],
-                            predicted: NDArray[np.float64], near: NDArray[np.int64]) -> float:
-        """Gap acceptance: main lane 1's centre [m] if the predicted gap there is wide enough, else the merge lane's.
+    def _score(self, scene: RecordingScene, scenario: Scenario, step: int, x: NDArray[np.float64],
+               slots: list[int]) -> tuple[float, bool, bool]:
+        """Clearance [m], contact and the EV's fault after a step, against the recorded others."""
+        vehicle = self.params.mpc.vehicle
+        track_id = np.asarray(scene.arrays["track_id"])
+        after = scene.rows_at(step)
+        after = after[track_id[after] != scenario.track_id]
+        if len(after) == 0:
+            return np.inf, False, False
+        gap = _gaps(scene, after, x, (vehicle.length, vehicle.width))
+        near = after[gap < 1.0]
+        if len(near) == 0:
+            return float(gap.min()), False, False
+        ego = box_corners(x[:1], x[2:3], x[4:5], np.array([vehicle.length]), np.array([vehicle.width]))[0]
+        hit = boxes_overlap(ego, box_corners(scene.s[near], scene.d[near], _headings(scene, near),
+                                             scene.length[near], scene.width[near]))
+        if not hit.any():
+            return float(gap.min()), False, False
+        lateral = float(ego_velocity(x)[1])
+        blame = at_fault(self.params.fault, float(x[0]), float(x[2]), float(x[1]), lateral,
+                         self._steps_in_lane(slots) * self.params.mpc.dt, scene.s[near][hit], scene.d[near][hit])
+        return float(gap.min()), True, blame
 
-        The gap is checked over the first ``gap_check_steps`` horizon steps between the EV's expected
-        positions and every obstacle predicted in lane 1: it must leave ``gap_time`` [s] of the EV's
-        speed (at least ``gap_min`` [m]) between the bumpers ahead and behind. Once the EV's centre is
-        in lane 1, it stays the target.
-        """
-        p, road = self.params, scene.road
-        s0 = np.array([x[0]])
-        lane1 = float(0.5 * (road.boundary_d(1, s0) + road.boundary_d(2, s0))[0])
-        if x[2] >= road.boundary_d(1, s0)[0] or road.slot_width(np.array([0]), s0)[0] < 0.5:
-            return lane1
-        k = min(p.gap_check_steps, predicted.shape[1]) if len(near) else 0
-        in_lane1 = road.slot_of(predicted[:, :k, 0].ravel(), predicted[:, :k, 1].ravel()).reshape(len(near), k) == 1
-        gap = np.abs(predicted[:, :k, 0] - s_ahead[None, :k]) - 0.5 * (scene.length[near][:, None]
-                                                                      + p.mpc.vehicle.length)
-        needed = max(p.gap_min, p.gap_time * float(x[1]))
-        if (in_lane1 & (gap < needed)).any():
-            return float(0.5 * (road.boundary_d(0, s0) + road.boundary_d(1, s0))[0])
-        return lane1
+    def _ittc(self, scene: RecordingScene, scenario: Scenario, step: int, x: NDArray[np.float64]) -> float:
+        """Largest iTTC [1/s] after a step over the vehicles within ``ittc_range``."""
+        track_id = np.asarray(scene.arrays["track_id"])
+        after = scene.rows_at(step)
+        after = after[track_id[after] != scenario.track_id]
+        close = after[np.hypot(scene.s[after] - x[0], scene.d[after] - x[2]) <= self.params.ittc_range]
+        if len(close) == 0:
+            return 0.0
+        itt = inverse_ttc(np.array([x[0], x[2]]), ego_velocity(x), np.stack([scene.s[close], scene.d[close]], axis=1),
+                          np.stack([scene.vs[close], scene.vd[close]], axis=1))
+        return float(itt.max())
 
-    def _lane_speed(self, scene: RecordingScene, rows: NDArray[np.int64], x: NDArray[np.float64]) -> float:
-        """Mean speed [m/s] of main-lane-1 vehicles near the EV; the EV's own speed if there are none."""
-        p = self.params
-        slot = scene.road.slot_of(scene.s[rows], scene.d[rows])
-        near = rows[(slot == 1) & (np.abs(scene.s[rows] - x[0]) <= p.lane_speed_window)]
-        speed = float(scene.vs[near].mean()) if len(near) else float(x[1])
-        return float(np.clip(speed, *p.speed_bounds))
+    @staticmethod
+    def _steps_in_lane(slots: list[int]) -> int:
+        """Steps since the EV's centre last changed slot (all steps when it never did)."""
+        changes = np.flatnonzero(np.diff(slots) != 0)
+        return len(slots) - 1 - int(changes[-1]) - 1 if len(changes) else 10**6
+
+    @staticmethod
+    def _lane_end(scene: RecordingScene, scenario: Scenario) -> float:
+        """``s`` [m] where the scenario's acceleration lane ends."""
+        ramps = [r for r in scene.road.ramps if r.name == scenario.ramp and r.lane_range is not None]
+        if not ramps:
+            ramps = [r for r in scene.road.ramps if r.joins and r.lane_range is not None]
+        return float(ramps[0].lane_range[1])  # type: ignore[index]
+
+    def _recorded_merge(self, scene: RecordingScene, scenario: Scenario, steps: int) -> bool:
+        """Whether the recorded vehicle was in a main lane within ``steps`` steps of the start."""
+        segment = np.asarray(scene.arrays["segment"])
+        rows = np.arange(scenario.start_row + 1, min(scenario.start_row + steps + 1, len(segment)))
+        rows = rows[segment[rows] == segment[scenario.start_row]]
+        return bool((scene.road.slot_of(scene.s[rows], scene.d[rows]) > MERGE_SLOT).any())
+
+    def _density(self, scene: RecordingScene, scenario: Scenario) -> float:
+        """Main lane 1's vehicles per km within ``DENSITY_WINDOW_M`` of the EV at the start."""
+        rows = scene.rows_at(scenario.start_step)
+        s0 = scene.s[scenario.start_row]
+        near = rows[np.abs(scene.s[rows] - s0) <= DENSITY_WINDOW_M]
+        count = int((scene.road.slot_of(scene.s[near], scene.d[near]) == MERGE_SLOT + 1).sum())
+        return count / (2.0 * DENSITY_WINDOW_M / 1000.0)
 
     def _seen_before(self, scene: RecordingScene, scenario: Scenario) -> dict[int, int]:
         """First step each vehicle was within perception range of the replaced vehicle before the start."""

@@ -5,7 +5,8 @@ function works on CasADi symbols and on numpy arrays alike.
 
 * vehicle field ``V_o = a_o / (((x - x_o) / X_c)^c_x + ((y - y_o) / Y_c)^c_y + eps)`` at the
   obstacle's predicted position for that horizon step; ``eps`` bounds the peak at ``a_o / eps``;
-  ``X_c``, ``Y_c`` grow with the obstacle's length and width beyond a car's;
+  ``X_c``, ``Y_c`` grow with the obstacle's length and width beyond a car's and, in the planner's
+  safe mode, with the forecast's standard deviations (``X_c + kappa sigma_s``, ``Y_c + kappa sigma_d``);
 * road boundary ``V_r = a_r (d_r - D_r)^2`` for a distance ``d_r <= D_r`` to the boundary, else 0;
 * lane marking ``V_l = a_l exp(-b_l d_l^2)`` with ``a_l`` below ``a_o`` and ``a_r``, so crossing a
   marking is cheaper than approaching a vehicle or leaving the road.
@@ -17,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -53,18 +55,33 @@ class FieldParams:
             raise ValueError("a lane marking must cost less than an obstacle and a road boundary")
 
 
-def vehicle_field(p: FieldParams, x: Any, y: Any, x_obs: Any, y_obs: Any, length: Any = None,
-                  width: Any = None) -> Any:
-    """``V_o`` of one obstacle at ``(x_obs, y_obs)`` evaluated at ``(x, y)``.
+def obstacle_scales(p: FieldParams, length: Any, width: Any, sigma_s: Any = 0.0, sigma_d: Any = 0.0,
+                    sigma_factor: float = 0.0) -> tuple[Any, Any]:
+    """``(X_c, Y_c)`` [m] of an obstacle of size ``length`` x ``width`` [m] predicted with standard
+    deviations ``sigma_s``, ``sigma_d`` [m] (numpy, broadcast).
 
-    ``X_c`` and ``Y_c`` are for an obstacle of the reference size; a longer or wider one (``length``,
-    ``width`` [m]) stretches them by half its excess, so a 16-m truck repels from its rear bumper as
-    a car does from its own, not only from its centre.
+    ``X_c``, ``Y_c`` hold for a pair of reference-size cars (the EV is one); a longer or wider obstacle
+    stretches them by half its excess, so a 16-m truck repels from its rear bumper as a car does from
+    its own, and an uncertain forecast widens them by ``sigma_factor`` standard deviations.
     """
-    x_scale = p.x_scale if length is None else p.x_scale + 0.5 * ca.fmax(length - p.reference_length, 0.0)
-    y_scale = p.y_scale if width is None else p.y_scale + 0.5 * ca.fmax(width - p.reference_width, 0.0)
+    x_scale = p.x_scale + 0.5 * np.maximum(np.asarray(length, np.float64) - p.reference_length, 0.0)
+    y_scale = p.y_scale + 0.5 * np.maximum(np.asarray(width, np.float64) - p.reference_width, 0.0)
+    return x_scale + sigma_factor * np.asarray(sigma_s), y_scale + sigma_factor * np.asarray(sigma_d)
+
+
+def scaled_vehicle_field(p: FieldParams, x: Any, y: Any, x_obs: Any, y_obs: Any, x_scale: Any, y_scale: Any) -> Any:
+    """``V_o`` of one obstacle at ``(x_obs, y_obs)`` with reach ``(X_c, Y_c)`` evaluated at ``(x, y)``."""
     return p.a_obstacle / (((x - x_obs) / x_scale) ** p.x_power + ((y - y_obs) / y_scale) ** p.y_power
                            + p.peak_guard)
+
+
+def vehicle_field(p: FieldParams, x: Any, y: Any, x_obs: Any, y_obs: Any, length: Any = None,
+                  width: Any = None) -> Any:
+    """``V_o`` of one obstacle at ``(x_obs, y_obs)`` evaluated at ``(x, y)``, its reach from its size
+    (:func:`obstacle_scales`; default: a reference car)."""
+    x_scale, y_scale = obstacle_scales(p, p.reference_length if length is None else length,
+                                       p.reference_width if width is None else width)
+    return scaled_vehicle_field(p, x, y, x_obs, y_obs, x_scale, y_scale)
 
 
 def road_field(p: FieldParams, y: Any, y_right: Any, y_left: Any) -> Any:

@@ -79,8 +79,8 @@ def plot_scenario(scene: RecordingScene, scenario: Scenario, traces: dict[str, S
         ax.scatter(scene.s[rows], scene.d[rows], s=18, c="0.4", marker="s", zorder=3)
         trace = traces[shown]
         predicted_rows = trace.predicted_rows[k]
-        recorded = GroundTruthForecaster(trace.predictions[k].shape[1]).forecast(scene, predicted_rows,
-                                                                                 np.ones(len(predicted_rows), int))
+        recorded = GroundTruthForecaster(trace.predictions[k].shape[1]).forecast(
+            scene, predicted_rows, np.ones(len(predicted_rows), int)).positions
         for j, (truth, pred) in enumerate(zip(recorded, trace.predictions[k], strict=True)):
             ax.plot(truth[:, 0], truth[:, 1], color="k", lw=0.8, label="recorded future" if j == 0 else None)
             ax.plot(pred[:, 0], pred[:, 1], color=COLOURS.get(shown, "tab:blue"), lw=0.8, ls=":",

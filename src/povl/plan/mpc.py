@@ -1,24 +1,66 @@
-"""Model-predictive merging planner: bicycle model linearised at the operating point, potential-field
-cost, input and rate bounds, solved with IPOPT through CasADi and warm-started from the shifted
-previous solution.
+"""Model-predictive merging planner: bicycle model in the road's Frenet frame, linearised along the
+shifted previous plan, potential-field cost, and (in the ``safe`` mode) headway, lag and road
+constraints with penalised slack and a fail-safe braking fallback; solved through CasADi.
 
 Horizon: 25 steps of 0.2 s (5 s at 5 Hz), the resolution of the predictions. Units: force in kN
 inside the optimisation (the model takes N), steering in rad.
+
+Modes:
+
+* ``paper``: the paper's planner: its cost (inputs, input changes, tracking, potential field) and its
+  input and rate bounds, nothing else; the field's reach does not depend on the forecast's
+  uncertainty.
+* ``safe`` (default): the same cost plus, at every horizon step, ``s_k + h u_k <= leader_k + e``
+  (the predicted leader's rear less the gaps, see :mod:`povl.plan.safety`), ``s_k >= lag_k - e``
+  (ahead of the target lane's lag vehicle during a lane change), both road edges with the EV's half
+  width, ``u_k >= 0``; slacks ``e >= 0`` cost ``w (e + e^2)``; the brake may reach the physical limit;
+  the field's reach grows with the forecast's standard deviations. A plan that needs more than
+  ``failsafe_slack`` on a leader constraint, or a solve that fails, is replaced by the fail-safe:
+  brake at ``failsafe_decel`` and hold the lane.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from povl.plan.field import FieldParams, lane_field, road_field, vehicle_field
-from povl.plan.vehicle import VehicleParams, linearised
+from povl.plan.field import FieldParams, lane_field, obstacle_scales, road_field, scaled_vehicle_field
+from povl.plan.vehicle import VehicleParams, linearised, rk4_step
 
-FAR = 1.0e4  # position of an absent obstacle [m]
+FAR = 1.0e4  # position of an absent obstacle or constraint [m]
+MODES = ("safe", "paper")
+SOLVERS = ("ipopt", "sqp")
+
+
+@dataclass(frozen=True)
+class SafetyParams:
+    """The safe mode's constraints and fail-safe.
+
+    Attributes:
+        standstill_gap: d_0 [m], bumper gap to a leader or lag vehicle at standstill.
+        time_headway: h [s]: the gap to the leader is at least ``d_0 + h u`` at every step.
+        lag_time_gap: [s]: during a lane change, the gap ahead of the lag vehicle is at least
+            ``d_0 + lag_time_gap * v_lag``.
+        slack_weight: w, the cost of a slack [per m and per m^2].
+        failsafe_slack: [m] leader slack beyond which the plan is replaced by the fail-safe.
+        failsafe_decel: [m/s^2] the fail-safe's braking, about a car's physical limit on dry asphalt.
+        brake_force: [kN] the lower force bound in this mode (8 m/s^2 for the 1500-kg car).
+        sigma_factor: kappa: obstacle fields and constraint margins grow by ``kappa sigma`` per step.
+    """
+
+    standstill_gap: float = 2.0
+    time_headway: float = 0.5
+    lag_time_gap: float = 0.5
+    slack_weight: float = 2000.0
+    failsafe_slack: float = 0.5
+    failsafe_decel: float = 8.0
+    brake_force: float = -12.0
+    sigma_factor: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -27,12 +69,16 @@ class MPCParams:
 
     Attributes:
         horizon: steps; dt: step [s].
-        max_obstacles: obstacles the problem has room for (absent ones sit far away).
+        max_obstacles: obstacles the field has room for (absent ones sit far away).
         max_markings: lane markings the problem has room for.
-        force_bounds: (min, max) longitudinal force [kN]; steer_bound: |delta_f| [rad].
+        force_bounds: (min, max) longitudinal force [kN] (the paper's); steer_bound: |delta_f| [rad].
         force_rate, steer_rate: bounds on the change per second [kN/s], [rad/s].
         q_force, q_steer: Q1 on the inputs; q_dforce, q_dsteer: Q2 on their changes per step.
         q_lateral, q_speed: Q3 on (y - y_des) and (u - u_des).
+        mode: ``safe`` or ``paper`` (see the module).
+        solver: ``ipopt`` (interior point) or ``sqp`` (CasADi's ``sqpmethod`` with qpOASES, exact
+            Hessian clipped to be convex, warm-started).
+        safety: the safe mode's settings.
     """
 
     horizon: int = 25
@@ -49,8 +95,31 @@ class MPCParams:
     q_dsteer: float = 2000.0
     q_lateral: float = 1.5
     q_speed: float = 0.3
+    mode: str = "safe"
+    solver: str = "ipopt"
     vehicle: VehicleParams = field(default_factory=VehicleParams)
-    field: FieldParams = field(default_factory=FieldParams)
+    safety: SafetyParams = field(default_factory=SafetyParams)
+    field: FieldParams = field(default_factory=FieldParams)  # shadows dataclasses.field below this line
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, not {self.mode!r}")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, not {self.solver!r}")
+
+    @property
+    def safe(self) -> bool:
+        return self.mode == "safe"
+
+    @property
+    def sigma_factor(self) -> float:
+        """kappa of the field and the margins: 0 in the paper's mode."""
+        return self.safety.sigma_factor if self.safe else 0.0
+
+    @property
+    def lower_force(self) -> float:
+        """The lower force bound [kN] of this mode."""
+        return min(self.force_bounds[0], self.safety.brake_force) if self.safe else self.force_bounds[0]
 
 
 @dataclass
@@ -59,17 +128,67 @@ class PlanResult:
 
     Attributes:
         control: ``(2,)`` the input to apply now: force [N], steering [rad].
-        states: ``(horizon + 1, 6)`` the planned states.
+        states: ``(horizon + 1, 6)`` the planned states (the fail-safe's rollout when it acted).
         inputs: ``(horizon, 2)`` the planned inputs [N, rad].
-        solved: whether the solver converged; if not, ``control`` is the fallback.
-        solve_time_s: wall time of the solver [s].
+        solved: whether the solver converged.
+        failsafe: whether the fail-safe replaced the plan (a failed solve, or too much slack).
+        slack_m: ``(3,)`` the largest slack on the leader, lag and road constraints [m] (0 in paper mode).
+        cost: the objective at the solution (NaN when the solve failed).
+        solve_time_s: wall time of the solver [s]; plan_time_s: of the whole call (linearisation,
+            parameters, solve, fallback) [s].
     """
 
     control: NDArray[np.float64]
     states: NDArray[np.float64]
     inputs: NDArray[np.float64]
     solved: bool
+    failsafe: bool
+    slack_m: NDArray[np.float64]
+    cost: float
     solve_time_s: float
+    plan_time_s: float
+
+
+def paper_objective(p: MPCParams, states: NDArray[np.float64], inputs: NDArray[np.float64],
+                    previous_input: NDArray[np.float64], obstacles: NDArray[np.float64],
+                    obstacle_sizes: NDArray[np.float64], markings: NDArray[np.float64],
+                    road_bounds: NDArray[np.float64], target_y: float, target_speed: float) -> float:
+    """The paper's cost of a plan, in numpy: ``sum_k Q1 u_k^2 + Q2 du_k^2 + V(x_{k+1}) + Q3 (y - y_des,
+    u - u_des)^2`` with the field ``V`` of the road, the markings and the obstacles (their reach from
+    their size only), forces in kN.
+
+    Args:
+        states: ``(H + 1, 6)``; inputs: ``(H, 2)`` [N, rad]; previous_input: ``(2,)`` [N, rad].
+        obstacles: ``(M, H, 2)``; obstacle_sizes: ``(M, 2)``; markings: ``(L,)``; road_bounds: ``(H, 2)``.
+    """
+    f = p.field
+    u = np.column_stack([inputs[:, 0] / 1000.0, inputs[:, 1]])
+    du = np.diff(np.vstack([[previous_input[0] / 1000.0, previous_input[1]], u]), axis=0)
+    x, speed, y = states[1:, 0], states[1:, 1], states[1:, 2]
+    right, left = road_bounds[:, 0], road_bounds[:, 1]
+    env = f.a_road * (np.minimum(y - right - f.d_road, 0.0) ** 2 + np.minimum(left - y - f.d_road, 0.0) ** 2)
+    for marking in markings:
+        env = env + f.a_lane * np.exp(-f.b_lane * (y - marking) ** 2)
+    for obstacle, (length, width) in zip(obstacles, obstacle_sizes, strict=True):
+        x_scale, y_scale = obstacle_scales(f, length, width)
+        env = env + scaled_vehicle_field(f, x, y, obstacle[:, 0], obstacle[:, 1], x_scale, y_scale)
+    inputs_cost = p.q_force * u[:, 0] ** 2 + p.q_steer * u[:, 1] ** 2 + p.q_dforce * du[:, 0] ** 2 \
+        + p.q_dsteer * du[:, 1] ** 2
+    tracking = p.q_lateral * (y - target_y) ** 2 + p.q_speed * (speed - target_speed) ** 2
+    return float(np.sum(inputs_cost + env + tracking))
+
+
+def _solver_options(solver: str) -> tuple[str, dict]:
+    if solver == "ipopt":
+        return "ipopt", {"expand": True, "print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+                         "ipopt.max_iter": 150, "ipopt.tol": 1e-4, "ipopt.acceptable_tol": 1e-3,
+                         "ipopt.mu_strategy": "adaptive",
+                         "ipopt.warm_start_init_point": "yes"}
+    return "sqpmethod", {"expand": True, "qpsol": "qpoases",
+                         "qpsol_options": {"printLevel": "none", "sparse": True, "error_on_fail": False},
+                         "print_header": False, "print_iteration": False, "print_time": False, "print_status": False,
+                         "max_iter": 8, "tol_pr": 1e-4, "tol_du": 1e-3, "convexify_strategy": "eigen-clip",
+                         "error_on_fail": False}
 
 
 class MPCPlanner:
@@ -79,17 +198,19 @@ class MPCPlanner:
         self.params = p = params or MPCParams()
         n = p.horizon
         self._lin = linearised(p.vehicle, p.dt)
+        self._rollout_step = rk4_step(p.vehicle, p.dt, substeps=4)
         opti = ca.Opti()
         self._x = opti.variable(6, n + 1)
         self._u = opti.variable(2, n)  # force [kN], steering [rad]
         self._x0 = opti.parameter(6)
         self._u_prev = opti.parameter(2)
-        self._a = opti.parameter(6, 6)
-        self._b = opti.parameter(6, 2)
-        self._c = opti.parameter(6)
+        self._a = opti.parameter(6, 6 * n)
+        self._b = opti.parameter(6, 2 * n)
+        self._c = opti.parameter(6, n)
         self._obs_x = opti.parameter(p.max_obstacles, n)
         self._obs_y = opti.parameter(p.max_obstacles, n)
-        self._obs_size = opti.parameter(p.max_obstacles, 2)  # length, width [m]
+        self._obs_sx = opti.parameter(p.max_obstacles, n)  # field reach X_c, Y_c [m] per obstacle and step
+        self._obs_sy = opti.parameter(p.max_obstacles, n)
         self._markings = opti.parameter(p.max_markings)
         self._bounds = opti.parameter(2, n)  # right and left road boundary y [m] at each horizon step
         self._ref = opti.parameter(2)  # y_des [m], u_des [m/s]
@@ -98,10 +219,11 @@ class MPCPlanner:
         opti.subject_to(self._x[:, 0] == self._x0)
         for k in range(n):
             uk = self._u[:, k]
-            opti.subject_to(self._x[:, k + 1] == self._a @ self._x[:, k] + self._b @ (scale @ uk) + self._c)
+            a_k, b_k = self._a[:, 6 * k : 6 * k + 6], self._b[:, 2 * k : 2 * k + 2]
+            opti.subject_to(self._x[:, k + 1] == a_k @ self._x[:, k] + b_k @ (scale @ uk) + self._c[:, k])
             prev = self._u_prev if k == 0 else self._u[:, k - 1]
             du = uk - prev
-            opti.subject_to(opti.bounded(p.force_bounds[0], uk[0], p.force_bounds[1]))
+            opti.subject_to(opti.bounded(p.lower_force, uk[0], p.force_bounds[1]))
             opti.subject_to(opti.bounded(-p.steer_bound, uk[1], p.steer_bound))
             opti.subject_to(opti.bounded(-p.force_rate * p.dt, du[0], p.force_rate * p.dt))
             opti.subject_to(opti.bounded(-p.steer_rate * p.dt, du[1], p.steer_rate * p.dt))
@@ -112,21 +234,51 @@ class MPCPlanner:
             for j in range(p.max_markings):
                 env += lane_field(p.field, py, self._markings[j])
             for j in range(p.max_obstacles):
-                env += vehicle_field(p.field, px, py, self._obs_x[j, k], self._obs_y[j, k],
-                                     self._obs_size[j, 0], self._obs_size[j, 1])
+                env += scaled_vehicle_field(p.field, px, py, self._obs_x[j, k], self._obs_y[j, k],
+                                            self._obs_sx[j, k], self._obs_sy[j, k])
             cost += env + p.q_lateral * (py - self._ref[0]) ** 2 + p.q_speed * (speed - self._ref[1]) ** 2
+        if p.safe:
+            self._lead = opti.parameter(n)  # s_k + h u_k may not exceed this [m]
+            self._lag = opti.parameter(n)  # s_k may not fall below this [m]
+            self._slack = opti.variable(3, n)  # leader, lag, road [m]
+            half_width = 0.5 * p.vehicle.width
+            opti.subject_to(ca.vec(self._slack) >= 0)
+            for k in range(n):
+                xk = self._x[:, k + 1]
+                opti.subject_to(xk[0] + p.safety.time_headway * xk[1] - self._lead[k] <= self._slack[0, k])
+                opti.subject_to(self._lag[k] - xk[0] <= self._slack[1, k])
+                opti.subject_to(self._bounds[0, k] + half_width - xk[2] <= self._slack[2, k])
+                opti.subject_to(xk[2] + half_width - self._bounds[1, k] <= self._slack[2, k])
+                opti.subject_to(xk[1] >= 0)
+            cost += p.safety.slack_weight * (ca.sum1(ca.vec(self._slack)) + ca.sumsqr(self._slack))
         opti.minimize(cost)
-        opti.solver("ipopt", {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
-                              "ipopt.max_iter": 60, "ipopt.tol": 1e-4, "ipopt.acceptable_tol": 1e-3,
-                              "ipopt.warm_start_init_point": "yes"})
+        opti.solver(*_solver_options(p.solver))
+        self._cost = cost
         self._opti = opti
         self._warm_x: NDArray[np.float64] | None = None
         self._warm_u: NDArray[np.float64] | None = None
         self.failures = 0
+        self.failsafes = 0
 
     def reset(self) -> None:
-        """Forget the previous solution (a new scenario starts); the failure count stays."""
+        """Forget the previous solution (a new scenario starts); the counts stay."""
         self._warm_x = self._warm_u = None
+
+    def linearisation_points(self, state: NDArray[np.float64], previous_input: NDArray[np.float64]
+                             ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(horizon, 6)`` states and ``(horizon, 2)`` inputs [N, rad] the model is linearised at: the
+        previous plan shifted by one step (its first state replaced by ``state``), or constant speed
+        and the previous input before the first plan."""
+        p = self.params
+        if self._warm_x is not None and self._warm_u is not None:
+            xs = np.hstack([self._warm_x[:, 1:], self._warm_x[:, -1:]])[:, : p.horizon].T.copy()
+            us = np.hstack([self._warm_u[:, 1:], self._warm_u[:, -1:]]).T.copy()
+            us[:, 0] *= 1000.0
+            xs[0] = state
+            return xs, us
+        xs = np.tile(np.asarray(state, np.float64), (p.horizon, 1))
+        xs[:, 0] = state[0] + max(float(state[1]), 0.0) * p.dt * np.arange(p.horizon)
+        return xs, np.tile(np.asarray(previous_input, np.float64), (p.horizon, 1))
 
     def plan(
         self,
@@ -138,66 +290,105 @@ class MPCPlanner:
         target_y: float,
         target_speed: float,
         obstacle_sizes: NDArray[np.float64] | None = None,
+        obstacle_sigma: NDArray[np.float64] | None = None,
+        curvature: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
+        leader_limit: NDArray[np.float64] | None = None,
+        lag_limit: NDArray[np.float64] | None = None,
     ) -> PlanResult:
-        """Plan from ``state`` ``(6,)`` [planning frame].
+        """Plan from ``state`` ``(6,)`` [Frenet frame, see :mod:`povl.plan.vehicle`].
 
         Args:
             previous_input: ``(2,)`` the input applied last [N, rad].
-            obstacles: ``(M, horizon, 2)`` predicted obstacle positions [m] for each horizon step.
+            obstacles: ``(M, horizon, 2)`` predicted obstacle positions [m] for each horizon step;
+                the first ``max_obstacles`` enter the field.
             markings: lateral positions [m] of the lane markings.
             road_bounds: ``(y_right, y_left)`` [m], or ``(horizon, 2)`` of them, one per horizon step
                 (a lane that ends within the horizon moves the right boundary there).
             target_y, target_speed: lane-centre position [m] and speed [m/s] to hold.
             obstacle_sizes: ``(M, 2)`` length and width [m] of the obstacles (default: a car's).
+            obstacle_sigma: ``(M, horizon, 2)`` the forecasts' standard deviations [m] (default 0).
+            curvature: the reference path's curvature [1/m] as a function of ``s`` (default: straight).
+            leader_limit, lag_limit: ``(horizon,)`` bounds of the safe mode's constraints [m]
+                (:mod:`povl.plan.safety`; default: none).
         """
+        started = time.perf_counter()
         p = self.params
         n = p.horizon
         opti = self._opti
+        state = np.asarray(state, dtype=np.float64)
         u_prev_si = np.asarray(previous_input, dtype=np.float64)
-        a, b, c = self._lin(state, u_prev_si)
+        given = [obstacles, markings, road_bounds, [target_y, target_speed]]
+        given += [a for a in (obstacle_sigma, leader_limit, lag_limit) if a is not None]
+        if not all(np.isfinite(np.asarray(a, np.float64)).all() for a in given if np.size(a)):
+            self.failures += 1  # nothing to plan with: brake
+            return self._failsafe(state, u_prev_si, curvature, False, np.full(3, np.nan), np.nan, 0.0, started)
+        xs_lin, us_lin = self.linearisation_points(state, u_prev_si)
+        kappas = np.zeros(n) if curvature is None else np.asarray(curvature(xs_lin[:, 0]), np.float64)
+        a, b, c = self._lin.along(xs_lin, us_lin, kappas)
         opti.set_value(self._x0, state)
         opti.set_value(self._u_prev, [u_prev_si[0] / 1000.0, u_prev_si[1]])
-        opti.set_value(self._a, a)
-        opti.set_value(self._b, b)
-        opti.set_value(self._c, c)
-        ox = np.full((p.max_obstacles, n), FAR)
-        oy = np.full((p.max_obstacles, n), FAR)
-        obstacles = np.asarray(obstacles, dtype=np.float64).reshape(-1, n, 2)[: p.max_obstacles]
-        ox[: len(obstacles)], oy[: len(obstacles)] = obstacles[..., 0], obstacles[..., 1]
-        opti.set_value(self._obs_x, ox)
-        opti.set_value(self._obs_y, oy)
-        sizes = np.tile([p.field.reference_length, p.field.reference_width], (p.max_obstacles, 1))
-        if obstacle_sizes is not None and len(obstacles):
-            sizes[: len(obstacles)] = np.asarray(obstacle_sizes, dtype=np.float64).reshape(-1, 2)[: len(obstacles)]
-        opti.set_value(self._obs_size, sizes)
+        opti.set_value(self._a, np.concatenate(list(a), axis=1))
+        opti.set_value(self._b, np.concatenate(list(b), axis=1))
+        opti.set_value(self._c, c.T)
+        self._set_obstacles(obstacles, obstacle_sizes, obstacle_sigma)
         marks = np.full(p.max_markings, FAR)
         marks[: min(len(markings), p.max_markings)] = np.asarray(markings, dtype=np.float64)[: p.max_markings]
         opti.set_value(self._markings, marks)
         bounds = np.asarray(road_bounds, dtype=np.float64)
         opti.set_value(self._bounds, np.broadcast_to(bounds.reshape(-1, 2), (n, 2)).T)
         opti.set_value(self._ref, [target_y, target_speed])
+        if p.safe:
+            opti.set_value(self._lead, np.full(n, FAR) if leader_limit is None else np.minimum(leader_limit, FAR))
+            opti.set_value(self._lag, np.full(n, -FAR) if lag_limit is None else np.maximum(lag_limit, -FAR))
         if self._warm_x is not None and self._warm_u is not None:
             opti.set_initial(self._x, np.hstack([self._warm_x[:, 1:], self._warm_x[:, -1:]]))
             opti.set_initial(self._u, np.hstack([self._warm_u[:, 1:], self._warm_u[:, -1:]]))
         else:
-            opti.set_initial(self._x, np.tile(np.asarray(state)[:, None], (1, n + 1)))
+            opti.set_initial(self._x, np.tile(state[:, None], (1, n + 1)))  # not through what lies ahead
             opti.set_initial(self._u, np.zeros((2, n)))
+        if p.safe:
+            opti.set_initial(self._slack, np.zeros((3, n)))
         start = time.perf_counter()
         try:
             solution = opti.solve()
             xs, us = np.asarray(solution.value(self._x)), np.asarray(solution.value(self._u)).reshape(2, n)
-            stats = opti.stats()
-            solved = bool(stats.get("success", False)) and np.isfinite(us).all()
+            slack = np.asarray(solution.value(self._slack)).reshape(3, n).max(axis=1) if p.safe else np.zeros(3)
+            cost = float(solution.value(self._cost))
+            solved = bool(opti.stats().get("success", False)) and bool(np.isfinite(us).all())
         except RuntimeError:
-            stats = opti.stats()
-            xs, us, solved = None, None, False
+            xs = us = None
+            slack, cost, solved = np.full(3, np.nan), np.nan, False
         elapsed = time.perf_counter() - start
         if not solved or xs is None or us is None:
             self.failures += 1
-            return self._fallback(state, u_prev_si, elapsed)
+            return self._failsafe(state, u_prev_si, curvature, False, slack, cost, elapsed, started)
+        if p.safe and slack[0] > p.safety.failsafe_slack:
+            return self._failsafe(state, u_prev_si, curvature, True, slack, cost, elapsed, started)
         self._warm_x, self._warm_u = xs, us
         inputs = np.stack([us[0] * 1000.0, us[1]], axis=1)
-        return PlanResult(inputs[0].copy(), xs.T.copy(), inputs, True, elapsed)
+        return PlanResult(inputs[0].copy(), xs.T.copy(), inputs, True, False, np.maximum(slack, 0.0), cost, elapsed,
+                          time.perf_counter() - started)
+
+    def _set_obstacles(self, obstacles: NDArray[np.float64], sizes: NDArray[np.float64] | None,
+                       sigma: NDArray[np.float64] | None) -> None:
+        """Positions and field reach of the first ``max_obstacles`` obstacles; the rest sit far away."""
+        p = self.params
+        n, m = p.horizon, p.max_obstacles
+        obstacles = np.asarray(obstacles, dtype=np.float64).reshape(-1, n, 2)[:m]
+        count = len(obstacles)
+        ox, oy = np.full((m, n), FAR), np.full((m, n), FAR)
+        ox[:count], oy[:count] = obstacles[..., 0], obstacles[..., 1]
+        size = np.tile([p.field.reference_length, p.field.reference_width], (m, 1))
+        if sizes is not None and count:
+            size[:count] = np.asarray(sizes, dtype=np.float64).reshape(-1, 2)[:count]
+        spread = np.zeros((m, n, 2))
+        if sigma is not None and count:
+            spread[:count] = np.asarray(sigma, dtype=np.float64).reshape(-1, n, 2)[:count]
+        sx, sy = obstacle_scales(p.field, size[:, :1], size[:, 1:], spread[..., 0], spread[..., 1], p.sigma_factor)
+        self._opti.set_value(self._obs_x, ox)
+        self._opti.set_value(self._obs_y, oy)
+        self._opti.set_value(self._obs_sx, sx)
+        self._opti.set_value(self._obs_sy, sy)
 
     def expected_longitudinal(self, state: NDArray[np.float64]) -> NDArray[np.float64]:
         """``(horizon,)`` longitudinal positions [m] the next plan will likely reach at steps 1..horizon.
@@ -209,18 +400,33 @@ class MPCPlanner:
         if self._warm_x is not None:
             shifted = np.concatenate([self._warm_x[0, 2:], self._warm_x[0, -1:]])
             return shifted + (state[0] - self._warm_x[0, 1])
-        return state[0] + state[1] * p.dt * np.arange(1, p.horizon + 1)
+        return state[0] + max(float(state[1]), 0.0) * p.dt * np.arange(1, p.horizon + 1)
 
-    def _fallback(self, state: NDArray[np.float64], u_prev: NDArray[np.float64], elapsed: float) -> PlanResult:
-        """The next input of the previous plan if there is one, else brake gently and hold the wheel."""
+    def failsafe_control(self, state: NDArray[np.float64], kappa: float) -> NDArray[np.float64]:
+        """``(2,)`` the fail-safe input [N, rad]: brake at ``failsafe_decel`` and steer along the lane
+        (the steady-state angle of the path's curvature, less half the heading error)."""
         p = self.params
-        if self._warm_u is not None:
-            self._warm_u = np.hstack([self._warm_u[:, 1:], self._warm_u[:, -1:]])
-            assert self._warm_x is not None
-            self._warm_x = np.hstack([self._warm_x[:, 1:], self._warm_x[:, -1:]])
-            control = np.array([self._warm_u[0, 0] * 1000.0, self._warm_u[1, 0]])
-        else:
-            control = np.array([max(p.force_bounds[0] * 1000.0 * 0.3, u_prev[0] - p.force_rate * 1000 * p.dt), 0.0])
+        speed = max(float(state[1]), 0.0)
+        steer = (p.vehicle.wheelbase + p.vehicle.understeer_gradient * speed**2) * kappa - 0.5 * float(state[4])
+        return np.array([-p.safety.failsafe_decel * p.vehicle.mass, float(np.clip(steer, -p.steer_bound,
+                                                                                     p.steer_bound))])
+
+    def _failsafe(self, state: NDArray[np.float64], u_prev: NDArray[np.float64],
+                  curvature: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None, solved: bool,
+                  slack: NDArray[np.float64], cost: float, elapsed: float, started: float) -> PlanResult:
+        """Replace the plan by the fail-safe and forget the warm start (the next plan starts afresh)."""
+        p = self.params
+        self.failsafes += 1
+        self.reset()
+        kappa = 0.0 if curvature is None else float(np.asarray(curvature(np.array([state[0]])))[0])
+        control = self.failsafe_control(state, kappa)
+        states = [state]
+        for _ in range(p.horizon):  # the braking rollout, for the record (brakes hold at standstill)
+            nxt = np.asarray(self._rollout_step(states[-1], control, kappa)).ravel()
+            if nxt[1] < 0.0:
+                nxt[1] = nxt[3] = nxt[5] = 0.0
+                nxt[0] = states[-1][0]
+            states.append(nxt)
         inputs = np.tile(control, (p.horizon, 1))
-        states = np.tile(np.asarray(state, dtype=np.float64), (p.horizon + 1, 1))
-        return PlanResult(control, states, inputs, False, elapsed)
+        return PlanResult(control, np.array(states), inputs, solved, True, slack, cost, elapsed,
+                          time.perf_counter() - started)

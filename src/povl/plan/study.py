@@ -3,10 +3,13 @@
 Every scenario (a merging vehicle replaced by the EV at one start step) is run once per forecaster
 (GT, CV, POVL) with the same planner; scenarios run in parallel in a process pool. Outputs::
 
-    steps.csv       one row per closed-loop step: clearance, iTTC, jerk, force, solve time, ...
-    scenarios.csv   one row per scenario and forecaster: merged, collided, left the road, failures
+    steps.csv       one row per closed-loop step: clearance, iTTC, jerk, force, slack, fail-safe,
+                    solve and plan() time, ...
+    scenarios.csv   one row per scenario and forecaster: merged (and whether the recorded driver
+                    had), collided and whose fault, left the road, fail-safe steps, main lane 1's density
     metrics.json    the tables below as numbers, with the settings
-    table.md        Table II (iTTC, jerk, |F_u| per distance bin) and the summary table
+    table.md        Table II (iTTC, jerk, |F_u| per distance bin), the outcome summary and the merges
+                    per density stratum
     figures/        plan_scenario.png, plan_controls.png, potential_field.png
 """
 
@@ -32,21 +35,38 @@ from povl.plan.forecast import Forecaster, GroundTruthForecaster, ModelForecaste
 from povl.plan.scenarios import RecordingScene, Scenario, find_scenarios, load_scene, road_keys
 
 DISTANCE_BINS_M = (3.0, 5.0, 7.0, 10.0, 20.0, 30.0, 50.0)
+DENSITY_BINS = (10.0, 25.0)  # main lane 1's vehicles per km: free, medium, dense
+SLACK_USED_M = 0.05  # a constraint's slack above this [m] counts as used
+CALIBRATION_SAMPLES = 20_000
 METRICS = (("ittc", "iTTC [1/s]"), ("jerk", "jerk [m/s³]"), ("force_kN", "force [kN]"))
 
 _WORKER: dict[str, Any] = {}
 
 
-def make_forecasters(checkpoint: Path | None, config: FeatureConfig) -> list[Forecaster]:
-    """GT, CV and, given a checkpoint, POVL, as the planner sees them."""
-    from povl.models import KinematicPredictor, NeuralPredictor, load_checkpoint
+def calibrated_cv(recordings: Sequence[Any], config: FeatureConfig, seed: int = 0) -> Any:
+    """Constant velocity with its per-step error scale fitted on the train split (unit scale without one)."""
+    from povl.models import KinematicPredictor
+    from povl.train.data import SplitSamples
 
-    dt = 1.0 / config.sample_rate_hz
-    out: list[Forecaster] = [GroundTruthForecaster(config.horizon),
-                             ModelForecaster(KinematicPredictor("cv", config.horizon, dt), config)]
+    cv = KinematicPredictor("cv", config.horizon, 1.0 / config.sample_rate_hz)
+    train = SplitSamples([r for r in recordings if r.split == "train"], config)
+    if len(train):
+        calib, _ = train.batch(train.draw(np.random.default_rng([seed, 5]), min(CALIBRATION_SAMPLES, len(train))))
+        cv.calibrate(calib)
+    return cv
+
+
+def make_forecasters(checkpoint: Path | None, config: FeatureConfig, recordings: Sequence[Any] = ()
+                     ) -> list[Forecaster]:
+    """GT, CV (its σ fitted on the train split of ``recordings``) and, given a checkpoint, POVL, as the
+    planner sees them; vehicles observed once get CV."""
+    from povl.models import NeuralPredictor, load_checkpoint
+
+    cv = calibrated_cv(recordings, config)
+    out: list[Forecaster] = [GroundTruthForecaster(config.horizon), ModelForecaster(cv, config, fallback=cv)]
     if checkpoint is not None:
         model, _ = load_checkpoint(checkpoint)
-        out.append(ModelForecaster(NeuralPredictor(model, name="POVL"), config))
+        out.append(ModelForecaster(NeuralPredictor(model, name="POVL"), config, fallback=cv))
     return out
 
 
@@ -60,7 +80,7 @@ def _init_worker(prepared_dir: str, checkpoint: str | None, params: ClosedLoopPa
         records={r["recording_id"]: r for r in manifest["recordings"]},
         prepared={r.recording_id: r for r in recordings},
         dt=1.0 / config.sample_rate_hz,
-        forecasters=make_forecasters(Path(checkpoint) if checkpoint else None, config),
+        forecasters=make_forecasters(Path(checkpoint) if checkpoint else None, config, recordings),
         loop=ClosedLoop(params),
         scenes={},
     )
@@ -89,8 +109,11 @@ def summarise_trace(trace: ScenarioTrace) -> dict[str, Any]:
         "start_step": s.start_step, "start_offset": s.start_offset, "road": s.road_key, "ramp": s.ramp,
         "clearance_m": trace.clearance, "ittc": trace.ittc, "jerk": trace.jerk,
         "force_kN": np.abs(trace.controls[:, 0]) / 1000.0, "steer_rad": trace.controls[:, 1],
-        "solved": trace.solved, "solve_ms": trace.solve_time_s * 1000.0, "collision": trace.collision,
-        "struck_from_behind": trace.struck_from_behind, "off_road": trace.off_road, "merged": trace.merged,
+        "solved": trace.solved, "failsafe": trace.failsafe, "slack_m": trace.slack,
+        "solve_ms": trace.solve_time_s * 1000.0, "plan_ms": trace.plan_time_s * 1000.0,
+        "collision": trace.collision, "at_fault": trace.at_fault, "off_road": trace.off_road,
+        "merged": trace.merged, "merge_step": trace.merge_step, "recorded_merged": trace.recorded_merged,
+        "density": trace.density,
     }
 
 
@@ -162,6 +185,7 @@ def run_study(
         "forecasters": names,
         "table_ii": table_ii(steps, names),
         "summary": summary_table(steps, outcomes, names),
+        "merges_by_density": merge_table(outcomes, names),
         "params": asdict(params),
     }
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -186,30 +210,55 @@ def step_table(results: list[dict[str, Any]]) -> pd.DataFrame:
             "forecaster": r["forecaster"], "recording_id": r["recording_id"], "track_id": r["track_id"],
             "start_offset": r["start_offset"], "k": np.arange(k), "clearance_m": r["clearance_m"],
             "ittc": r["ittc"], "jerk": r["jerk"], "force_kN": r["force_kN"],
-            "steer_rad": r["steer_rad"], "solved": r["solved"], "solve_ms": r["solve_ms"],
-            "collision": r["collision"], "off_road": r["off_road"],
+            "steer_rad": r["steer_rad"], "solved": r["solved"], "failsafe": r["failsafe"],
+            "slack_leader_m": r["slack_m"][:, 0], "slack_lag_m": r["slack_m"][:, 1], "slack_road_m": r["slack_m"][:, 2],
+            "solve_ms": r["solve_ms"], "plan_ms": r["plan_ms"], "collision": r["collision"],
+            "at_fault": r["at_fault"], "off_road": r["off_road"],
         }))
     return pd.concat(frames, ignore_index=True)
 
 
 def scenario_table(results: list[dict[str, Any]]) -> pd.DataFrame:
-    """One row per trace: its outcome."""
-    return pd.DataFrame([{
-        "forecaster": r["forecaster"], "recording_id": r["recording_id"], "track_id": r["track_id"],
-        "road": r["road"], "ramp": r["ramp"],
-        "start_step": r["start_step"], "start_offset": r["start_offset"], "steps": len(r["ittc"]),
-        "merged": r["merged"], "collided": bool(np.any(r["collision"])),
-        "struck_from_behind": _first_collision_from_behind(r),
-        "off_road": bool(np.any(r["off_road"])),
-        "failures": int(np.sum(~np.asarray(r["solved"], bool))),
-        "min_clearance_m": float(np.min(r["clearance_m"])) if len(r["clearance_m"]) else np.inf,
-    } for r in results])
+    """One row per trace: its outcome (a collision's fault is that of its first contact)."""
+    rows = []
+    for r in results:
+        collision = np.asarray(r["collision"], bool)
+        first_at_fault = bool(collision.any()) and bool(np.asarray(r["at_fault"])[np.argmax(collision)])
+        rows.append({
+            "forecaster": r["forecaster"], "recording_id": r["recording_id"], "track_id": r["track_id"],
+            "road": r["road"], "ramp": r["ramp"],
+            "start_step": r["start_step"], "start_offset": r["start_offset"], "steps": len(r["ittc"]),
+            "merged": r["merged"], "merge_step": r["merge_step"], "recorded_merged": r["recorded_merged"],
+            "density_veh_km": r["density"], "density_stratum": density_stratum(r["density"]),
+            "collided": bool(collision.any()), "at_fault": first_at_fault,
+            "off_road": bool(np.any(r["off_road"])),
+            "failures": int(np.sum(~np.asarray(r["solved"], bool))),
+            "failsafe_steps": int(np.sum(r["failsafe"])),
+            "slack_steps": int(np.sum(np.asarray(r["slack_m"]).max(axis=1, initial=0.0) > SLACK_USED_M)),
+            "min_clearance_m": float(np.min(r["clearance_m"])) if len(r["clearance_m"]) else np.inf,
+        })
+    return pd.DataFrame(rows)
 
 
-def _first_collision_from_behind(result: dict[str, Any]) -> bool:
-    """Whether the trace's first collision was a replayed follower driving into the EV."""
-    collision = np.asarray(result["collision"], bool)
-    return bool(collision.any()) and bool(np.asarray(result["struck_from_behind"])[np.argmax(collision)])
+def density_stratum(density: float) -> str:
+    """The density stratum label of main lane 1's vehicles per km."""
+    low, high = DENSITY_BINS
+    return f"< {low:g}/km" if density < low else f"{low:g}–{high:g}/km" if density < high else f"≥ {high:g}/km"
+
+
+def merge_table(outcomes: pd.DataFrame, names: Sequence[str]) -> list[dict[str, Any]]:
+    """Per density stratum: scenarios, the recorded drivers' merges and each forecaster's within the same steps."""
+    rows = []
+    low, high = DENSITY_BINS
+    for label in (density_stratum(0.0), density_stratum(low), density_stratum(high)):
+        part = outcomes[outcomes["density_stratum"] == label]
+        first = part[part["forecaster"] == names[0]] if len(names) else part
+        row: dict[str, Any] = {"stratum": label, "scenarios": len(first),
+                               "recorded_merged": int(first["recorded_merged"].sum())}
+        for name in names:
+            row[f"merged_{name}"] = int(part.loc[part["forecaster"] == name, "merged"].sum())
+        rows.append(row)
+    return rows
 
 
 def table_ii(steps: pd.DataFrame, names: Sequence[str]) -> list[dict[str, Any]]:
@@ -234,16 +283,22 @@ def table_ii(steps: pd.DataFrame, names: Sequence[str]) -> list[dict[str, Any]]:
 
 
 def summary_table(steps: pd.DataFrame, outcomes: pd.DataFrame, names: Sequence[str]) -> list[dict[str, Any]]:
-    """Per forecaster: merges completed, collisions, road departures, solver failures and solve times."""
+    """Per forecaster: merges, collisions by fault, road departures, fail-safe and slack use, solver
+    failures and the solve and whole ``plan()`` times."""
     rows = []
     for name in names:
         s, o = steps[steps["forecaster"] == name], outcomes[outcomes["forecaster"] == name]
+        slack = s[["slack_leader_m", "slack_lag_m", "slack_road_m"]].to_numpy().max(axis=1, initial=0.0)
         rows.append({
             "forecaster": name, "scenarios": len(o), "steps": len(s),
-            "merged": int(o["merged"].sum()), "collisions": int(o["collided"].sum()),
-            "struck_from_behind": int(o["struck_from_behind"].sum()),
-            "off_road": int(o["off_road"].sum()), "solver_failures": int((~s["solved"].astype(bool)).sum()),
+            "merged": int(o["merged"].sum()), "recorded_merged": int(o["recorded_merged"].sum()),
+            "collisions": int(o["collided"].sum()), "at_fault": int(o["at_fault"].sum()),
+            "not_at_fault": int((o["collided"] & ~o["at_fault"]).sum()),
+            "off_road": int(o["off_road"].sum()), "failsafe_steps": int(s["failsafe"].astype(bool).sum()),
+            "slack_steps": int((slack > SLACK_USED_M).sum()),
+            "solver_failures": int((~s["solved"].astype(bool)).sum()),
             "solve_median_ms": float(s["solve_ms"].median()), "solve_p95_ms": float(s["solve_ms"].quantile(0.95)),
+            "plan_median_ms": float(s["plan_ms"].median()), "plan_p95_ms": float(s["plan_ms"].quantile(0.95)),
             "min_clearance_m": float(o["min_clearance_m"].min()),
         })
     return rows
@@ -275,11 +330,19 @@ def markdown_tables(metrics: dict[str, Any]) -> str:
            "below the bound: iTTC (largest over vehicles within 50 m), |longitudinal jerk|, |F_u|. "
            f"Steps per forecaster in total: {steps_line}.", "", *lines, ""]
     summary = metrics["summary"]
-    keys = ["scenarios", "steps", "merged", "collisions", "struck_from_behind", "off_road", "solver_failures",
-            "solve_median_ms", "solve_p95_ms", "min_clearance_m"]
+    keys = ["scenarios", "steps", "merged", "recorded_merged", "collisions", "at_fault", "not_at_fault", "off_road",
+            "failsafe_steps", "slack_steps", "solver_failures", "solve_median_ms", "solve_p95_ms", "plan_median_ms",
+            "plan_p95_ms", "min_clearance_m"]
     out += ["| forecaster | " + " | ".join(keys) + " |", "|" + "---|" * (len(keys) + 1)]
     for row in summary:
         out.append(f"| {row['forecaster']} | " + " | ".join(
             _fmt(row[k], 1) if isinstance(row[k], float) else str(row[k]) for k in keys) + " |")
+    merges = metrics["merges_by_density"]
+    head = ["main lane 1 density", "scenarios", "recorded drivers merged", *(f"EV merged ({n})" for n in names)]
+    out += ["", "Merges within the scenario's steps, per density stratum of main lane 1 at the start:", "",
+            "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in merges:
+        out.append(f"| {row['stratum']} | {row['scenarios']} | {row['recorded_merged']} | "
+                   + " | ".join(str(row[f"merged_{n}"]) for n in names) + " |")
     return "\n".join(out) + "\n"
 

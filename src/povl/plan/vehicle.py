@@ -1,8 +1,17 @@
-"""Dynamic bicycle model with linear tyres, its Jacobians and its discretisation (CasADi).
+"""Dynamic bicycle model with linear tyres in a curved road's Frenet frame, its Jacobians and its
+discretisation (CasADi).
 
-State ``x = [X, u, Y, v, psi, r]``: position X [m], longitudinal (body) velocity u [m/s], position
-Y [m], lateral (body) velocity v [m/s], heading psi [rad], yaw rate r [rad/s]. Input
-``u_c = [F_u, delta_f]``: longitudinal force F_u [N] and front steering angle delta_f [rad].
+State ``x = [s, u, d, v, psi, r]``: arc length s [m] along the reference path, longitudinal (body)
+velocity u [m/s], lateral offset d [m] (left positive), lateral (body) velocity v [m/s], heading psi
+[rad] relative to the path's tangent, yaw rate r [rad/s]. Input ``u_c = [F_u, delta_f]``:
+longitudinal force F_u [N] and front steering angle delta_f [rad]. Parameter ``kappa`` [1/m]: the
+path's curvature at the vehicle (left bends positive), held over a step. With ``kappa = 0`` the frame
+is a straight road and the model is the Cartesian bicycle (``s = X``, ``d = Y``)::
+
+    ds/dt   = (u cos psi - v sin psi) / (1 - kappa d)
+    dd/dt   =  u sin psi + v cos psi
+    dpsi/dt =  r - kappa ds/dt
+
 Slip angles use ``max(u, U_MIN)`` so the model stays defined when the vehicle is slow.
 """
 
@@ -51,29 +60,32 @@ class VehicleParams:
 
 
 def dynamics(params: VehicleParams) -> ca.Function:
-    """Continuous-time ``f(x, u_c) -> dx/dt`` as a CasADi function."""
+    """Continuous-time ``f(x, u_c, kappa) -> dx/dt`` as a CasADi function (see the module's frame)."""
     x = ca.SX.sym("x", 6)
     uc = ca.SX.sym("u", 2)
-    _, u, _, v, psi, r = ca.vertsplit(x)
+    kappa = ca.SX.sym("kappa")
+    _, u, d, v, psi, r = ca.vertsplit(x)
     force, delta = uc[0], uc[1]
     speed = ca.fmax(u, U_MIN)
     alpha_f = delta - (v + params.l_front * r) / speed
     alpha_r = -(v - params.l_rear * r) / speed
     fy_f = params.c_front * alpha_f
     fy_r = params.c_rear * alpha_r
+    ds = (u * ca.cos(psi) - v * ca.sin(psi)) / (1.0 - kappa * d)
     dx = ca.vertcat(
-        u * ca.cos(psi) - v * ca.sin(psi),
+        ds,
         force / params.mass + v * r,
         u * ca.sin(psi) + v * ca.cos(psi),
         (fy_f + fy_r) / params.mass - u * r,
-        r,
+        r - kappa * ds,
         (params.l_front * fy_f - params.l_rear * fy_r) / params.yaw_inertia,
     )
-    return ca.Function("bicycle", [x, uc], [dx], ["x", "u"], ["dx"])
+    return ca.Function("bicycle", [x, uc, kappa], [dx], ["x", "u", "kappa"], ["dx"])
 
 
 def rk4_step(params: VehicleParams, dt: float, substeps: int = 1) -> ca.Function:
-    """``x_{k+1} = F(x_k, u_k)`` over ``dt`` [s] (input held) by ``substeps`` Runge-Kutta-4 steps.
+    """``x_{k+1} = F(x_k, u_k, kappa)`` over ``dt`` [s] (input and curvature held) by ``substeps``
+    Runge-Kutta-4 steps.
 
     The lateral tyre dynamics are stiff at low speed (eigenvalues near ``-(C_f + C_r) / (m u)``,
     about -107 1/s at 1 m/s), so a closed loop at 0.2 s uses sub-steps of 10 ms.
@@ -81,19 +93,20 @@ def rk4_step(params: VehicleParams, dt: float, substeps: int = 1) -> ca.Function
     f = dynamics(params)
     x = ca.SX.sym("x", 6)
     uc = ca.SX.sym("u", 2)
+    kappa = ca.SX.sym("kappa")
     h = dt / substeps
     state = x
     for _ in range(substeps):
-        k1 = f(state, uc)
-        k2 = f(state + h / 2 * k1, uc)
-        k3 = f(state + h / 2 * k2, uc)
-        k4 = f(state + h * k3, uc)
+        k1 = f(state, uc, kappa)
+        k2 = f(state + h / 2 * k1, uc, kappa)
+        k3 = f(state + h / 2 * k2, uc, kappa)
+        k4 = f(state + h * k3, uc, kappa)
         state = state + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("rk4", [x, uc], [state])
+    return ca.Function("rk4", [x, uc, kappa], [state])
 
 
 class Linearisation:
-    """``(x0, u0) -> (A_d, B_d, c_d)``: the model linearised at an operating point and discretised.
+    """``(x0, u0, kappa) -> (A_d, B_d, c_d)``: the model linearised at an operating point and discretised.
 
     ``x_{k+1} ~= A_d x_k + B_d u_k + c_d`` is the exact zero-order-hold discretisation of the
     affine model ``dx/dt = A x + B u + (f(x0, u0) - A x0 - B u0)`` with the Jacobians ``A = df/dx``,
@@ -105,18 +118,36 @@ class Linearisation:
         f = dynamics(params)
         x = ca.SX.sym("x", 6)
         uc = ca.SX.sym("u", 2)
-        fx = f(x, uc)
+        kappa = ca.SX.sym("kappa")
+        fx = f(x, uc, kappa)
         a = ca.jacobian(fx, x)
         b = ca.jacobian(fx, uc)
-        self._jacobians = ca.Function("jacobians", [x, uc], [a, b, fx - a @ x - b @ uc])
+        self._jacobians = ca.Function("jacobians", [x, uc, kappa], [a, b, fx - a @ x - b @ uc])
+        self._many: dict[int, ca.Function] = {}
         self.dt = dt
 
-    def __call__(self, x0: np.ndarray, u0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        a, b, c = (np.asarray(m) for m in self._jacobians(x0, u0))
+    def __call__(self, x0: np.ndarray, u0: np.ndarray, kappa: float = 0.0
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        a, b, c = (np.asarray(m) for m in self._jacobians(x0, u0, kappa))
         augmented = np.zeros((9, 9))
         augmented[:6, :6], augmented[:6, 6:8], augmented[:6, 8] = a, b, c.ravel()
         phi = expm(augmented * self.dt)
         return phi[:6, :6], phi[:6, 6:8], phi[:6, 8]
+
+    def along(self, xs: np.ndarray, us: np.ndarray, kappas: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The linearisation at ``K`` operating points at once: ``xs`` ``(K, 6)``, ``us`` ``(K, 2)``,
+        ``kappas`` ``(K,)`` -> ``A_d`` ``(K, 6, 6)``, ``B_d`` ``(K, 6, 2)``, ``c_d`` ``(K, 6)``."""
+        k = len(xs)
+        if k not in self._many:
+            self._many[k] = self._jacobians.map(k)
+        a, b, c = (np.asarray(m) for m in self._many[k](xs.T, us.T, np.asarray(kappas, np.float64)[None, :]))
+        augmented = np.zeros((k, 9, 9))
+        augmented[:, :6, :6] = a.reshape(6, k, 6).transpose(1, 0, 2)
+        augmented[:, :6, 6:8] = b.reshape(6, k, 2).transpose(1, 0, 2)
+        augmented[:, :6, 8] = c.T
+        phi = expm(augmented * self.dt)
+        return phi[:, :6, :6], phi[:, :6, 6:8], phi[:, :6, 8]
 
 
 def linearised(params: VehicleParams, dt: float) -> Linearisation:
@@ -124,10 +155,12 @@ def linearised(params: VehicleParams, dt: float) -> Linearisation:
     return Linearisation(params, dt)
 
 
-def simulate(params: VehicleParams, x0: np.ndarray, inputs: np.ndarray, dt: float, substeps: int = 1) -> np.ndarray:
-    """``(K + 1, 6)`` states from ``x0`` under ``inputs`` ``(K, 2)``, RK4, each input held ``dt`` [s]."""
+def simulate(params: VehicleParams, x0: np.ndarray, inputs: np.ndarray, dt: float, substeps: int = 1,
+             kappa: float = 0.0) -> np.ndarray:
+    """``(K + 1, 6)`` states from ``x0`` under ``inputs`` ``(K, 2)``, RK4, each input held ``dt`` [s],
+    on a path of constant curvature ``kappa`` [1/m]."""
     step = rk4_step(params, dt, substeps)
     states = [np.asarray(x0, dtype=np.float64)]
     for uc in inputs:
-        states.append(np.asarray(step(states[-1], uc)).ravel())
+        states.append(np.asarray(step(states[-1], uc, kappa)).ravel())
     return np.array(states)

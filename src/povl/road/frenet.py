@@ -101,6 +101,15 @@ class ReferencePath:
         normal = self._normal(seg, t)
         return np.arctan2(-normal[..., 0], normal[..., 1])
 
+    def curvature_at(self, s: ArrayLike, half_window: float = 2.0) -> FloatArray:
+        """Curvature [1/m] of the frame's tangent at ``s`` (left bends positive): the heading's central
+        difference over ``±half_window`` [m], clipped to the path."""
+        s_arr = np.asarray(s, np.float64)
+        lo = np.clip(s_arr - half_window, self.s_start, self.s_end)
+        hi = np.clip(s_arr + half_window, self.s_start, self.s_end)
+        turn = np.angle(np.exp(1j * (self.heading_at(hi) - self.heading_at(lo))))
+        return turn / np.maximum(hi - lo, 1e-9)
+
     def _refine_nearest(
         self, qx: FloatArray, qy: FloatArray, guess: NDArray[np.intp], window: int
     ) -> NDArray[np.intp]:

@@ -1,0 +1,71 @@
+"""Collisions between the EV and the other vehicles as oriented boxes, and whose fault they are.
+
+Boxes live in the road's Frenet frame (``s``, ``d``, heading relative to the road), which is locally
+Cartesian to within ``|kappa| * d * length`` (under 1 % of a car's length at a 300-m radius), enough
+for an overlap test. The test is the separating-axis theorem on two rectangles, vectorised over the
+other vehicles. CommonRoad's drivability checker (2025.4.0) has a wheel for this Python and accepts
+numpy 2, but brings commonroad-io, commonroad-vehicle-models, polygon3 and shapely for what is here
+a rectangle overlap; it is left for drivable-area checks on real lanelet maps.
+
+The fault rule follows nuPlan's at-fault collisions:
+
+* the EV hits a vehicle whose centre is ahead of its own: the EV's fault;
+* a vehicle whose centre is behind the EV's hits it: not the EV's fault when the EV is stationary or
+  has kept its lane for the last ``cut_in_s`` seconds; the EV's fault when it entered that lane
+  within ``cut_in_s`` (it cut in) or is moving sideways towards that vehicle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+def box_corners(s: NDArray[np.float64], d: NDArray[np.float64], heading: NDArray[np.float64],
+                length: NDArray[np.float64], width: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(M, 4, 2)`` corners ``(s, d)`` [m] of ``M`` boxes centred at ``(s, d)`` with ``heading`` [rad]."""
+    c, si = np.cos(heading), np.sin(heading)
+    hl, hw = 0.5 * np.asarray(length, np.float64), 0.5 * np.asarray(width, np.float64)
+    local = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
+    ls = local[None, :, 0] * hl[:, None]
+    ld = local[None, :, 1] * hw[:, None]
+    return np.stack([s[:, None] + ls * c[:, None] - ld * si[:, None],
+                     d[:, None] + ls * si[:, None] + ld * c[:, None]], axis=-1)
+
+
+def boxes_overlap(ego: NDArray[np.float64], others: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """``(M,)`` whether the ego box ``(4, 2)`` overlaps each of the boxes ``(M, 4, 2)`` (separating axes)."""
+    if len(others) == 0:
+        return np.zeros(0, bool)
+    ego_axes = np.stack([ego[1] - ego[0], ego[3] - ego[0]])  # (2, 2)
+    other_axes = np.stack([others[:, 1] - others[:, 0], others[:, 3] - others[:, 0]], axis=1)  # (M, 2, 2)
+    axes = np.concatenate([np.broadcast_to(ego_axes, (len(others), 2, 2)), other_axes], axis=1)  # (M, 4, 2)
+    proj_ego = np.einsum("mad,pd->map", axes, ego)  # (M, 4 axes, 4 corners)
+    proj_other = np.einsum("mad,mpd->map", axes, others)
+    separated = (proj_ego.max(axis=2) < proj_other.min(axis=2)) | (proj_other.max(axis=2) < proj_ego.min(axis=2))
+    return ~separated.any(axis=1)
+
+
+@dataclass(frozen=True)
+class FaultRule:
+    """Attributes: cut_in_s: [s] after entering a lane during which being struck from behind is the EV's
+    fault; stationary_speed: [m/s] below which the EV counts as stationary; sideways_speed: [m/s] of
+    lateral motion towards the other vehicle that makes a side contact the EV's."""
+
+    cut_in_s: float = 2.0
+    stationary_speed: float = 0.5
+    sideways_speed: float = 0.2
+
+
+def at_fault(rule: FaultRule, ev_s: float, ev_d: float, ev_speed: float, ev_lateral_speed: float,
+             since_lane_change_s: float, other_s: NDArray[np.float64], other_d: NDArray[np.float64]) -> bool:
+    """Whether a contact with the vehicles at ``(other_s, other_d)`` (the overlapping ones) is the EV's fault."""
+    ahead = other_s > ev_s
+    if ahead.any():
+        return True
+    if ev_speed < rule.stationary_speed:
+        return False
+    towards = np.sign(other_d - ev_d) * ev_lateral_speed > rule.sideways_speed
+    return bool(since_lane_change_s < rule.cut_in_s or towards.any())
