@@ -1,60 +1,99 @@
-"""MPC solve time per planning step on synthetic scenes (prints JSON).
+"""Time of the whole ``MPCPlanner.plan()`` call per planning step on synthetic scenes (prints JSON).
 
-Closed loops at 5 Hz of the planner (horizon 25 x 0.2 s, IPOPT through CasADi, warm-started):
-lane keeping on an empty road, a stopped vehicle ahead, and a merge into a 60 m gap between two
-cars. Reports the median and 95th percentile over all steps.
+One process with one BLAS/OpenMP thread. Closed loops at 5 Hz of the planner (horizon 25 x 0.2 s,
+warm-started): lane keeping on an empty road, braking behind a stopped vehicle (the safe mode's
+leader constraint), and a merge into a 60 m gap between two cars, for each mode (``safe``,
+``paper``) and solver (``ipopt``, ``sqp``). ``plan_*`` is the whole call (linearisation along the
+previous plan, parameters, solve, fallback), ``solve_*`` the solver alone. Budget: median 20 ms,
+p95 50 ms for the whole call.
 
-Usage: python benchmarks/mpc_solve.py
+Usage: python benchmarks/mpc_solve.py [--solvers ipopt sqp]
 """
 
 from __future__ import annotations
 
-import json
+import os
 
-import numpy as np
+for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
 
-from machine import machine
-from povl.plan import MPCPlanner, VehicleParams, rk4_step
+import argparse  # noqa: E402
+import json  # noqa: E402
 
-DT = 0.2
+import numpy as np  # noqa: E402
+
+from machine import machine  # noqa: E402
+from povl.plan.closed_loop import ClosedLoop, ClosedLoopParams  # noqa: E402
+from povl.plan.mpc import MPCParams  # noqa: E402
+
+DT, H, STEPS = 0.2, 25, 50
+T = DT * np.arange(1, H + 1)
 
 
-def closed_loop(x0, obstacles, steps, speed, markings, bounds, target_y):
-    planner = MPCPlanner()
-    step = rk4_step(VehicleParams(), DT)
-    x, u, times = np.asarray(x0, float), np.zeros(2), []
-    for k in range(steps):
-        result = planner.plan(x, u, obstacles(k), markings, bounds, target_y, speed)
-        times.append(result.solve_time_s)
+def closed_loop(params: MPCParams, x0: list[float], scene, speed: float, markings: list[float],
+                bounds: tuple[float, float], target_y: float) -> dict[str, list]:
+    """Run one scene; ``scene(k, x)`` gives the obstacles ``(M, H, 2)`` and the leader limit at step ``k``."""
+    loop = ClosedLoop(ClosedLoopParams(mpc=params))
+    x, u = np.asarray(x0, float), np.zeros(2)
+    out: dict[str, list] = {"plan": [], "solve": [], "failsafe": [], "solved": []}
+    for k in range(STEPS):
+        obstacles, lead = scene(k, x)
+        result = loop.planner.plan(x, u, obstacles, markings, bounds, target_y, speed, leader_limit=lead)
+        out["plan"].append(result.plan_time_s)
+        out["solve"].append(result.solve_time_s)
+        out["failsafe"].append(result.failsafe)
+        out["solved"].append(result.solved)
         u = result.control
-        x = np.asarray(step(x, u)).ravel()
-    return times, planner.failures
+        x = loop.advance(x, u, 0.0)
+    return out
+
+
+def scenes() -> dict:
+    """The three synthetic scenes as ``(x0, scene, speed, markings, bounds, target_y)``."""
+    def empty(k, x):
+        return np.zeros((0, H, 2)), None
+
+    def stopped(k, x):
+        return np.tile([[80.0, 1.75]], (H, 1))[None], np.full(H, 80.0 - 4.7 - 2.0)
+
+    def gap(k, x):
+        t0 = k * DT
+        cars = np.stack([np.stack([off + 22.0 * (t0 + T), np.full(H, 1.75)], axis=1) for off in (30.0, -30.0)])
+        return cars, None
+
+    return {
+        "lane_keeping": ([0, 23, 1.2, 0, 0, 0], empty, 25.0, [0.0, 3.5], (-1.75, 5.25), 1.75),
+        "stopped_vehicle": ([0, 20, 1.75, 0, 0, 0], stopped, 20.0, [0.0, 3.5], (-1.75, 5.25), 1.75),
+        "merge_into_gap": ([0, 22, -1.75, 0, 0, 0], gap, 22.0, [0.0], (-3.5, 3.5), 1.75),
+    }
+
+
+def summary(runs: dict[str, dict[str, list]]) -> dict:
+    plan = np.concatenate([r["plan"] for r in runs.values()]) * 1000.0
+    solve = np.concatenate([r["solve"] for r in runs.values()]) * 1000.0
+    return {
+        "steps": len(plan),
+        "plan_median_ms": round(float(np.median(plan)), 2), "plan_p95_ms": round(float(np.percentile(plan, 95)), 2),
+        "plan_max_ms": round(float(plan.max()), 2),
+        "solve_median_ms": round(float(np.median(solve)), 2),
+        "solve_p95_ms": round(float(np.percentile(solve, 95)), 2),
+        "solver_failures": int(sum(not s for r in runs.values() for s in r["solved"])),
+        "failsafe_steps": int(sum(sum(r["failsafe"]) for r in runs.values())),
+        "per_scene_plan_median_ms": {n: round(float(np.median(r["plan"])) * 1000.0, 2) for n, r in runs.items()},
+    }
 
 
 def main() -> None:
-    horizon_t = DT * np.arange(1, 26)
-
-    def gap(k: int) -> np.ndarray:
-        t0 = k * DT
-        return np.stack([np.stack([off + 22.0 * (t0 + horizon_t), np.full(25, 1.75)], axis=1) for off in (30.0, -30.0)])
-
-    scenes = {
-        "lane_keeping": closed_loop([0, 23, 1.2, 0, 0, 0], lambda k: np.zeros((0, 25, 2)), 50, 25.0,
-                                    [0.0, 3.5], (-1.75, 5.25), 1.75),
-        "stopped_vehicle": closed_loop([0, 20, 1.75, 0, 0, 0], lambda k: np.tile([[80.0, 1.75]], (25, 1))[None],
-                                       50, 20.0, [0.0, 3.5], (-1.75, 5.25), 1.75),
-        "merge_into_gap": closed_loop([0, 22, -1.75, 0, 0, 0], gap, 50, 22.0, [0.0], (-3.5, 3.5), 1.75),
-    }
-    all_times = np.concatenate([np.array(t) for t, _ in scenes.values()]) * 1000.0
-    print(json.dumps({
-        "benchmark": "mpc_solve", **machine(),
-        "steps": len(all_times),
-        "median_ms": round(float(np.median(all_times)), 2),
-        "p95_ms": round(float(np.percentile(all_times, 95)), 2),
-        "max_ms": round(float(all_times.max()), 2),
-        "failures": int(sum(f for _, f in scenes.values())),
-        "per_scene_median_ms": {name: round(float(np.median(t)) * 1000.0, 2) for name, (t, _) in scenes.items()},
-    }, indent=2))
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--solvers", nargs="+", choices=["ipopt", "sqp"], default=["ipopt", "sqp"])
+    args = parser.parse_args()
+    results = {}
+    for mode in ("safe", "paper"):
+        for solver in args.solvers:
+            params = MPCParams(mode=mode, solver=solver)
+            runs = {name: closed_loop(params, *scene) for name, scene in scenes().items()}
+            results[f"{mode}/{solver}"] = summary(runs)
+    print(json.dumps({"benchmark": "mpc_plan", **machine(), "threads": 1, "results": results}, indent=2))
 
 
 if __name__ == "__main__":

@@ -45,7 +45,11 @@ def main() -> None:
         "scenarios_per_s": round(metrics["scenarios"] / wall, 3),
         "solve_median_ms": round(float(steps["solve_ms"].median()), 2),
         "solve_p95_ms": round(float(steps["solve_ms"].quantile(0.95)), 2),
+        "plan_median_ms": round(float(steps["plan_ms"].median()), 2),
+        "plan_p95_ms": round(float(steps["plan_ms"].quantile(0.95)), 2),
         "solver_failures": int((~steps["solved"].astype(bool)).sum()),
+        "failsafe_steps": int(steps["failsafe"].astype(bool).sum()),
+        "at_fault_collisions": {row["forecaster"]: row["at_fault"] for row in metrics["summary"]},
     }, indent=2))
 
 

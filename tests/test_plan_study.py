@@ -50,13 +50,17 @@ def test_ground_truth_forecast_is_the_recorded_future_and_cv_matches_it_at_first
     # rows with a full recorded 5-s future on the main carriageway
     rows = np.flatnonzero((test_scene.segment_position >= 4) & (np.asarray(test_scene.arrays["path"]) == 0))
     rows = rows[(rows + 25 < len(seg)) & (seg[np.minimum(rows + 25, len(seg) - 1)] == seg[rows])][:50]
-    gt = GroundTruthForecaster(25).forecast(test_scene, rows, np.full(len(rows), 5))
+    truth = GroundTruthForecaster(25).forecast(test_scene, rows, np.full(len(rows), 5))
+    gt = truth.positions
     np.testing.assert_array_equal(gt[:, 9, 0], test_scene.s[rows + 10])
     np.testing.assert_array_equal(gt[:, 24, 1], test_scene.d[rows + 25])
-    cv = ModelForecaster(KinematicPredictor("cv", 25, 0.2), FeatureConfig()).forecast(test_scene, rows,
-                                                                                      np.full(len(rows), 5))
+    assert (truth.sigma == 0).all()
+    cv_forecast = ModelForecaster(KinematicPredictor("cv", 25, 0.2, sigma=np.full((25, 2), 0.3)),
+                                  FeatureConfig()).forecast(test_scene, rows, np.full(len(rows), 5))
+    cv = cv_forecast.positions
     assert np.isfinite(cv).all()
     assert np.abs(cv[:, 0] - gt[:, 0]).max() < 0.5, "one step ahead constant velocity is within 0.5 m"
+    np.testing.assert_allclose(cv_forecast.sigma, 0.3)
 
 
 def test_closed_loop_is_finite_deterministic_and_scored(test_scene: RecordingScene) -> None:
@@ -67,8 +71,21 @@ def test_closed_loop_is_finite_deterministic_and_scored(test_scene: RecordingSce
     assert len(first.controls) == 25 and np.isfinite(first.states).all() and np.isfinite(first.controls).all()
     np.testing.assert_array_equal(first.states, again.states)
     assert (first.ittc >= 0).all() and (first.clearance >= 0).all()
-    # the EV moves forward and stays on the road
+    # the EV moves forward, never backwards, and stays on the road
     assert first.states[-1, 0] > first.states[0, 0] + 20.0 and not first.off_road.any()
+    assert (first.states[:, 1] >= 0).all()
+    assert first.plan_time_s.shape == (25,) and (first.plan_time_s >= first.solve_time_s).all()
+
+
+def test_with_a_perfect_forecast_the_ev_is_never_at_fault(test_scene: RecordingScene) -> None:
+    """Every scenario of the heavy-ramp test recording with GT forecasts: no at-fault contact, no road departure."""
+    loop = ClosedLoop()
+    traces = [loop.run(test_scene, sc, GroundTruthForecaster(25)) for sc in find_scenarios(test_scene, (0, 10))]
+    assert len(traces) >= 4
+    assert not any(t.at_fault.any() for t in traces)
+    assert not any(t.off_road.any() for t in traces)
+    assert all((t.states[:, 1] >= 0).all() for t in traces)
+    assert sum(t.merged for t in traces) >= 1, "it does merge"
 
 
 def test_povl_plan_writes_table_ii_outcomes_and_figures(short_prepared: Path, small_checkpoint: Path,
@@ -86,9 +103,13 @@ def test_povl_plan_writes_table_ii_outcomes_and_figures(short_prepared: Path, sm
     for row in metrics["summary"]:
         assert row["scenarios"] == metrics["scenarios"] <= 3
         assert row["solver_failures"] <= 0.2 * row["steps"]
+        assert row["at_fault"] + row["not_at_fault"] == row["collisions"]
+        assert row["plan_median_ms"] >= row["solve_median_ms"] > 0
+    strata = metrics["merges_by_density"]
+    assert sum(r["scenarios"] for r in strata) == metrics["scenarios"]
     assert json.loads((out / "metrics.json").read_text())["scenarios"] == metrics["scenarios"]
     table = (out / "table.md").read_text()
-    assert "(CV−POVL)/CV" in table and "3 m" in table and "solve_median_ms" in table
+    assert "(CV−POVL)/CV" in table and "3 m" in table and "plan_median_ms" in table and "recorded drivers" in table
     for name in ("plan_scenario.png", "plan_controls.png", "potential_field.png"):
         assert (out / "figures" / name).read_bytes()[:4] == b"\x89PNG"
     steps = (out / "steps.csv").read_text().splitlines()

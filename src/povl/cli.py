@@ -266,10 +266,19 @@ def evaluate(prepared_dir: Path, models: tuple[str, ...], out_dir: Path, max_sam
               help="Start steps (5 Hz) after each merging vehicle's first step on the acceleration lane.")
 @click.option("--max-scenarios", type=click.IntRange(min=1), default=None,
               help="Run at most this many scenarios, spread evenly over all of them (default: all).")
+@click.option("--mode", type=click.Choice(["safe", "paper"]), default="safe", show_default=True,
+              help="safe: headway, lag and road constraints, fail-safe braking, σ-widened field; "
+                   "paper: the paper's cost and bounds only.")
+@click.option("--solver", type=click.Choice(["ipopt", "sqp"]), default="ipopt", show_default=True,
+              help="IPOPT, or CasADi's SQP method with qpOASES.")
+@click.option("--sigma-factor", type=click.FloatRange(min=0.0, max=5.0), default=1.0, show_default=True,
+              help="Safe mode: obstacle fields and constraint margins grow by this many forecast σ.")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel processes (default: cores).")
 def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, start_offsets: str,
-         max_scenarios: int | None, workers: int | None) -> None:
+         max_scenarios: int | None, mode: str, solver: str, sigma_factor: float, workers: int | None) -> None:
     """Closed-loop merging study on the test recordings with the MPC: Table II, outcomes and figures."""
+    from povl.plan.closed_loop import ClosedLoopParams
+    from povl.plan.mpc import MPCParams, SafetyParams
     from povl.plan.study import run_study
 
     try:
@@ -278,7 +287,8 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, st
         raise PovlInputError(f"--start-offsets expects comma-separated integers, got {start_offsets!r}") from None
     if any(v < 0 for v in offsets):
         raise PovlInputError("--start-offsets must not be negative")
-    run_study(prepared_dir, out_dir, None if no_model else checkpoint, offsets, max_scenarios, workers)
+    params = ClosedLoopParams(mpc=MPCParams(mode=mode, solver=solver, safety=SafetyParams(sigma_factor=sigma_factor)))
+    run_study(prepared_dir, out_dir, None if no_model else checkpoint, offsets, max_scenarios, workers, params)
     click.echo((out_dir / "table.md").read_text(encoding="utf-8"))
 
 

@@ -215,7 +215,7 @@ class ClosedLoop:
                 manoeuvre = merge_profile(float(x[0]), float(x[1]), lane_speed, p.gap.merge_accel, mpc.dt,
                                           mpc.horizon)
                 committed = gap_accepted(others, x[0], manoeuvre, vehicle.length, MERGE_SLOT + 1, p.gap,
-                                         mpc.sigma_factor, mpc.dt)
+                                         mpc.safety, mpc.sigma_factor, mpc.dt)
             target_slot = MERGE_SLOT + 1 if committed else MERGE_SLOT
             s0 = np.array([x[0]])
             target_y = float(0.5 * (road.boundary_d(target_slot, s0) + road.boundary_d(target_slot + 1, s0))[0])
@@ -236,7 +236,7 @@ class ClosedLoop:
             result = self.planner.plan(
                 x, u, forecast.positions[field_rows], markings, bounds, target_y, speed,
                 np.stack([others.length, others.width], axis=1)[field_rows], forecast.sigma[field_rows],
-                curvature, lead, lag,
+                curvature, lead, lag, changing,
             )
             u = result.control
             x = self.advance(x, u, float(curvature(np.array([x[0] + 0.5 * x[1] * mpc.dt]))[0]))
@@ -296,7 +296,7 @@ class ClosedLoop:
         if not hit.any():
             return float(gap.min()), False, False
         lateral = float(ego_velocity(x)[1])
-        blame = at_fault(self.params.fault, float(x[0]), float(x[2]), float(x[1]), lateral,
+        blame = at_fault(self.params.fault, float(x[0]), float(x[2]), vehicle.length, float(x[1]), lateral,
                          self._steps_in_lane(slots) * self.params.mpc.dt, scene.s[near][hit], scene.d[near][hit])
         return float(gap.min()), True, blame
 

@@ -12,7 +12,8 @@ The fault rule follows nuPlan's at-fault collisions:
 * the EV hits a vehicle whose centre is ahead of its own: the EV's fault;
 * a vehicle whose centre is behind the EV's hits it: not the EV's fault when the EV is stationary or
   has kept its lane for the last ``cut_in_s`` seconds; the EV's fault when it entered that lane
-  within ``cut_in_s`` (it cut in) or is moving sideways towards that vehicle.
+  within ``cut_in_s`` (it cut in), or when that vehicle's centre is beside the EV (not behind its
+  rear bumper) and the EV moves sideways towards it (a side swipe).
 """
 
 from __future__ import annotations
@@ -59,7 +60,7 @@ class FaultRule:
     sideways_speed: float = 0.2
 
 
-def at_fault(rule: FaultRule, ev_s: float, ev_d: float, ev_speed: float, ev_lateral_speed: float,
+def at_fault(rule: FaultRule, ev_s: float, ev_d: float, ev_length: float, ev_speed: float, ev_lateral_speed: float,
              since_lane_change_s: float, other_s: NDArray[np.float64], other_d: NDArray[np.float64]) -> bool:
     """Whether a contact with the vehicles at ``(other_s, other_d)`` (the overlapping ones) is the EV's fault."""
     ahead = other_s > ev_s
@@ -67,5 +68,6 @@ def at_fault(rule: FaultRule, ev_s: float, ev_d: float, ev_speed: float, ev_late
         return True
     if ev_speed < rule.stationary_speed:
         return False
-    towards = np.sign(other_d - ev_d) * ev_lateral_speed > rule.sideways_speed
+    beside = other_s >= ev_s - 0.5 * ev_length
+    towards = beside & (np.sign(other_d - ev_d) * ev_lateral_speed > rule.sideways_speed)
     return bool(since_lane_change_s < rule.cut_in_s or towards.any())

@@ -51,9 +51,11 @@ class SafetyParams:
         failsafe_decel: [m/s^2] the fail-safe's braking, about a car's physical limit on dry asphalt.
         brake_force: [kN] the lower force bound in this mode (8 m/s^2 for the 1500-kg car).
         sigma_factor: kappa: obstacle fields and constraint margins grow by ``kappa sigma`` per step.
+        lane_change_lateral_weight: Q3's lateral weight while a lane change is under way (the paper's
+            1.5 lets a neighbour's field hold the EV on the marking).
     """
 
-    standstill_gap: float = 2.0
+    standstill_gap: float = 1.0
     time_headway: float = 0.5
     lag_time_gap: float = 0.5
     slack_weight: float = 2000.0
@@ -61,6 +63,7 @@ class SafetyParams:
     failsafe_decel: float = 8.0
     brake_force: float = -12.0
     sigma_factor: float = 1.0
+    lane_change_lateral_weight: float = 8.0
 
 
 @dataclass(frozen=True)
@@ -214,6 +217,7 @@ class MPCPlanner:
         self._markings = opti.parameter(p.max_markings)
         self._bounds = opti.parameter(2, n)  # right and left road boundary y [m] at each horizon step
         self._ref = opti.parameter(2)  # y_des [m], u_des [m/s]
+        self._q_lateral = opti.parameter()  # Q3's lateral weight of this plan
         scale = ca.diag(ca.vertcat(1000.0, 1.0))
         cost = 0
         opti.subject_to(self._x[:, 0] == self._x0)
@@ -236,7 +240,7 @@ class MPCPlanner:
             for j in range(p.max_obstacles):
                 env += scaled_vehicle_field(p.field, px, py, self._obs_x[j, k], self._obs_y[j, k],
                                             self._obs_sx[j, k], self._obs_sy[j, k])
-            cost += env + p.q_lateral * (py - self._ref[0]) ** 2 + p.q_speed * (speed - self._ref[1]) ** 2
+            cost += env + self._q_lateral * (py - self._ref[0]) ** 2 + p.q_speed * (speed - self._ref[1]) ** 2
         if p.safe:
             self._lead = opti.parameter(n)  # s_k + h u_k may not exceed this [m]
             self._lag = opti.parameter(n)  # s_k may not fall below this [m]
@@ -294,6 +298,7 @@ class MPCPlanner:
         curvature: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
         leader_limit: NDArray[np.float64] | None = None,
         lag_limit: NDArray[np.float64] | None = None,
+        changing_lane: bool = False,
     ) -> PlanResult:
         """Plan from ``state`` ``(6,)`` [Frenet frame, see :mod:`povl.plan.vehicle`].
 
@@ -310,6 +315,9 @@ class MPCPlanner:
             curvature: the reference path's curvature [1/m] as a function of ``s`` (default: straight).
             leader_limit, lag_limit: ``(horizon,)`` bounds of the safe mode's constraints [m]
                 (:mod:`povl.plan.safety`; default: none).
+            changing_lane: a lane change is under way; the safe mode then weighs the lateral target
+                with ``safety.lane_change_lateral_weight`` so that the EV finishes it rather than
+                hovering on the marking.
         """
         started = time.perf_counter()
         p = self.params
@@ -337,6 +345,8 @@ class MPCPlanner:
         bounds = np.asarray(road_bounds, dtype=np.float64)
         opti.set_value(self._bounds, np.broadcast_to(bounds.reshape(-1, 2), (n, 2)).T)
         opti.set_value(self._ref, [target_y, target_speed])
+        lane_change = p.safe and changing_lane
+        opti.set_value(self._q_lateral, p.safety.lane_change_lateral_weight if lane_change else p.q_lateral)
         if p.safe:
             opti.set_value(self._lead, np.full(n, FAR) if leader_limit is None else np.minimum(leader_limit, FAR))
             opti.set_value(self._lag, np.full(n, -FAR) if lag_limit is None else np.maximum(lag_limit, -FAR))

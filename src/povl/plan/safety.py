@@ -12,12 +12,13 @@ EV will likely be at each horizon step (the shifted previous plan).
 * **Lag**: during a lane change (and for 2 s after the EV's centre enters the target lane), every
   target-lane vehicle whose centre is behind the EV's now: ``s_k`` must stay ahead of its front by the
   standstill gap, ``lag_time_gap`` times its predicted speed and ``kappa sigma_s``.
-* **Gap acceptance** (the rule is a time gap, not MOBIL's safe deceleration): the EV may change into
-  the target lane when, at every horizon step at which a target-lane vehicle is predicted in that
-  lane, the bumper gap ahead of the EV is at least ``max(gap_min, gap_time * u)`` and the gap behind it
-  at least ``max(gap_min, gap_time * v_lag)``, both widened by ``kappa sigma_s``: the whole 5-s
-  manoeuvre (the EV moving its speed towards the lane's at ``merge_accel``, :func:`merge_profile`),
-  every vehicle of the lane in perception range.
+* **Gap acceptance** (a time-gap rule, not MOBIL's safe deceleration): the EV may change into the
+  target lane when, at every horizon step at which a target-lane vehicle is predicted in that lane,
+  the bumper gap ahead of the EV is at least ``d_0 + h u`` and the gap behind it at least
+  ``d_0 + lag_time_gap * v_lag`` (the leader and lag constraints' own gaps, so that an accepted gap
+  is one the constrained plan can keep), widened by ``kappa sigma_s``: the whole 5-s manoeuvre (the
+  EV moving its speed towards the lane's at ``merge_accel``, :func:`merge_profile`), every vehicle of
+  the lane in perception range.
 """
 
 from __future__ import annotations
@@ -35,9 +36,8 @@ class GapRule:
     """Gap acceptance and target speed.
 
     Attributes:
-        gap_time: [s] time gap to keep ahead of and behind the EV in the target lane.
-        gap_min: [m] the smallest bumper gap accepted.
         merge_accel: [m/s^2] the speed change towards the target lane's speed the gap is checked with.
+        check_steps: horizon steps the gap is checked over (the manoeuvre's duration).
         corridor_margin: [m] added on both sides of the EV's lateral corridor.
         lane_speed_window: |s| distance [m] of target-lane vehicles whose mean speed is the target speed.
         free_speed: [m/s] target speed when the target lane is empty.
@@ -46,9 +46,8 @@ class GapRule:
         end_margin: [m] the EV's front stops this far before the lane's end.
     """
 
-    gap_time: float = 0.8
-    gap_min: float = 3.0
     merge_accel: float = 1.5
+    check_steps: int = 25
     corridor_margin: float = 0.3
     lane_speed_window: float = 60.0
     free_speed: float = 25.0
@@ -108,11 +107,13 @@ def lag_limit(others: Others, ev_s: float, ev_length: float, target_slot: int, s
 
 
 def gap_accepted(others: Others, ev_s: float, s_expected: NDArray[np.float64], ev_length: float,
-                 target_slot: int, rule: GapRule, sigma_factor: float, dt: float) -> bool:
-    """Whether every target-lane vehicle leaves the gaps of :class:`GapRule` over the whole horizon."""
+                 target_slot: int, rule: GapRule, safety: SafetyParams, sigma_factor: float, dt: float) -> bool:
+    """Whether every target-lane vehicle leaves the gaps of the leader and lag constraints over
+    ``rule.check_steps`` steps of the manoeuvre ``s_expected`` ``(H,)``."""
     if len(others.s_now) == 0:
         return True
     in_lane = others.slot == target_slot
+    in_lane[:, rule.check_steps:] = False
     ev_speed = np.diff(np.concatenate([[ev_s], s_expected])) / dt
     half = 0.5 * (others.length[:, None] + ev_length)
     margin = sigma_factor * others.sigma[..., 0]
@@ -120,8 +121,8 @@ def gap_accepted(others: Others, ev_s: float, s_expected: NDArray[np.float64], e
     ahead = (others.s_now > ev_s)[:, None]
     gap_ahead = s_other - s_expected[None, :] - half - margin
     gap_behind = s_expected[None, :] - s_other - half - margin
-    need_ahead = np.maximum(rule.gap_min, rule.gap_time * np.maximum(ev_speed, 0.0))[None, :]
-    need_behind = np.maximum(rule.gap_min, rule.gap_time * np.maximum(others.speed, 0.0))
+    need_ahead = (safety.standstill_gap + safety.time_headway * np.maximum(ev_speed, 0.0))[None, :]
+    need_behind = safety.standstill_gap + safety.lag_time_gap * np.maximum(others.speed, 0.0)
     short = np.where(ahead, gap_ahead < need_ahead, gap_behind < need_behind)
     return not bool((in_lane & short).any())
 

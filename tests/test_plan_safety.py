@@ -1,0 +1,106 @@
+"""The safe planner's rules on hand-made scenes: leader and lag limits, gap acceptance, target speed,
+oriented-box collisions and whose fault they are."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from povl.plan.collisions import FaultRule, at_fault, box_corners, boxes_overlap
+from povl.plan.mpc import FAR, SafetyParams
+from povl.plan.safety import (
+    GapRule,
+    Others,
+    gap_accepted,
+    lag_limit,
+    leader_limit,
+    merge_profile,
+    predicted_speed,
+    target_speed,
+)
+
+DT, H = 0.2, 25
+T = DT * np.arange(1, H + 1)
+CAR = (4.7, 1.85)
+
+
+def others_at(s0: list[float], d: list[float], speed: list[float], slot: list[int]) -> Others:
+    """Vehicles driving at constant speed and lateral position."""
+    s_now, d_now, v = np.array(s0), np.array(d), np.array(speed)
+    positions = np.stack([s_now[:, None] + v[:, None] * T[None, :], np.repeat(d_now[:, None], H, axis=1)], axis=2)
+    return Others(s_now, d_now, positions, np.zeros_like(positions), predicted_speed(s_now, positions, DT),
+                  np.full(len(s0), CAR[0]), np.full(len(s0), CAR[1]), np.repeat(np.array(slot)[:, None], H, axis=1))
+
+
+def test_leader_limit_is_the_nearest_vehicle_ahead_in_the_corridor() -> None:
+    safety = SafetyParams()
+    scene = others_at([40.0, 25.0, 60.0, -10.0], [1.75, 5.25, 1.9, 1.75], [10.0, 10.0, 10.0, 30.0], [1, 2, 1, 1])
+    limit = leader_limit(scene, 0.0, CAR[0], (0.5, 3.0), safety, 1.0)
+    # vehicle 0 (40 m ahead, same lane) binds; 1 is in the next lane, 3 is behind
+    np.testing.assert_allclose(limit, 40.0 + 10.0 * T - CAR[0] - safety.standstill_gap)
+    assert (leader_limit(scene, 0.0, CAR[0], (-3.0, -1.0), safety, 1.0) == FAR).all()
+    spread = others_at([40.0], [1.75], [10.0], [1])
+    spread.sigma[..., 0] = 2.0
+    assert leader_limit(spread, 0.0, CAR[0], (0.5, 3.0), safety, 1.5)[0] == pytest.approx(limit[0] - 3.0)
+
+
+def test_lag_limit_keeps_the_ev_ahead_of_the_target_lanes_follower() -> None:
+    safety = SafetyParams()
+    scene = others_at([-20.0, 30.0], [5.25, 5.25], [20.0, 20.0], [2, 2])
+    limit = lag_limit(scene, 0.0, CAR[0], 2, safety, 0.0)
+    np.testing.assert_allclose(limit, -20.0 + 20.0 * T + CAR[0] + safety.standstill_gap + safety.lag_time_gap * 20.0)
+    assert (lag_limit(scene, 0.0, CAR[0], 1, safety, 0.0) == -FAR).all()
+
+
+def test_gap_acceptance_over_the_whole_manoeuvre() -> None:
+    rule, safety = GapRule(), SafetyParams()
+    ev = merge_profile(0.0, 20.0, 20.0, rule.merge_accel, DT, H)
+    np.testing.assert_allclose(ev, 20.0 * T)
+    wide = others_at([40.0, -40.0], [5.25, 5.25], [20.0, 20.0], [1, 1])
+    assert gap_accepted(wide, 0.0, ev, CAR[0], 1, rule, safety, 0.0, DT)
+    # a follower 30 m behind closing at 10 m/s reaches the EV within the 5 s: rejected
+    closing = others_at([40.0, -30.0], [5.25, 5.25], [20.0, 30.0], [1, 1])
+    assert not gap_accepted(closing, 0.0, ev, CAR[0], 1, rule, safety, 0.0, DT)
+    # a leader 14 m ahead at the EV's speed: 9.3 m of bumper gap, less than d_0 + h u = 11 m
+    assert not gap_accepted(others_at([14.0], [5.25], [20.0], [1]), 0.0, ev, CAR[0], 1, rule, safety, 0.0, DT)
+    assert gap_accepted(others_at([17.0], [5.25], [20.0], [1]), 0.0, ev, CAR[0], 1, rule, safety, 0.0, DT)
+    # the same follower in another lane does not matter
+    assert gap_accepted(others_at([-30.0], [8.75], [30.0], [2]), 0.0, ev, CAR[0], 1, rule, safety, 0.0, DT)
+
+
+def test_target_speed_from_the_lane_the_leader_and_the_lane_end() -> None:
+    rule = GapRule()
+    lane = others_at([-30.0, 30.0], [5.25, 5.25], [22.0, 24.0], [1, 1])
+    assert target_speed(lane, 0.0, 20.0, CAR[0], (0.5, 3.0), 1, None, rule) == pytest.approx(23.0)
+    queued = others_at([-30.0, 30.0, 20.0], [5.25, 5.25, 1.75], [22.0, 24.0, 3.0], [1, 1, 0])
+    assert target_speed(queued, 0.0, 20.0, CAR[0], (0.5, 3.0), 1, None, rule) == pytest.approx(3.0)
+    end = target_speed(lane, 0.0, 20.0, CAR[0], (0.5, 3.0), 1, 50.0, rule)
+    assert end == pytest.approx(np.sqrt(2 * rule.end_decel * (50.0 - rule.end_margin - CAR[0] / 2)))
+    assert target_speed(lane, 0.0, 20.0, CAR[0], (0.5, 3.0), 1, 1.0, rule) == 0.0, "no floor"
+
+
+def test_oriented_boxes_overlap_only_when_they_touch() -> None:
+    ego = box_corners(np.array([0.0]), np.array([0.0]), np.array([0.0]), np.array([4.7]), np.array([1.85]))[0]
+    s = np.array([4.6, 4.8, 0.0, 0.0, 3.6])
+    d = np.array([0.0, 0.0, 1.8, 1.9, 1.6])
+    heading = np.array([0.0, 0.0, 0.0, 0.0, 0.6])
+    hit = boxes_overlap(ego, box_corners(s, d, heading, np.full(5, 4.7), np.full(5, 1.85)))
+    # bumper to bumper 10 cm overlap / 10 cm apart; side by side 5 cm overlap / 5 cm apart; a rotated car's
+    # corner reaching into the ego box although its axis-aligned footprint would not
+    assert hit.tolist() == [True, False, True, False, True]
+
+
+def test_fault_rule() -> None:
+    rule = FaultRule()
+    # hitting what is ahead is always the EV's fault
+    car = CAR[0]
+    assert at_fault(rule, 0.0, 0.0, car, 10.0, 0.0, 100.0, np.array([4.0]), np.array([0.0]))
+    # struck from behind while keeping the lane, or standing: not the EV's fault
+    assert not at_fault(rule, 0.0, 0.0, car, 10.0, 0.0, 100.0, np.array([-4.0]), np.array([0.0]))
+    assert not at_fault(rule, 0.0, 0.0, car, 0.0, 0.0, 0.2, np.array([-4.0]), np.array([0.0]))
+    # struck from behind within 2 s of entering the lane (a cut-in)
+    assert at_fault(rule, 0.0, 0.0, car, 10.0, 0.0, 1.0, np.array([-4.0]), np.array([0.0]))
+    # moving sideways into a vehicle beside it is a side swipe; settling in its lane in front of a
+    # truck that runs into its rear is not
+    assert at_fault(rule, 0.0, 0.0, car, 10.0, 0.5, 100.0, np.array([-2.0]), np.array([1.5]))
+    assert not at_fault(rule, 0.0, 0.0, car, 10.0, -0.5, 100.0, np.array([-10.0]), np.array([-0.2]))
