@@ -88,11 +88,18 @@ def main() -> None:
     parser.add_argument("--solvers", nargs="+", choices=["ipopt", "sqp"], default=["ipopt", "sqp"])
     args = parser.parse_args()
     results = {}
-    for mode in ("safe", "paper"):
-        for solver in args.solvers:
-            params = MPCParams(mode=mode, solver=solver)
-            runs = {name: closed_loop(params, *scene) for name, scene in scenes().items()}
-            results[f"{mode}/{solver}"] = summary(runs)
+    stdout = os.dup(1)
+    with open(os.devnull, "w") as devnull:
+        os.dup2(devnull.fileno(), 1)  # qpOASES prints its licence banner from C on every construction
+        try:
+            for mode in ("safe", "paper"):
+                for solver in args.solvers:
+                    params = MPCParams(mode=mode, solver=solver)
+                    runs = {name: closed_loop(params, *scene) for name, scene in scenes().items()}
+                    results[f"{mode}/{solver}"] = summary(runs)
+        finally:
+            os.dup2(stdout, 1)
+            os.close(stdout)
     print(json.dumps({"benchmark": "mpc_plan", **machine(), "threads": 1, "results": results}, indent=2))
 
 
