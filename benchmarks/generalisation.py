@@ -16,6 +16,7 @@ schedule decays over it).
 Usage:
     python benchmarks/generalisation.py loso --tag full --iterations 3000 [--extra povl_data/benchmark-wide]
     python benchmarks/generalisation.py split --tag seeds --seeds 1 2 --iterations 3000
+    python benchmarks/generalisation.py split --tag abl-no-flags --train-args=--no-flags --iterations 2000
     python benchmarks/generalisation.py summary --tag full
 """
 
@@ -158,7 +159,8 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=3000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--fold", type=int, action="append", default=None, help="Only these held-out locations.")
-    parser.add_argument("--train-args", default="", help="Extra options for povl train, quoted.")
+    parser.add_argument("--train-args", default="",
+                        help='Extra options for povl train, quoted and attached: --train-args="--no-flags".')
     args = parser.parse_args()
     tag_dir = args.out / args.tag
     if args.mode == "summary":

@@ -42,7 +42,7 @@ def demo_run(short_dataset: Path, splits: Path, tmp_path_factory: pytest.TempPat
 def _results(out: Path) -> tuple[dict, list, list]:
     evaluation = json.loads((out / "evaluation" / "metrics.json").read_text())
     planning = json.loads((out / "planning" / "metrics.json").read_text())
-    outcomes = [{k: v for k, v in row.items() if not k.startswith("solve_")} for row in planning["summary"]]
+    outcomes = [{k: v for k, v in row.items() if not k.endswith("_ms")} for row in planning["summary"]]  # not timings
     return evaluation["models"], planning["table_ii"], outcomes
 
 
@@ -58,7 +58,8 @@ def test_demo_report_holds_every_table_and_figure(demo_run) -> None:
     for rel, _ in FIGURES:
         assert f"]({rel})" in markdown and (out / rel).read_bytes()[:4] == b"\x89PNG"
     page = (out / "report.html").read_text()
-    assert page.count("<table>") == 5  # stages, prediction (cumulative, at-step), Table II, planning outcomes
+    # stages, prediction (cumulative, at-step), Table II, planning outcomes, merges per density stratum
+    assert page.count("<table>") == 6
     assert page.count("data:image/png;base64,") == len(FIGURES)
 
 
