@@ -196,7 +196,12 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
     _stage(out, "evaluate", eval_key, [evaluation / "table.md", evaluation / "metrics.json"], do_evaluate, log)
 
     planning = out / "planning"
-    plan_key = {"train": train_key, "scenarios": config.plan_scenarios, "offsets": list(config.start_offsets)}
+    from povl.plan.closed_loop import ClosedLoopParams
+    from povl.plan.mpc import PLANNER_VERSION
+
+    # the planner's settings and version are in the key: a changed planner replans
+    plan_key = {"train": train_key, "scenarios": config.plan_scenarios, "offsets": list(config.start_offsets),
+                "planner": PLANNER_VERSION, "params": asdict(ClosedLoopParams())}
 
     def do_plan() -> dict[str, Any]:
         from povl.plan.study import run_study
