@@ -19,7 +19,7 @@ from povl.atomic import atomic_path, write_json_atomic, write_text_atomic
 from povl.data import ExidRoad, Recording, read_recording
 from povl.errors import PovlInputError
 from povl.eval.metrics import ade_fde, gaussian_nll, rmse_at_step, rmse_cumulative, squared_mahalanobis
-from povl.features import FeatureConfig, make_batch, open_prepared, road_of
+from povl.features import Batch, FeatureConfig, PreparedRecording, make_batch, open_prepared, road_of
 from povl.models import (
     KinematicPredictor,
     LinearResidualPredictor,
@@ -78,6 +78,16 @@ def sample_sites(record: dict[str, Any], site: str, direction: NDArray[np.int64]
     return np.asarray(labels, dtype=object)[inverse.ravel()]
 
 
+def calibration_batch(recordings: list[PreparedRecording], config: FeatureConfig, seed: int = 0) -> Batch | None:
+    """A seeded batch of up to ``CALIBRATION_SAMPLES`` train-split samples to fit the baselines on
+    (``None`` without a train split)."""
+    train = SplitSamples([r for r in recordings if r.split == "train"], config)
+    if len(train) == 0:
+        return None
+    batch, _ = train.batch(train.draw(np.random.default_rng([seed, 5]), min(CALIBRATION_SAMPLES, len(train))))
+    return batch
+
+
 def evaluate(
     prepared_dir: str | os.PathLike[str],
     out_dir: str | os.PathLike[str],
@@ -100,10 +110,9 @@ def evaluate(
     fit_manifest, fit_recordings = (manifest, recordings) if fit_dir is None else open_prepared(fit_dir)
     if FeatureConfig.from_json(fit_manifest["config"]) != config:
         raise PovlInputError(f"{fit_dir}: prepared with other feature settings than {prepared_dir}")
-    train = SplitSamples([r for r in fit_recordings if r.split == "train"], config)
-    if len(train) == 0:
+    calib = calibration_batch(fit_recordings, config, seed)
+    if calib is None:
         raise PovlInputError(f"{fit_dir or prepared_dir}: no training samples to fit the baselines on (--fit-on)")
-    calib, _ = train.batch(train.draw(np.random.default_rng([seed, 5]), min(CALIBRATION_SAMPLES, len(train))))
     predictors: list[Predictor] = []
     for kind in ("cv", "ca"):
         baseline = KinematicPredictor(kind, config.horizon, dt)

@@ -210,8 +210,8 @@ class ClosedLoop:
             if ev_slot > MERGE_SLOT:
                 committed = True
             elif not committed:
-                lane_speed = target_speed(others, x[0], float(x[1]), vehicle.length, (np.inf, np.inf),
-                                          MERGE_SLOT + 1, None, p.gap)
+                lane_speed = target_speed(others, x[0], float(x[1]), vehicle.length, None, MERGE_SLOT + 1, None,
+                                          p.gap)
                 manoeuvre = merge_profile(float(x[0]), float(x[1]), lane_speed, p.gap.merge_accel, mpc.dt,
                                           mpc.horizon)
                 committed = gap_accepted(others, x[0], manoeuvre, vehicle.length, MERGE_SLOT + 1, p.gap,
@@ -224,8 +224,7 @@ class ClosedLoop:
             lead = leader_limit(others, x[0], vehicle.length, corridor, mpc.safety, mpc.sigma_factor)
             if before_end is not None:  # the lane's end is a standing obstacle
                 lead = np.minimum(lead, before_end - p.gap.end_margin - 0.5 * vehicle.length)
-            changing = committed and (ev_slot == MERGE_SLOT or self._steps_in_lane(slots) * mpc.dt
-                                      < p.fault.cut_in_s)
+            changing = committed and (ev_slot == MERGE_SLOT or self._time_in_lane_s(slots) < p.fault.cut_in_s)
             lag = lag_limit(others, x[0], vehicle.length, target_slot, mpc.safety, mpc.sigma_factor) \
                 if changing else None
             speed = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, target_slot, before_end, p.gap)
@@ -244,11 +243,13 @@ class ClosedLoop:
             controls.append(u)
             results.append(result)
             slots.append(int(road.slot_of(x[:1], x[2:3])[0]))
-            gap, hit, blame = self._score(scene, scenario, t + 1, x, slots)
+            after = scene.rows_at(t + 1)
+            after = after[track_id[after] != scenario.track_id]
+            gap, hit, blame = self._score(scene, after, x, slots)
             clearance.append(gap)
             collision.append(hit)
             fault.append(blame)
-            ittc.append(self._ittc(scene, scenario, t + 1, x))
+            ittc.append(self._ittc(scene, after, x))
             off_road.append(bool(x[2] < road.boundary_d(0, x[:1])[0] or x[2] > road.boundary_d(road.n_slots, x[:1])[0]))
             if record:
                 trace_plans.append(result.states)
@@ -277,13 +278,10 @@ class ClosedLoop:
             self._recorded_merge(scene, scenario, len(results)), self._density(scene, scenario), *recorded,
         )
 
-    def _score(self, scene: RecordingScene, scenario: Scenario, step: int, x: NDArray[np.float64],
+    def _score(self, scene: RecordingScene, after: NDArray[np.int64], x: NDArray[np.float64],
                slots: list[int]) -> tuple[float, bool, bool]:
-        """Clearance [m], contact and the EV's fault after a step, against the recorded others."""
+        """Clearance [m], contact and the EV's fault after a step, against the recorded others at rows ``after``."""
         vehicle = self.params.mpc.vehicle
-        track_id = np.asarray(scene.arrays["track_id"])
-        after = scene.rows_at(step)
-        after = after[track_id[after] != scenario.track_id]
         if len(after) == 0:
             return np.inf, False, False
         gap = _gaps(scene, after, x, (vehicle.length, vehicle.width))
@@ -297,14 +295,11 @@ class ClosedLoop:
             return float(gap.min()), False, False
         lateral = float(ego_velocity(x)[1])
         blame = at_fault(self.params.fault, float(x[0]), float(x[2]), vehicle.length, float(x[1]), lateral,
-                         self._steps_in_lane(slots) * self.params.mpc.dt, scene.s[near][hit], scene.d[near][hit])
+                         self._time_in_lane_s(slots), scene.s[near][hit], scene.d[near][hit])
         return float(gap.min()), True, blame
 
-    def _ittc(self, scene: RecordingScene, scenario: Scenario, step: int, x: NDArray[np.float64]) -> float:
-        """Largest iTTC [1/s] after a step over the vehicles within ``ittc_range``."""
-        track_id = np.asarray(scene.arrays["track_id"])
-        after = scene.rows_at(step)
-        after = after[track_id[after] != scenario.track_id]
+    def _ittc(self, scene: RecordingScene, after: NDArray[np.int64], x: NDArray[np.float64]) -> float:
+        """Largest iTTC [1/s] after a step over the vehicles at rows ``after`` within ``ittc_range``."""
         close = after[np.hypot(scene.s[after] - x[0], scene.d[after] - x[2]) <= self.params.ittc_range]
         if len(close) == 0:
             return 0.0
@@ -312,11 +307,10 @@ class ClosedLoop:
                           np.stack([scene.vs[close], scene.vd[close]], axis=1))
         return float(itt.max())
 
-    @staticmethod
-    def _steps_in_lane(slots: list[int]) -> int:
-        """Steps since the EV's centre last changed slot (all steps when it never did)."""
+    def _time_in_lane_s(self, slots: list[int]) -> float:
+        """Seconds since the EV's centre last changed slot (inf when it has not in this scenario)."""
         changes = np.flatnonzero(np.diff(slots) != 0)
-        return len(slots) - 1 - int(changes[-1]) - 1 if len(changes) else 10**6
+        return (len(slots) - 2 - int(changes[-1])) * self.params.mpc.dt if len(changes) else np.inf
 
     @staticmethod
     def _lane_end(scene: RecordingScene, scenario: Scenario) -> float:

@@ -37,7 +37,8 @@ def pick_scenario(scenarios: Sequence[Scenario], outcomes: pd.DataFrame) -> Scen
 
 
 def plot_study_figures(prepared_dir: Path, checkpoint: Path | None, scenarios: Sequence[Scenario],
-                       outcomes: pd.DataFrame, out_dir: Path, params: ClosedLoopParams) -> None:
+                       outcomes: pd.DataFrame, out_dir: Path, params: ClosedLoopParams,
+                       cv_sigma: np.ndarray | None = None) -> None:
     """Re-run the chosen scenario with every forecaster (recording the plans) and draw the three figures."""
     from povl.plan.study import make_forecasters
 
@@ -48,7 +49,7 @@ def plot_study_figures(prepared_dir: Path, checkpoint: Path | None, scenarios: S
     prepared = next(r for r in recordings if r.recording_id == scenario.recording_id)
     scene = load_scene(prepared, records[scenario.recording_id], 1.0 / config.sample_rate_hz, scenario.road_key)
     loop = ClosedLoop(params)
-    traces = {f.name: loop.run(scene, scenario, f, record=True) for f in make_forecasters(checkpoint, config)}
+    traces = {f.name: loop.run(scene, scenario, f, record=True) for f in make_forecasters(checkpoint, config, cv_sigma)}
     plot_scenario(scene, scenario, traces, out_dir / "plan_scenario.png")
     plot_controls(traces, params.mpc.dt, out_dir / "plan_controls.png")
     plot_potential_field(scene, scenario, traces, loop, out_dir / "potential_field.png")

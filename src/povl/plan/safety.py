@@ -127,13 +127,17 @@ def gap_accepted(others: Others, ev_s: float, s_expected: NDArray[np.float64], e
     return not bool((in_lane & short).any())
 
 
-def target_speed(others: Others, ev_s: float, ev_speed: float, ev_length: float, corridor: tuple[float, float],
-                 target_slot: int, lane_end: float | None, rule: GapRule) -> float:
+def target_speed(others: Others, ev_s: float, ev_speed: float, ev_length: float,
+                 corridor: tuple[float, float] | None, target_slot: int, lane_end: float | None,
+                 rule: GapRule) -> float:
     """Target speed [m/s]: the target lane's mean speed nearby (``free_speed`` if empty), capped by the
-    own-lane leader's speed when it is within ``leader_window`` and, while the EV must stay on the
-    acceleration lane, by the speed from which it stops at ``end_decel`` before the lane's end."""
+    speed of the leader in ``corridor`` when it is within ``leader_window`` (``None``: no cap) and,
+    while the EV must stay on the acceleration lane, by the speed from which it stops at
+    ``end_decel`` before the lane's end."""
     near = (others.slot[:, 0] == target_slot) & (np.abs(others.s_now - ev_s) <= rule.lane_speed_window)
     speed = float(others.speed[near, 0].mean()) if near.any() else rule.free_speed
+    if corridor is None:
+        return max(speed if lane_end is None else min(speed, _stopping_speed(ev_s, ev_length, lane_end, rule)), 0.0)
     lo, hi = corridor
     d = others.d_now
     in_corridor = (d + 0.5 * others.width > lo) & (d - 0.5 * others.width < hi)
@@ -142,9 +146,14 @@ def target_speed(others: Others, ev_s: float, ev_speed: float, ev_length: float,
     if leaders.any():
         speed = min(speed, float(others.speed[leaders, :5].mean(axis=1)[np.argmin(gap[leaders])]))
     if lane_end is not None:
-        room = max(lane_end - rule.end_margin - ev_s - 0.5 * ev_length, 0.0)
-        speed = min(speed, float(np.sqrt(2.0 * rule.end_decel * room)))
+        speed = min(speed, _stopping_speed(ev_s, ev_length, lane_end, rule))
     return max(speed, 0.0)
+
+
+def _stopping_speed(ev_s: float, ev_length: float, lane_end: float, rule: GapRule) -> float:
+    """The speed [m/s] from which the EV stops at ``end_decel`` with its front ``end_margin`` before ``lane_end``."""
+    room = max(lane_end - rule.end_margin - ev_s - 0.5 * ev_length, 0.0)
+    return float(np.sqrt(2.0 * rule.end_decel * room))
 
 
 def merge_profile(ev_s: float, ev_speed: float, lane_speed: float, accel: float, dt: float,

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
 from tqdm import tqdm
 
 from povl.atomic import atomic_path, write_json_atomic, write_text_atomic
@@ -37,32 +38,31 @@ from povl.plan.scenarios import RecordingScene, Scenario, find_scenarios, load_s
 DISTANCE_BINS_M = (3.0, 5.0, 7.0, 10.0, 20.0, 30.0, 50.0)
 DENSITY_BINS = (10.0, 25.0)  # main lane 1's vehicles per km: free, medium, dense
 SLACK_USED_M = 0.05  # a constraint's slack above this [m] counts as used
-CALIBRATION_SAMPLES = 20_000
 METRICS = (("ittc", "iTTC [1/s]"), ("jerk", "jerk [m/s³]"), ("force_kN", "force [kN]"))
 
 _WORKER: dict[str, Any] = {}
 
 
-def calibrated_cv(recordings: Sequence[Any], config: FeatureConfig, seed: int = 0) -> Any:
-    """Constant velocity with its per-step error scale fitted on the train split (unit scale without one)."""
+def cv_error_scale(recordings: Sequence[Any], config: FeatureConfig, seed: int = 0) -> NDArray[np.float64] | None:
+    """``(H, 2)`` constant velocity's per-step error scale [m] on the train split (``None`` without one)."""
+    from povl.eval.evaluate import calibration_batch
     from povl.models import KinematicPredictor
-    from povl.train.data import SplitSamples
 
+    calib = calibration_batch(list(recordings), config, seed)
+    if calib is None:
+        return None
     cv = KinematicPredictor("cv", config.horizon, 1.0 / config.sample_rate_hz)
-    train = SplitSamples([r for r in recordings if r.split == "train"], config)
-    if len(train):
-        calib, _ = train.batch(train.draw(np.random.default_rng([seed, 5]), min(CALIBRATION_SAMPLES, len(train))))
-        cv.calibrate(calib)
-    return cv
+    cv.calibrate(calib)
+    return cv.sigma
 
 
-def make_forecasters(checkpoint: Path | None, config: FeatureConfig, recordings: Sequence[Any] = ()
+def make_forecasters(checkpoint: Path | None, config: FeatureConfig, cv_sigma: NDArray[np.float64] | None = None
                      ) -> list[Forecaster]:
-    """GT, CV (its σ fitted on the train split of ``recordings``) and, given a checkpoint, POVL, as the
-    planner sees them; vehicles observed once get CV."""
-    from povl.models import NeuralPredictor, load_checkpoint
+    """GT, CV (with the per-step error scale ``cv_sigma``, :func:`cv_error_scale`; unit without) and, given a
+    checkpoint, POVL, as the planner sees them; vehicles observed once get CV."""
+    from povl.models import KinematicPredictor, NeuralPredictor, load_checkpoint
 
-    cv = calibrated_cv(recordings, config)
+    cv = KinematicPredictor("cv", config.horizon, 1.0 / config.sample_rate_hz, sigma=cv_sigma)
     out: list[Forecaster] = [GroundTruthForecaster(config.horizon), ModelForecaster(cv, config, fallback=cv)]
     if checkpoint is not None:
         model, _ = load_checkpoint(checkpoint)
@@ -70,7 +70,8 @@ def make_forecasters(checkpoint: Path | None, config: FeatureConfig, recordings:
     return out
 
 
-def _init_worker(prepared_dir: str, checkpoint: str | None, params: ClosedLoopParams) -> None:
+def _init_worker(prepared_dir: str, checkpoint: str | None, params: ClosedLoopParams,
+                 cv_sigma: NDArray[np.float64] | None) -> None:
     import torch
 
     torch.set_num_threads(1)
@@ -80,7 +81,7 @@ def _init_worker(prepared_dir: str, checkpoint: str | None, params: ClosedLoopPa
         records={r["recording_id"]: r for r in manifest["recordings"]},
         prepared={r.recording_id: r for r in recordings},
         dt=1.0 / config.sample_rate_hz,
-        forecasters=make_forecasters(Path(checkpoint) if checkpoint else None, config, recordings),
+        forecasters=make_forecasters(Path(checkpoint) if checkpoint else None, config, cv_sigma),
         loop=ClosedLoop(params),
         scenes={},
     )
@@ -157,7 +158,9 @@ def run_study(
     if not scenarios:
         raise PovlInputError(f"{prepared_dir}: the test recordings have no vehicle merging from an acceleration lane")
     workers = max(1, min(workers or os.cpu_count() or 1, len(scenarios)))
-    init = (str(prepared_dir), str(checkpoint) if checkpoint else None, params)
+    manifest, recordings = open_prepared(prepared_dir)
+    cv_sigma = cv_error_scale(recordings, FeatureConfig.from_json(manifest["config"]))  # once, not per worker
+    init = (str(prepared_dir), str(checkpoint) if checkpoint else None, params, cv_sigma)
     results: list[dict[str, Any]] = []
     progress = tqdm(total=len(scenarios), desc="plan", unit="scenario")
     if workers == 1:
@@ -197,7 +200,7 @@ def run_study(
     write_text_atomic(out_dir / "table.md", markdown_tables(metrics))
     from povl.plan.figures import plot_study_figures
 
-    plot_study_figures(prepared_dir, checkpoint, scenarios, outcomes, out_dir / "figures", params)
+    plot_study_figures(prepared_dir, checkpoint, scenarios, outcomes, out_dir / "figures", params, cv_sigma)
     return metrics
 
 

@@ -128,11 +128,8 @@ class Linearisation:
 
     def __call__(self, x0: np.ndarray, u0: np.ndarray, kappa: float = 0.0
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        a, b, c = (np.asarray(m) for m in self._jacobians(x0, u0, kappa))
-        augmented = np.zeros((9, 9))
-        augmented[:6, :6], augmented[:6, 6:8], augmented[:6, 8] = a, b, c.ravel()
-        phi = expm(augmented * self.dt)
-        return phi[:6, :6], phi[:6, 6:8], phi[:6, 8]
+        a, b, c = self.along(np.asarray(x0, np.float64)[None], np.asarray(u0, np.float64)[None], np.array([kappa]))
+        return a[0], b[0], c[0]
 
     def along(self, xs: np.ndarray, us: np.ndarray, kappas: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
