@@ -401,6 +401,24 @@ def inspect(tracks: Path, map_path: Path | None, json_out: Path | None) -> None:
     click.echo(json.dumps(summary, indent=2))
 
 
+@cli.command()
+@click.argument("tracks", type=click.Path(path_type=Path))
+@click.option("--model", type=click.Path(path_type=Path), default=DEFAULT_CHECKPOINT, show_default=True,
+              help="A checkpoint folder, or a model exported with povl export (.onnx).")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Forecast file to write (.parquet; schema in docs/forecasts.md).")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def predict(tracks: Path, model: Path, out: Path, as_json: bool) -> None:
+    """Stream a recording (exiD or highD NN_tracks.csv) frame by frame and write every vehicle's forecasts."""
+    from povl.online.forecast import predict_recording
+
+    summary = predict_recording(tracks, model, out, progress=not as_json)
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+    else:
+        click.echo(f"wrote {summary['forecasts']} forecasts of {summary['vehicles']} vehicles to {out}")
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Entry point: bad input exits with status 2 and one line on stderr, never a traceback."""
     try:

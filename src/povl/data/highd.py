@@ -165,7 +165,7 @@ def read_highd(tracks_path: str | Path) -> Recording:
         }
     )
     # lane markings in the new frame, ascending = from the right road edge to the left one
-    road = HighdRoad({UPPER: upper, LOWER: np.sort(-lower)})
+    road = HighdRoad({UPPER: upper, LOWER: np.sort(-lower)}, x_span)
     return Recording(
         recording_id=int(rec["id"].iloc[0]),
         location_id=int(rec["locationId"].iloc[0]),

@@ -68,9 +68,12 @@ class HighdRoad:
     Attributes:
         lane_markings: per driving direction, the lane-marking ``y`` [m] in the recording's frame,
             ascending, i.e. from the right road edge to the left one in the driving direction.
+        x_span: ``x`` [m] about which the upper carriageway was turned (``x' = x_span - x``), so
+            that positions can be taken back to highD's own frame.
     """
 
     lane_markings: dict[int, np.ndarray]
+    x_span: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -111,9 +112,12 @@ class SiteRoads:
         ids = np.asarray(lanelet_id, np.int64).copy()
         unknown = ids < 0
         if unknown.any() and self.lanelet_map is not None:
-            locator = LaneletLocator(self.lanelet_map, self.lanelets[:, 0].tolist())
-            ids[unknown] = locator.locate(np.asarray(x)[unknown], np.asarray(y)[unknown])
+            ids[unknown] = self._locator.locate(np.asarray(x)[unknown], np.asarray(y)[unknown])
         return ids
+
+    @cached_property
+    def _locator(self) -> LaneletLocator:
+        return LaneletLocator(self.lanelet_map, self.lanelets[:, 0].tolist())
 
     def lookup(self, lanelet_id: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
         """Road key (-1: not modelled), ramp index (-1: main lane) and role of each of ``lanelet_id``."""
@@ -139,12 +143,16 @@ def _lanelet_table(site: SiteLanelets) -> NDArray[np.int64]:
 
 
 def site_roads(recording: Recording) -> SiteRoads:
-    """The road models of a recording with the lanelets they cover.
+    """The road models of a recording with the lanelets they cover (see :func:`roads_of_site`)."""
+    return roads_of_site(recording.road)
+
+
+def roads_of_site(road: ExidRoad | HighdRoad) -> SiteRoads:
+    """The road models of a site with the lanelets they cover.
 
     exiD: the site file's lanelet roles where one exists (an error in it names the file), else the
     roles derived from the map.
     """
-    road = recording.road
     if isinstance(road, HighdRoad):
         return SiteRoads({direction: road_from_markings(m) for direction, m in sorted(road.lane_markings.items())})
     assert isinstance(road, ExidRoad)
