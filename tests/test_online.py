@@ -101,6 +101,22 @@ def test_online_features_equal_prepare_with_gaps_and_reused_ids(ramp_dataset: Pa
     assert restarts.sum() > recording.track_meta.shape[0], "gaps and a reused id restart observations"
 
 
+def test_five_hertz_ticks_give_the_same_features_as_the_recordings_rate(ramp_dataset: Path) -> None:
+    recording = read_recording(ramp_dataset / "data" / "02_tracks.csv")
+    config = FeatureConfig()
+    full_rate = OnlineScene.for_recording(recording, config)
+    ticks = OnlineScene(full_rate.roads, config, config.sample_rate_hz)
+    compared = 0
+    for frame in recording_frames(recording, full_rate.frame_step):
+        expected = full_rate.update(frame)
+        got = ticks.update(dataclasses.replace(frame, frame=frame.frame // full_rate.frame_step))
+        assert got is not None and expected is not None and got.step == expected.step
+        np.testing.assert_array_equal(got.track_id, expected.track_id)
+        np.testing.assert_array_equal(got.batch.observation, expected.batch.observation)
+        compared += len(got.track_id)
+    assert compared > 1000
+
+
 @needs_highd
 def test_online_features_equal_prepare_on_highd(highd_dataset: Path) -> None:
     offline = _assert_same(read_recording(highd_dataset / "01_tracks.csv"))

@@ -406,7 +406,7 @@ def inspect(tracks: Path, map_path: Path | None, json_out: Path | None) -> None:
 @click.option("--model", type=click.Path(path_type=Path), default=DEFAULT_CHECKPOINT, show_default=True,
               help="A checkpoint folder, or a model exported with povl export (.onnx).")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="Forecast file to write (.parquet; schema in docs/forecasts.md).")
+              help="Forecast file to write (.parquet; columns in docs/forecasts.md).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def predict(tracks: Path, model: Path, out: Path, as_json: bool) -> None:
     """Stream a recording (exiD or highD NN_tracks.csv) frame by frame and write every vehicle's forecasts."""

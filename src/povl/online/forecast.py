@@ -1,22 +1,10 @@
 """Forecasts of every tracked vehicle from the online scene, and ``povl predict``'s forecast file.
 
-Forecast file (Parquet), one row per forecast and future step:
-
-| column | type | meaning |
-|---|---|---|
-| ``track_id`` | int64 | the recording's track id |
-| ``frame`` | int64 | the frame the forecast is made at (the recording's frame numbering) |
-| ``observed_steps`` | int8 | steps observed before it, at the sample rate (2..15) |
-| ``step`` | int8 | future step (1..25) |
-| ``time_ahead_s`` | float32 | ``step`` / sample rate [s] |
-| ``x``, ``y`` | float64 | predicted centre [m] in the recording's own frame |
-| ``cov_xx``, ``cov_xy``, ``cov_yy`` | float64 | covariance of that centre [m^2] in the same frame |
-
-The recording's own frame is exiD's local frame (``xCenter, yCenter``), or highD's image-aligned
-frame with box centres (``x + width / 2``, ``y + height / 2``; y down). A vehicle gets its first
-forecast at its second sample step (a one-step observation gets none: two positions are the
-least the model is trained on). The file's schema metadata holds the predictor, the recording
-and the feature settings.
+The forecast file (Parquet) has one row per forecast and future step: ``track_id``, ``frame``
+(the frame it is made at), ``observed_steps``, ``step`` (1..25), ``time_ahead_s``, the centre
+``x, y`` [m] and its covariance ``cov_xx, cov_xy, cov_yy`` [m^2] in the recording's own frame
+(exiD's local frame; highD's image frame with box centres). A vehicle gets its first forecast at
+its second sample step. The full schema is in ``docs/forecasts.md``.
 """
 
 from __future__ import annotations
