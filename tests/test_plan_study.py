@@ -11,7 +11,8 @@ import pytest
 from povl.features import FeatureConfig, open_prepared
 from povl.models import KinematicPredictor
 from povl.plan.closed_loop import ClosedLoop
-from povl.plan.forecast import GroundTruthForecaster, ModelForecaster
+from povl.plan.forecast import GroundTruthForecaster, ModelForecaster, NoisyGroundTruthForecaster
+from povl.plan.perception import Perceived, Perception, recorded_ego
 from povl.plan.scenarios import RecordingScene, find_scenarios, load_scene
 from povl.plan.study import DISTANCE_BINS_M, run_study
 from tests.conftest import run_povl
@@ -45,22 +46,54 @@ def test_scenarios_start_on_the_acceleration_lane_and_the_vehicle_merges_later(t
             assert sc.start_step == firsts[sc.track_id] + 5
 
 
+def _perceive_from(scene: RecordingScene, ego_row: int, steps: int, view: float = 1e6) -> Perceived:
+    """The perception of the vehicle at ``ego_row`` over its last ``steps`` recorded steps, at its recorded motion."""
+    track_id = int(np.asarray(scene.arrays["track_id"])[ego_row])
+    step = int(np.asarray(scene.arrays["step"])[ego_row])
+    perception = Perception(scene, FeatureConfig(), track_id, (float(scene.length[ego_row]),
+                                                              float(scene.width[ego_row])), view)
+    for back in range(steps - 1, -1, -1):
+        seen = perception.observe(step - back, scene.rows_at(step - back), recorded_ego(scene, ego_row - back))
+    return seen
+
+
+def test_perception_with_the_recorded_vehicle_as_ev_sees_the_prepared_features(test_scene: RecordingScene) -> None:
+    ego_row = int(np.flatnonzero(test_scene.segment_position == 20)[0])
+    seen = _perceive_from(test_scene, ego_row, 15)
+    assert len(seen.rows) >= 5
+    np.testing.assert_allclose(seen.observations.features[seen.index],
+                               np.asarray(test_scene.arrays["features"])[seen.rows], atol=1e-4)
+    # each vehicle's observation started when it came into view (or appeared), at most 15 steps ago
+    expected = np.minimum(test_scene.segment_position[seen.rows] + 1, 15)
+    np.testing.assert_array_equal(seen.lengths, expected)
+    near = _perceive_from(test_scene, ego_row, 15, view=60.0)
+    k = test_scene.kinematics
+    assert (np.hypot(k[near.rows, 0] - k[ego_row, 0], k[near.rows, 1] - k[ego_row, 1]) <= 60.0).all()
+    assert len(near.rows) < len(seen.rows)
+
+
 def test_ground_truth_forecast_is_the_recorded_future_and_cv_matches_it_at_first(test_scene: RecordingScene) -> None:
     seg = np.asarray(test_scene.arrays["segment"])
-    # rows with a full recorded 5-s future on the main carriageway
-    rows = np.flatnonzero((test_scene.segment_position >= 4) & (np.asarray(test_scene.arrays["path"]) == 0))
-    rows = rows[(rows + 25 < len(seg)) & (seg[np.minimum(rows + 25, len(seg) - 1)] == seg[rows])][:50]
-    truth = GroundTruthForecaster(25).forecast(test_scene, rows, np.full(len(rows), 5))
+    ego_row = int(np.flatnonzero(test_scene.segment_position == 20)[0])
+    seen = _perceive_from(test_scene, ego_row, 5)
+    rows = seen.rows
+    full = (rows + 25 < len(seg)) & (seg[np.minimum(rows + 25, len(seg) - 1)] == seg[rows])
+    assert full.sum() >= 3
+    truth = GroundTruthForecaster(25).forecast(test_scene, seen)
     gt = truth.positions
-    np.testing.assert_array_equal(gt[:, 9, 0], test_scene.s[rows + 10])
-    np.testing.assert_array_equal(gt[:, 24, 1], test_scene.d[rows + 25])
+    np.testing.assert_array_equal(gt[full, 9, 0], test_scene.s[rows[full] + 10])
+    np.testing.assert_array_equal(gt[full, 24, 1], test_scene.d[rows[full] + 25])
     assert (truth.sigma == 0).all()
     cv_forecast = ModelForecaster(KinematicPredictor("cv", 25, 0.2, sigma=np.full((25, 2), 0.3)),
-                                  FeatureConfig()).forecast(test_scene, rows, np.full(len(rows), 5))
+                                  FeatureConfig()).forecast(test_scene, seen)
     cv = cv_forecast.positions
     assert np.isfinite(cv).all()
-    assert np.abs(cv[:, 0] - gt[:, 0]).max() < 0.5, "one step ahead constant velocity is within 0.5 m"
+    assert np.abs(cv[full, 0] - gt[full, 0]).max() < 0.5, "one step ahead constant velocity is within 0.5 m"
     np.testing.assert_allclose(cv_forecast.sigma, 0.3)
+    noisy = NoisyGroundTruthForecaster(25, 1.0).forecast(test_scene, seen)
+    assert 0.8 < np.std(noisy.positions - gt) < 1.2 and (noisy.sigma == 1.0).all()
+    np.testing.assert_array_equal(noisy.positions, NoisyGroundTruthForecaster(25, 1.0).forecast(test_scene, seen)
+                                  .positions)
 
 
 def test_closed_loop_is_finite_deterministic_and_scored(test_scene: RecordingScene) -> None:

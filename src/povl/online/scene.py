@@ -76,6 +76,9 @@ class Observations:
         observed: ``(N,)`` steps in each one's current observation (1 at its first frame).
         x, y: ``(N,)`` centre [m].
         features: ``(N, F)`` float32 the current step's features.
+        history: ``(N, T_max, F)`` float32 each one's observed features, the current step last, zero
+            before its observation started.
+        origin: ``(N, 2)`` current ``(s, d)`` [m] in the frame of its path; path: ``(N,)`` int8 that path.
         ready: ``(N,)`` bool, observed for at least ``min_observation`` steps.
         batch: the observations of the ready vehicles (``observation_length`` capped at ``T_max``),
             in the order of ``track_id[ready]``; ``future`` is zero.
@@ -89,8 +92,20 @@ class Observations:
     x: NDArray[np.float64]
     y: NDArray[np.float64]
     features: NDArray[np.float32]
+    history: NDArray[np.float32]
+    origin: NDArray[np.float64]
+    path: NDArray[np.int8]
     ready: NDArray[np.bool_]
     batch: Batch
+
+    def batch_of(self, index: NDArray[np.int64], horizon: int) -> Batch:
+        """The observations of vehicles ``index`` (any length, 1 included) as a batch; ``future`` is zero."""
+        t_max = self.history.shape[1]
+        length = np.minimum(self.observed[index], t_max)
+        padding = np.arange(t_max)[None, :] < (t_max - length)[:, None]
+        return Batch(observation=self.history[index], padding_mask=padding, observation_length=length,
+                     future=np.zeros((len(index), horizon, 2), np.float32), origin=self.origin[index],
+                     path=self.path[index])
 
 
 class OnlineScene:
@@ -250,12 +265,8 @@ def _observations(frame: int, step: int, parts: list[dict], config: FeatureConfi
     """Join the roads' parts and batch the vehicles observed for at least ``min_observation`` steps."""
     joined = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
     ready = joined["observed"] >= config.min_observation
-    length = np.minimum(joined["observed"][ready], config.max_observation)
-    padding = np.arange(config.max_observation)[None, :] < (config.max_observation - length)[:, None]
-    batch = Batch(
-        observation=joined["history"][ready], padding_mask=padding, observation_length=length,
-        future=np.zeros((int(ready.sum()), config.horizon, 2), np.float32), origin=joined["origin"][ready],
-        path=joined["path"][ready],
-    )
-    return Observations(frame, step, joined["track_id"], joined["road_key"], joined["observed"], joined["x"],
-                        joined["y"], joined["features"], ready, batch)
+    observations = Observations(frame, step, joined["track_id"], joined["road_key"], joined["observed"],
+                                joined["x"], joined["y"], joined["features"], joined["history"], joined["origin"],
+                                joined["path"], ready, batch=None)  # type: ignore[arg-type]
+    observations.batch = observations.batch_of(np.flatnonzero(ready), config.horizon)
+    return observations

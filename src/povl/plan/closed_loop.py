@@ -20,11 +20,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from povl.features.config import FeatureConfig
 from povl.models.baselines import V_D, V_S
 from povl.plan.collisions import FaultRule, at_fault, box_corners, boxes_overlap
 from povl.plan.forecast import Forecaster
 from povl.plan.metrics import inverse_ttc
 from povl.plan.mpc import MPCParams, MPCPlanner, PlanResult
+from povl.plan.perception import Perception, ego_kinematics, recorded_ego
 from povl.plan.safety import (
     GapRule,
     Others,
@@ -50,7 +52,6 @@ class ClosedLoopParams:
     """Scenario settings.
 
     Attributes:
-        steps: closed-loop steps (25 at 0.2 s: 5 s).
         max_observation: most frames a prediction uses.
         perception_range: centre distance [m] within which the EV observes (and forecasts) a vehicle;
             every one of them enters the gap acceptance and the safe mode's limits.
@@ -61,7 +62,6 @@ class ClosedLoopParams:
         mpc: the planner's parameters.
     """
 
-    steps: int = 25
     max_observation: int = 15
     perception_range: float = 150.0
     obstacle_range: float = 80.0
@@ -148,8 +148,9 @@ def _headings(scene: RecordingScene, rows: NDArray[np.int64]) -> NDArray[np.floa
 class ClosedLoop:
     """Runs scenarios of one recording with one planner (reset between scenarios)."""
 
-    def __init__(self, params: ClosedLoopParams | None = None) -> None:
+    def __init__(self, params: ClosedLoopParams | None = None, features: FeatureConfig | None = None) -> None:
         self.params = params or ClosedLoopParams()
+        self.features = features or FeatureConfig(max_observation=self.params.max_observation)
         self.planner = MPCPlanner(self.params.mpc)
         self._substep = rk4_step(self.params.mpc.vehicle, self.params.mpc.dt / SIM_SUBSTEPS)
 
@@ -170,35 +171,30 @@ class ClosedLoop:
 
     def run(self, scene: RecordingScene, scenario: Scenario, forecaster: Forecaster,
             record: bool = False) -> ScenarioTrace:
-        """Close the loop for ``params.steps`` steps from the scenario's start (fewer if the recording ends)."""
+        """Close the loop from the scenario's start for its ``steps`` steps (fewer if the recording ends),
+        until ``after_merge`` steps after the EV's merge where set, or until the EV reaches the lane's end."""
         p, road = self.params, scene.road
         mpc = p.mpc
         vehicle = mpc.vehicle
         curvature = road.main_path.curvature_at
         lane_end = self._lane_end(scene, scenario)
         self.planner.reset()
-        track_id = np.asarray(scene.arrays["track_id"])
-        first_seen = self._seen_before(scene, scenario)
+        perception = self._warm_perception(scene, scenario)
+        ego = recorded_ego(scene, scenario.start_row)
         x = initial_state(scene, scenario.start_row)
         u = np.zeros(2)
-        steps = min(p.steps, scene.last_step - scenario.start_step)
+        steps = min(scenario.steps, scene.last_step - scenario.start_step)
+        track_id = np.asarray(scene.arrays["track_id"])
         states, controls, results = [x], [], []
         clearance, ittc, collision, fault, off_road = [], [], [], [], []
         trace_plans, trace_preds, trace_rows = [], [], []
         committed, slots = False, [int(road.slot_of(x[:1], x[2:3])[0])]
+        merged_at = -1
         for k in range(steps):
             t = scenario.start_step + k
-            rows = scene.rows_at(t)
-            rows = rows[track_id[rows] != scenario.track_id]
-            dist = np.hypot(scene.s[rows] - x[0], scene.d[rows] - x[2])
-            perceived = rows[dist <= p.perception_range]
-            perceived = perceived[np.argsort(dist[dist <= p.perception_range], kind="stable")]
-            for tid in track_id[perceived]:
-                first_seen.setdefault(int(tid), t)
-            seen = np.array([first_seen[int(tid)] for tid in track_id[perceived]], np.int64)
-            lengths = np.minimum.reduce([np.full(len(perceived), p.max_observation),
-                                         scene.segment_position[perceived] + 1, t - seen + 1]).astype(np.int64)
-            forecast = forecaster.forecast(scene, perceived, lengths)
+            seen = perception.observe(t, scene.rows_at(t), ego)
+            perceived = seen.rows
+            forecast = forecaster.forecast(scene, seen)
             others = Others(
                 scene.s[perceived], scene.d[perceived], forecast.positions, forecast.sigma,
                 predicted_speed(scene.s[perceived], forecast.positions, mpc.dt),
@@ -239,6 +235,7 @@ class ClosedLoop:
             )
             u = result.control
             x = self.advance(x, u, float(curvature(np.array([x[0] + 0.5 * x[1] * mpc.dt]))[0]))
+            ego = ego_kinematics(scene, x, ego)
             states.append(x)
             controls.append(u)
             results.append(result)
@@ -255,6 +252,12 @@ class ClosedLoop:
                 trace_plans.append(result.states)
                 trace_preds.append(forecast.positions)
                 trace_rows.append(perceived)
+            if merged_at < 0 and slots[-1] > MERGE_SLOT:
+                merged_at = k
+            if scenario.after_merge is not None and merged_at >= 0 and k - merged_at >= scenario.after_merge:
+                break
+            if slots[-1] == MERGE_SLOT and x[0] >= lane_end:
+                break
         return self._trace(scene, scenario, forecaster.name, states, controls, results, clearance, ittc, collision,
                            fault, off_road, slots, (trace_plans, trace_preds, trace_rows))
 
@@ -335,16 +338,14 @@ class ClosedLoop:
         count = int((scene.road.slot_of(scene.s[near], scene.d[near]) == MERGE_SLOT + 1).sum())
         return count / (2.0 * DENSITY_WINDOW_M / 1000.0)
 
-    def _seen_before(self, scene: RecordingScene, scenario: Scenario) -> dict[int, int]:
-        """First step each vehicle was within perception range of the replaced vehicle before the start."""
-        p = self.params
-        track_id = np.asarray(scene.arrays["track_id"])
-        history = min(p.max_observation - 1, int(scene.segment_position[scenario.start_row]))
-        first_seen: dict[int, int] = {}
+    def _warm_perception(self, scene: RecordingScene, scenario: Scenario) -> Perception:
+        """The EV's perception, fed the replaced vehicle's recorded view of the steps before the start
+        (as many as a prediction uses, or since it appeared)."""
+        vehicle = self.params.mpc.vehicle
+        perception = Perception(scene, self.features, scenario.track_id, (vehicle.length, vehicle.width),
+                                self.params.perception_range)
+        history = min(self.features.max_observation - 1, int(scene.segment_position[scenario.start_row]))
         for back in range(history, 0, -1):
-            ev_row = scenario.start_row - back
-            rows = scene.rows_at(scenario.start_step - back)
-            dist = np.hypot(scene.s[rows] - scene.s[ev_row], scene.d[rows] - scene.d[ev_row])
-            for tid in track_id[rows[dist <= p.perception_range]]:
-                first_seen.setdefault(int(tid), scenario.start_step - back)
-        return first_seen
+            step = scenario.start_step - back
+            perception.observe(step, scene.rows_at(step), recorded_ego(scene, scenario.start_row - back))
+        return perception

@@ -16,7 +16,7 @@ from povl.eval.figures import save_png
 from povl.features import FeatureConfig, open_prepared
 from povl.plan.closed_loop import ClosedLoop, ClosedLoopParams, ScenarioTrace
 from povl.plan.field import lane_field, road_field, vehicle_field
-from povl.plan.forecast import GroundTruthForecaster
+from povl.plan.forecast import recorded_future
 from povl.plan.scenarios import RecordingScene, Scenario, load_scene
 
 MARKS_STEPS = (0, 5, 10, 15, 20)  # 1-s marks at 5 Hz
@@ -48,7 +48,7 @@ def plot_study_figures(prepared_dir: Path, checkpoint: Path | None, scenarios: S
     records = {r["recording_id"]: r for r in manifest["recordings"]}
     prepared = next(r for r in recordings if r.recording_id == scenario.recording_id)
     scene = load_scene(prepared, records[scenario.recording_id], 1.0 / config.sample_rate_hz, scenario.road_key)
-    loop = ClosedLoop(params)
+    loop = ClosedLoop(params, config)
     traces = {f.name: loop.run(scene, scenario, f, record=True) for f in make_forecasters(checkpoint, config, cv_sigma)}
     plot_scenario(scene, scenario, traces, out_dir / "plan_scenario.png")
     plot_controls(traces, params.mpc.dt, out_dir / "plan_controls.png")
@@ -80,8 +80,7 @@ def plot_scenario(scene: RecordingScene, scenario: Scenario, traces: dict[str, S
         ax.scatter(scene.s[rows], scene.d[rows], s=18, c="0.4", marker="s", zorder=3)
         trace = traces[shown]
         predicted_rows = trace.predicted_rows[k]
-        recorded = GroundTruthForecaster(trace.predictions[k].shape[1]).forecast(
-            scene, predicted_rows, np.ones(len(predicted_rows), int)).positions
+        recorded = recorded_future(scene, predicted_rows, trace.predictions[k].shape[1])
         for j, (truth, pred) in enumerate(zip(recorded, trace.predictions[k], strict=True)):
             ax.plot(truth[:, 0], truth[:, 1], color="k", lw=0.8, label="recorded future" if j == 0 else None)
             ax.plot(pred[:, 0], pred[:, 1], color=COLOURS.get(shown, "tab:blue"), lw=0.8, ls=":",

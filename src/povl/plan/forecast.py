@@ -1,7 +1,8 @@
 """What the planner is told about the other vehicles: their predicted 5-s futures in the planning frame.
 
-Three sources, one interface: the recorded future (``GT``), and any :class:`~povl.models.Predictor`
-run on the frames the EV has observed of each vehicle (``CV``, ``POVL``). Predictions come out as
+Three sources, one interface: the recorded future (``GT``, optionally with Gaussian noise for the
+study's sensitivity check), and any :class:`~povl.models.Predictor` run on what the EV's online
+scene has observed of each vehicle (``CV``, ``POVL``, the fixed-length transformer). Predictions come out as
 main-frame positions ``(s, d)`` [m], converted from the frame of each vehicle's own path, with the
 standard deviations of the prediction along and across its path (taken as the main frame's: the
 paths' headings differ by a few degrees where they meet).
@@ -16,8 +17,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from povl.features.config import FeatureConfig
-from povl.features.samples import Batch, observation_batch
+from povl.features.samples import Batch
 from povl.models import KinematicPredictor, Predictor
+from povl.plan.perception import Perceived
 from povl.plan.scenarios import RecordingScene
 
 
@@ -39,13 +41,8 @@ class Forecaster(Protocol):
 
     name: str
 
-    def forecast(self, scene: RecordingScene, rows: NDArray[np.int64], lengths: NDArray[np.int64]) -> Forecast:
-        """Positions ``(s, d)`` [m] and their standard deviations of the vehicles at ``rows``.
-
-        Args:
-            rows: ``(M,)`` the vehicles' current rows.
-            lengths: ``(M,)`` frames the EV has observed of each (1..15), the current one included.
-        """
+    def forecast(self, scene: RecordingScene, perceived: Perceived) -> Forecast:
+        """Positions ``(s, d)`` [m] and their standard deviations of the perceived vehicles."""
         ...
 
 
@@ -57,46 +54,71 @@ class GroundTruthForecaster:
     def __init__(self, horizon: int) -> None:
         self.horizon = horizon
 
-    def forecast(self, scene: RecordingScene, rows: NDArray[np.int64], lengths: NDArray[np.int64]) -> Forecast:
-        segment = np.asarray(scene.arrays["segment"])
-        n = len(segment)
-        ahead = rows[:, None] + np.arange(1, self.horizon + 1)[None, :]
-        inside = (ahead < n) & (segment[np.minimum(ahead, n - 1)] == segment[rows][:, None])
-        available = np.cumprod(inside, axis=1).sum(axis=1)  # recorded steps ahead, contiguous
-        k = np.arange(1, self.horizon + 1)[None, :]
-        known = np.minimum(k, available[:, None])
-        last = rows[:, None] + known
-        beyond = (k - known) * scene.dt
-        s = scene.s[last] + scene.vs[last] * beyond
-        d = scene.d[last] + scene.vd[last] * beyond
-        positions = np.stack([s, d], axis=2)
+    def forecast(self, scene: RecordingScene, perceived: Perceived) -> Forecast:
+        positions = recorded_future(scene, perceived.rows, self.horizon)
         return Forecast(positions, np.zeros_like(positions))
 
 
+def recorded_future(scene: RecordingScene, rows: NDArray[np.int64], horizon: int) -> NDArray[np.float64]:
+    """``(M, horizon, 2)`` recorded main-frame positions [m] after ``rows``; past the end of a track its
+    last recorded velocity continues."""
+    segment = np.asarray(scene.arrays["segment"])
+    n = len(segment)
+    ahead = rows[:, None] + np.arange(1, horizon + 1)[None, :]
+    inside = (ahead < n) & (segment[np.minimum(ahead, n - 1)] == segment[rows][:, None])
+    available = np.cumprod(inside, axis=1).sum(axis=1)  # recorded steps ahead, contiguous
+    k = np.arange(1, horizon + 1)[None, :]
+    known = np.minimum(k, available[:, None])
+    last = rows[:, None] + known
+    beyond = (k - known) * scene.dt
+    s = scene.s[last] + scene.vs[last] * beyond
+    d = scene.d[last] + scene.vd[last] * beyond
+    return np.stack([s, d], axis=2)
+
+
+class NoisyGroundTruthForecaster(GroundTruthForecaster):
+    """The recorded future plus independent Gaussian noise of ``sigma_m`` [m] on every predicted
+    position and axis, reported to the planner as its standard deviation; seeded per scenario and step
+    so that a rerun draws the same noise."""
+
+    def __init__(self, horizon: int, sigma_m: float, seed: int = 0) -> None:
+        super().__init__(horizon)
+        self.sigma_m = sigma_m
+        self.seed = seed
+        self.name = f"GT+{sigma_m:g}m"
+
+    def forecast(self, scene: RecordingScene, perceived: Perceived) -> Forecast:
+        exact = super().forecast(scene, perceived)
+        rng = np.random.default_rng([self.seed, scene.recording_id, perceived.observations.step,
+                                     round(self.sigma_m * 1000)])
+        noise = rng.normal(0.0, self.sigma_m, exact.positions.shape)
+        return Forecast(exact.positions + noise, np.full_like(exact.positions, self.sigma_m))
+
+
 class ModelForecaster:
-    """A :class:`Predictor` on the observed frames; vehicles observed once get constant velocity.
+    """A :class:`Predictor` on the observed frames; vehicles observed fewer than ``min_length`` steps
+    get constant velocity.
 
     Constant velocity needs only the current frame (its velocity features); a learned model needs
-    at least ``min_length`` frames.
+    at least 2 frames, a fixed-length one its full ``max_observation`` (``min_length=15``: it is CV
+    until then, as a fixed-length system would be).
     """
 
     def __init__(self, predictor: Predictor, config: FeatureConfig, min_length: int = 2,
-                 fallback: KinematicPredictor | None = None) -> None:
-        self.name = predictor.name
+                 fallback: KinematicPredictor | None = None, name: str | None = None) -> None:
+        self.name = name or predictor.name
         self.predictor = predictor
         self.config = config
         self.min_length = 1 if isinstance(predictor, KinematicPredictor) else min_length
         self.fallback = fallback or KinematicPredictor("cv", config.horizon, 1.0 / config.sample_rate_hz)
 
-    def forecast(self, scene: RecordingScene, rows: NDArray[np.int64], lengths: NDArray[np.int64]) -> Forecast:
-        out = np.empty((len(rows), self.config.horizon, 2))
+    def forecast(self, scene: RecordingScene, perceived: Perceived) -> Forecast:
+        out = np.empty((len(perceived.rows), self.config.horizon, 2))
         sigma = np.empty_like(out)
-        short = lengths < self.min_length
-        a = scene.arrays
+        short = perceived.lengths < self.min_length
         for predictor, pick in ((self.predictor, ~short), (self.fallback, short)):
             if pick.any():
-                batch = observation_batch(a["features"], a["frenet"], a["path"], rows[pick], lengths[pick],
-                                          self.config)
+                batch = perceived.batch(pick, self.config.horizon)
                 prediction = predictor.predict(batch)
                 out[pick] = self._to_main(scene, batch, prediction.mean)
                 sigma[pick] = np.sqrt(np.diagonal(prediction.cov, axis1=-2, axis2=-1))

@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from povl.data import read_recording
+from povl.data import Recording, read_recording
 from povl.features.cache import PreparedRecording
-from povl.features.scene import road_of
+from povl.features.scene import SiteRoads, site_roads
 from povl.road import MERGE_SLOT, RoadModel
 from povl.trackops import gradient, track_bounds
 
@@ -36,6 +36,9 @@ class RecordingScene:
         segment_position: ``(N,)`` steps since the start of the row's segment (0 at the first row).
         by_step: row indices sorted by step; step_offsets: ``(n_steps + 1,)`` slices of ``by_step``
             per step, from ``first_step``.
+        roads: the recording's road models and lanelet roles (for the online scene the EV perceives with).
+        kinematics: ``(N, 7)`` the recorded ``x, y`` [m], ``heading`` [rad], ``vx, vy`` [m/s], ``ax, ay``
+            [m/s^2] of each row in the recording's frame; lanelet: ``(N,)`` its lanelet (-1: unknown).
     """
 
     recording_id: int
@@ -52,6 +55,9 @@ class RecordingScene:
     by_step: NDArray[np.int64]
     step_offsets: NDArray[np.int64]
     first_step: int
+    roads: SiteRoads
+    kinematics: NDArray[np.float64]
+    lanelet: NDArray[np.int64]
 
     def rows_at(self, step: int) -> NDArray[np.int64]:
         """Rows of every vehicle present at ``step``."""
@@ -68,7 +74,12 @@ class RecordingScene:
 @dataclass(frozen=True)
 class Scenario:
     """The EV replaces ``track_id`` of recording ``recording_id`` from ``start_step`` (its row ``start_row``
-    of the scene of carriageway ``road_key``), merging from on-ramp ``ramp``."""
+    of the scene of carriageway ``road_key``), merging from on-ramp ``ramp``.
+
+    It runs for at most ``steps`` closed-loop steps, and stops ``after_merge`` steps after the EV has
+    entered a main lane where that is set; ``recorded_merge_step`` is the step at which the replaced
+    vehicle entered one (-1: not known).
+    """
 
     recording_id: int
     track_id: int
@@ -77,6 +88,9 @@ class Scenario:
     start_offset: int
     road_key: int = 0
     ramp: str = ""
+    steps: int = 25
+    after_merge: int | None = None
+    recorded_merge_step: int = -1
 
 
 def road_keys(prepared: PreparedRecording) -> list[int]:
@@ -92,7 +106,8 @@ def load_scene(prepared: PreparedRecording, record: dict[str, Any], dt: float, r
     lo, hi = (int(mine[0]), int(mine[-1]) + 1) if len(mine) else (0, 0)
     a = {name: values[lo:hi] for name, values in prepared.arrays.items() if len(values) == len(direction)}
     recording = read_recording(Path(record["tracks_file"]))
-    road = road_of(recording)[road_key]
+    roads = site_roads(recording)
+    road = roads.roads[road_key]
     frenet = np.asarray(a["frenet"])
     s, d = frenet[:, 0].copy(), frenet[:, 1].copy()
     segment = np.asarray(a["segment"]).astype(np.int64)
@@ -109,8 +124,23 @@ def load_scene(prepared: PreparedRecording, record: dict[str, Any], dt: float, r
     first = int(step.min()) if n else 0
     last = int(step.max()) if n else -1
     step_offsets = np.searchsorted(step[by_step], np.arange(first, last + 2))
+    kinematics, lanelet = _recorded_kinematics(recording, track_id, step * round(recording.frame_rate * dt))
     return RecordingScene(int(prepared.recording_id), road, dt, a, s, d, vs, vd, length, width,
-                          segment_position, by_step, step_offsets, first)
+                          segment_position, by_step, step_offsets, first, roads, kinematics, lanelet)
+
+
+KINEMATICS = ("x", "y", "heading", "vx", "vy", "ax", "ay")
+
+
+def _recorded_kinematics(recording: Recording, track_id: NDArray[np.int64], frame: NDArray[np.int64]
+                         ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """The recording's ``KINEMATICS`` columns ``(N, 7)`` and lanelet ``(N,)`` at each ``(track_id, frame)``."""
+    tracks = recording.tracks
+    key = tracks["track_id"].to_numpy() * (1 << 32) + tracks["frame"].to_numpy()
+    order = np.argsort(key, kind="stable")
+    wanted = np.asarray(track_id, np.int64) * (1 << 32) + np.asarray(frame, np.int64)
+    pos = order[np.minimum(np.searchsorted(key[order], wanted), len(order) - 1)] if len(order) else wanted * 0
+    return tracks[list(KINEMATICS)].to_numpy(np.float64)[pos], tracks["lanelet_id"].to_numpy(np.int64)[pos]
 
 
 def find_scenarios(scene: RecordingScene, start_offsets: tuple[int, ...] = (0, 5, 10),
@@ -134,27 +164,64 @@ def find_scenarios(scene: RecordingScene, start_offsets: tuple[int, ...] = (0, 5
     return out
 
 
-def _ramp_scenarios(scene: RecordingScene, lane_range: tuple[float, float], on_ramp: NDArray[np.bool_],
-                    start_offsets: tuple[int, ...], min_lane_left: float, road_key: int, ramp: str
-                    ) -> list[Scenario]:
+def _merging_vehicles(scene: RecordingScene, lane_range: tuple[float, float], on_ramp: NDArray[np.bool_],
+                      min_lane_left: float) -> tuple[NDArray[np.bool_], list[tuple[int, int]]]:
+    """Rows on the acceleration lane (``min_lane_left`` [m] of it ahead), and for every vehicle that
+    merges from it: its first row there and its first main-lane row after that."""
     start_s, end_s = lane_range
     slot = scene.road.slot_of(scene.s, scene.d)
     on_lane = on_ramp & (slot == MERGE_SLOT) & (scene.s >= start_s) & (scene.s <= end_s - min_lane_left)
     segment = np.asarray(scene.arrays["segment"]).astype(np.int64)
+    rows_of = np.flatnonzero(on_lane)
+    firsts = rows_of[np.concatenate([[True], segment[rows_of][1:] != segment[rows_of][:-1]])] if len(rows_of) else []
+    main_rows = np.flatnonzero(slot >= 1)
+    out = []
+    for first in firsts:
+        later = main_rows[(main_rows > first) & (segment[main_rows] == segment[first])] if len(main_rows) else []
+        if len(later):
+            out.append((int(first), int(later[0])))
+    return on_lane, out
+
+
+def _ramp_scenarios(scene: RecordingScene, lane_range: tuple[float, float], on_ramp: NDArray[np.bool_],
+                    start_offsets: tuple[int, ...], min_lane_left: float, road_key: int, ramp: str
+                    ) -> list[Scenario]:
+    on_lane, merging = _merging_vehicles(scene, lane_range, on_ramp, min_lane_left)
+    segment = np.asarray(scene.arrays["segment"]).astype(np.int64)
     track_id = np.asarray(scene.arrays["track_id"])
     step = np.asarray(scene.arrays["step"]).astype(np.int64)
     out: list[Scenario] = []
-    rows_of = np.flatnonzero(on_lane)
-    firsts = rows_of[np.concatenate([[True], segment[rows_of][1:] != segment[rows_of][:-1]])] if len(rows_of) else []
-    # the vehicle merges: a main-lane row of its segment comes after its first step on the lane
-    last_main = np.full(int(segment.max()) + 1 if len(segment) else 0, -1, np.int64)
-    main_rows = np.flatnonzero(slot >= 1)
-    np.maximum.at(last_main, segment[main_rows], main_rows)
-    firsts = [f for f in firsts if last_main[segment[f]] > f]
-    for first in firsts:
+    for first, merge_row in merging:
         for offset in start_offsets:
-            row = int(first) + int(offset)
+            row = first + int(offset)
             if row < len(segment) and segment[row] == segment[first] and on_lane[row]:
                 out.append(Scenario(scene.recording_id, int(track_id[row]), int(step[row]), row, int(offset),
-                                    road_key, ramp))
+                                    road_key, ramp, recorded_merge_step=int(step[merge_row])))
+    return out
+
+
+def find_merge_scenarios(scene: RecordingScene, before_s: float = 4.0, after_s: float = 5.0, max_s: float = 20.0,
+                         road_key: int = 0) -> list[Scenario]:
+    """One scenario per vehicle that merges from an on-ramp's acceleration lane, containing its merge.
+
+    It starts ``before_s`` [s] before the recorded merge (the first main-lane step), or at the
+    vehicle's first step on the acceleration lane if that is later, and runs until ``after_s`` [s]
+    after the EV's own merge, the lane's end, or ``max_s`` [s].
+    """
+    out: list[Scenario] = []
+    if len(scene.s) == 0:
+        return out
+    ramp_of_row = np.asarray(scene.arrays["ramp"]).astype(np.int64)
+    track_id = np.asarray(scene.arrays["track_id"])
+    step = np.asarray(scene.arrays["step"]).astype(np.int64)
+    before, after, most = (round(v / scene.dt) for v in (before_s, after_s, max_s))
+    for index, ramp in enumerate(scene.road.ramps):
+        if ramp.joins and ramp.lane_range is not None:
+            on_ramp = (ramp_of_row == index) & (np.asarray(scene.arrays["path"]) == index + 1)
+            _, merging = _merging_vehicles(scene, ramp.lane_range, on_ramp, 0.0)
+            for first, merge_row in merging:
+                row = max(first, merge_row - before)
+                out.append(Scenario(scene.recording_id, int(track_id[row]), int(step[row]), row, row - first,
+                                    road_key, ramp.name, steps=most, after_merge=after,
+                                    recorded_merge_step=int(step[merge_row])))
     return out

@@ -82,7 +82,7 @@ def _init_worker(prepared_dir: str, checkpoint: str | None, params: ClosedLoopPa
         prepared={r.recording_id: r for r in recordings},
         dt=1.0 / config.sample_rate_hz,
         forecasters=make_forecasters(Path(checkpoint) if checkpoint else None, config, cv_sigma),
-        loop=ClosedLoop(params),
+        loop=ClosedLoop(params, config),
         scenes={},
     )
 
