@@ -13,7 +13,7 @@ from povl.models import KinematicPredictor
 from povl.plan.closed_loop import ClosedLoop
 from povl.plan.forecast import GroundTruthForecaster, ModelForecaster, NoisyGroundTruthForecaster
 from povl.plan.perception import Perceived, Perception, recorded_ego
-from povl.plan.scenarios import RecordingScene, find_scenarios, load_scene
+from povl.plan.scenarios import RecordingScene, find_merge_scenarios, find_scenarios, load_scene
 from povl.plan.study import DISTANCE_BINS_M, run_study
 from tests.conftest import run_povl
 
@@ -91,7 +91,9 @@ def test_ground_truth_forecast_is_the_recorded_future_and_cv_matches_it_at_first
     assert np.abs(cv[full, 0] - gt[full, 0]).max() < 0.5, "one step ahead constant velocity is within 0.5 m"
     np.testing.assert_allclose(cv_forecast.sigma, 0.3)
     noisy = NoisyGroundTruthForecaster(25, 1.0).forecast(test_scene, seen)
-    assert 0.8 < np.std(noisy.positions - gt) < 1.2 and (noisy.sigma == 1.0).all()
+    offset = noisy.positions - gt
+    np.testing.assert_allclose(offset, np.broadcast_to(offset[:, :1], offset.shape), atol=1e-9)
+    assert 0.4 < np.std(offset[:, 0]) < 1.8 and (noisy.sigma == 1.0).all()
     np.testing.assert_array_equal(noisy.positions, NoisyGroundTruthForecaster(25, 1.0).forecast(test_scene, seen)
                                   .positions)
 
@@ -126,7 +128,7 @@ def test_povl_plan_writes_table_ii_outcomes_and_figures(short_prepared: Path, sm
     out = tmp_path / "planning"
     metrics = run_study(short_prepared, out, small_checkpoint, (0, 5), max_scenarios=3, workers=2)
     assert metrics["forecasters"] == ["GT", "CV", "POVL"]
-    assert [r["clearance_below_m"] for r in metrics["table_ii"]] == [*DISTANCE_BINS_M, "all"]
+    assert [r["plan_distance_below_m"] for r in metrics["table_ii"]] == [*DISTANCE_BINS_M, "all"]
     everything = metrics["table_ii"][-1]
     for key in ("ittc", "jerk", "force_kN"):
         for name in ("GT", "CV", "POVL"):
@@ -147,6 +149,41 @@ def test_povl_plan_writes_table_ii_outcomes_and_figures(short_prepared: Path, sm
         assert (out / "figures" / name).read_bytes()[:4] == b"\x89PNG"
     steps = (out / "steps.csv").read_text().splitlines()
     assert len(steps) == 1 + sum(r["steps"] for r in metrics["summary"])
+
+
+def test_merge_scenarios_contain_the_merge_and_the_study_resumes(short_prepared: Path, small_checkpoint: Path,
+                                                                 tmp_path: Path, test_scene: RecordingScene) -> None:
+    scenarios = find_merge_scenarios(test_scene)
+    assert scenarios
+    for sc in scenarios:
+        assert sc.start_step <= sc.recorded_merge_step <= sc.start_step + 20, "starts at most 4 s before the merge"
+        assert sc.steps == 100 and sc.after_merge == 25
+    out = tmp_path / "planning"
+    fixed = small_checkpoint.parent / "small-fixed15"
+    metrics = run_study(short_prepared, out, small_checkpoint, None, max_scenarios=2, workers=1,
+                        fixed_checkpoint=fixed, noise_levels=(1.0,), figures=False)
+    assert metrics["scenario_kind"] == "merge"
+    assert metrics["forecasters"] == ["GT", "GT+1m", "CV", "POVL", "FL"]
+    stored = sorted((out / "scenarios").glob("*.json"))
+    assert len(stored) == metrics["scenarios"] == 2
+    outcomes = {r["forecaster"]: r for r in metrics["closed_loop"]}
+    assert outcomes["GT"]["at_fault"] == 0
+    paired = metrics["paired"]["CV-POVL"]
+    everything = [r for r in paired if r["stratum"] == "all"]
+    assert {r["metric"] for r in everything} == {"at-fault collision rate", "min TTC [s]", "mean |jerk| [m/s³]"}
+    for row in everything:
+        assert row["scenarios"] == 2 and row["ci95"][0] <= row["mean"] <= row["ci95"][1]
+    assert metrics["sensitivity"]["order"] == ["GT", "GT+1m", "CV"]
+    # a rerun with the same settings reads the stored results instead of planning again
+    for path in stored:
+        payload = json.loads(path.read_text())
+        payload["results"][0]["distance_m"] = -1.0
+        path.write_text(json.dumps(payload))
+    again = run_study(short_prepared, out, small_checkpoint, None, max_scenarios=2, workers=1,
+                      fixed_checkpoint=fixed, noise_levels=(1.0,), figures=False)
+    assert again["closed_loop"][0]["distance_mean_m"] == -1.0
+    table = (out / "table.md").read_text()
+    assert "Paired per-scenario differences CV − POVL" in table and "Sensitivity check" in table
 
 
 def test_povl_plan_rejects_bad_flags(short_prepared: Path, tmp_path: Path) -> None:

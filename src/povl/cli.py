@@ -262,8 +262,18 @@ def evaluate(prepared_dir: Path, models: tuple[str, ...], out_dir: Path, max_sam
 @click.option("--no-model", is_flag=True, help="Plan with GT and CV predictions only.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("runs") / "planning",
               show_default=True)
+@click.option("--scenarios", "kind", type=click.Choice(["merge", "paper"]), default="merge", show_default=True,
+              help="merge: one scenario per merging vehicle, from 4 s before its recorded merge (or its first "
+                   "acceleration-lane step) until 5 s after the EV's merge, the lane's end or 20 s; "
+                   "paper: 5-s scenarios from each of --start-offsets.")
 @click.option("--start-offsets", default="0,5,10", show_default=True,
-              help="Start steps (5 Hz) after each merging vehicle's first step on the acceleration lane.")
+              help="With --scenarios paper: start steps (5 Hz) after each merging vehicle's first step on the "
+                   "acceleration lane.")
+@click.option("--fixed-model", "fixed_checkpoint", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="A fixed-length (15-step) checkpoint to plan with as a fourth forecaster, FL "
+                   "(e.g. checkpoints/small-fixed15); CV until it has 15 frames of a vehicle.")
+@click.option("--sensitivity", is_flag=True,
+              help="Also plan with GT displaced by Gaussian noise of 0.5, 1 and 2 m (the study's own check).")
 @click.option("--max-scenarios", type=click.IntRange(min=1), default=None,
               help="Run at most this many scenarios, spread evenly over all of them (default: all).")
 @click.option("--mode", type=click.Choice(["safe", "paper"]), default="safe", show_default=True,
@@ -274,9 +284,11 @@ def evaluate(prepared_dir: Path, models: tuple[str, ...], out_dir: Path, max_sam
 @click.option("--sigma-factor", type=click.FloatRange(min=0.0, max=5.0), default=1.0, show_default=True,
               help="Safe mode: obstacle fields and constraint margins grow by this many forecast σ.")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel processes (default: cores).")
-def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, start_offsets: str,
-         max_scenarios: int | None, mode: str, solver: str, sigma_factor: float, workers: int | None) -> None:
-    """Closed-loop merging study on the test recordings with the MPC: Table II, outcomes and figures."""
+def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, kind: str, start_offsets: str,
+         fixed_checkpoint: Path | None, sensitivity: bool, max_scenarios: int | None, mode: str, solver: str,
+         sigma_factor: float, workers: int | None) -> None:
+    """Closed-loop merging study on the test recordings with the MPC: Table II, closed-loop outcomes, paired
+    differences with intervals, figures. Resumes from the per-scenario results in OUT/scenarios."""
     from povl.plan.closed_loop import ClosedLoopParams
     from povl.plan.mpc import MPCParams, SafetyParams
     from povl.plan.study import run_study
@@ -288,7 +300,8 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, st
     if any(v < 0 for v in offsets):
         raise PovlInputError("--start-offsets must not be negative")
     params = ClosedLoopParams(mpc=MPCParams(mode=mode, solver=solver, safety=SafetyParams(sigma_factor=sigma_factor)))
-    run_study(prepared_dir, out_dir, None if no_model else checkpoint, offsets, max_scenarios, workers, params)
+    run_study(prepared_dir, out_dir, None if no_model else checkpoint, None if kind == "merge" else offsets,
+              max_scenarios, workers, params, fixed_checkpoint, (0.5, 1.0, 2.0) if sensitivity else ())
     click.echo((out_dir / "table.md").read_text(encoding="utf-8"))
 
 

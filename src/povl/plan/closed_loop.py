@@ -24,7 +24,7 @@ from povl.features.config import FeatureConfig
 from povl.models.baselines import V_D, V_S
 from povl.plan.collisions import FaultRule, at_fault, box_corners, boxes_overlap
 from povl.plan.forecast import Forecaster
-from povl.plan.metrics import inverse_ttc
+from povl.plan.metrics import distance_to_polyline, inverse_ttc, time_to_collision
 from povl.plan.mpc import MPCParams, MPCPlanner, PlanResult
 from povl.plan.perception import Perception, ego_kinematics, recorded_ego
 from povl.plan.safety import (
@@ -57,7 +57,10 @@ class ClosedLoopParams:
             every one of them enters the gap acceptance and the safe mode's limits.
         obstacle_range: centre distance [m] within which a vehicle enters the planner's field (the
             ``mpc.max_obstacles`` nearest).
-        ittc_range: centre distance [m] within which a vehicle counts for the step's iTTC.
+        ittc_range: centre distance [m] within which a vehicle is nearby: it counts for the step's iTTC,
+            TTC and distance to the planned trajectory.
+        ttc_horizon_s: how far ahead [s] a time to collision is looked for.
+        recent_s: a relevant vehicle observed for less than this [s] at the EV's commit is recent.
         gap: gap acceptance and target speed; fault: the collision fault rule.
         mpc: the planner's parameters.
     """
@@ -66,6 +69,8 @@ class ClosedLoopParams:
     perception_range: float = 150.0
     obstacle_range: float = 80.0
     ittc_range: float = 50.0
+    ttc_horizon_s: float = 5.0
+    recent_s: float = 2.0
     gap: GapRule = field(default_factory=GapRule)
     fault: FaultRule = field(default_factory=FaultRule)
     mpc: MPCParams = field(default_factory=MPCParams)
@@ -92,6 +97,12 @@ class ScenarioTrace:
         density: main lane 1's vehicles per km within ``DENSITY_WINDOW_M`` of the EV at the start.
         plans, predictions, predicted_rows: per step, the planned states ``(H + 1, 6)``, the
             perceived vehicles' predictions ``(M, H, 2)`` and their rows (kept when ``record`` is set).
+        ttc: ``(K,)`` smallest time to collision [s] after the step (inf: none within the bound).
+        plan_distance: ``(K,)`` distance [m] of the nearest nearby vehicle to the step's planned trajectory.
+        commit_step: the step at which the EV committed to the target lane (-1: never).
+        recently_observed: at that step a relevant vehicle (own-lane leader, target-lane leader or lag
+            vehicle) had been observed for less than ``recent_s``.
+        lag_gap_s: time gap [s] of main lane 1's nearest vehicle behind the EV at the start (inf: none).
     """
 
     scenario: Scenario
@@ -116,6 +127,11 @@ class ScenarioTrace:
     plans: list[NDArray[np.float64]] = field(default_factory=list)
     predictions: list[NDArray[np.float64]] = field(default_factory=list)
     predicted_rows: list[NDArray[np.int64]] = field(default_factory=list)
+    ttc: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    plan_distance: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    commit_step: int = -1
+    recently_observed: bool = False
+    lag_gap_s: float = np.inf
 
 
 def initial_state(scene: RecordingScene, row: int) -> NDArray[np.float64]:
@@ -174,6 +190,7 @@ class ClosedLoop:
         """Close the loop from the scenario's start for its ``steps`` steps (fewer if the recording ends),
         until ``after_merge`` steps after the EV's merge where set, or until the EV reaches the lane's end."""
         p, road = self.params, scene.road
+        self._road = road
         mpc = p.mpc
         vehicle = mpc.vehicle
         curvature = road.main_path.curvature_at
@@ -189,7 +206,9 @@ class ClosedLoop:
         clearance, ittc, collision, fault, off_road = [], [], [], [], []
         trace_plans, trace_preds, trace_rows = [], [], []
         committed, slots = False, [int(road.slot_of(x[:1], x[2:3])[0])]
-        merged_at = -1
+        merged_at = commit_step = -1
+        recent, lag_gap = False, np.inf
+        ttc, plan_distance = [], []
         for k in range(steps):
             t = scenario.start_step + k
             seen = perception.observe(t, scene.rows_at(t), ego)
@@ -212,6 +231,11 @@ class ClosedLoop:
                                           mpc.horizon)
                 committed = gap_accepted(others, x[0], manoeuvre, vehicle.length, MERGE_SLOT + 1, p.gap,
                                          mpc.safety, mpc.sigma_factor, mpc.dt)
+            if committed and commit_step < 0:
+                commit_step = k
+                recent = self._recently_observed(others, seen.lengths, float(x[0]), ev_slot)
+            if k == 0:
+                lag_gap = self._lag_gap_s(others, scene.vs[perceived], float(x[0]), vehicle.length)
             target_slot = MERGE_SLOT + 1 if committed else MERGE_SLOT
             s0 = np.array([x[0]])
             target_y = float(0.5 * (road.boundary_d(target_slot, s0) + road.boundary_d(target_slot + 1, s0))[0])
@@ -247,6 +271,8 @@ class ClosedLoop:
             collision.append(hit)
             fault.append(blame)
             ittc.append(self._ittc(scene, after, x))
+            ttc.append(self._ttc(scene, after, x))
+            plan_distance.append(self._plan_distance(scene, after, x, result.states))
             off_road.append(bool(x[2] < road.boundary_d(0, x[:1])[0] or x[2] > road.boundary_d(road.n_slots, x[:1])[0]))
             if record:
                 trace_plans.append(result.states)
@@ -258,8 +284,11 @@ class ClosedLoop:
                 break
             if slots[-1] == MERGE_SLOT and x[0] >= lane_end:
                 break
-        return self._trace(scene, scenario, forecaster.name, states, controls, results, clearance, ittc, collision,
-                           fault, off_road, slots, (trace_plans, trace_preds, trace_rows))
+        trace = self._trace(scene, scenario, forecaster.name, states, controls, results, clearance, ittc, collision,
+                            fault, off_road, slots, (trace_plans, trace_preds, trace_rows))
+        trace.ttc, trace.plan_distance = np.array(ttc), np.array(plan_distance)
+        trace.commit_step, trace.recently_observed, trace.lag_gap_s = commit_step, recent, lag_gap
+        return trace
 
     def _trace(self, scene: RecordingScene, scenario: Scenario, name: str, states: list, controls: list,
                results: list[PlanResult], clearance: list, ittc: list, collision: list, fault: list,
@@ -309,6 +338,56 @@ class ClosedLoop:
         itt = inverse_ttc(np.array([x[0], x[2]]), ego_velocity(x), np.stack([scene.s[close], scene.d[close]], axis=1),
                           np.stack([scene.vs[close], scene.vd[close]], axis=1))
         return float(itt.max())
+
+    def _ttc(self, scene: RecordingScene, after: NDArray[np.int64], x: NDArray[np.float64]) -> float:
+        """Smallest time to collision [s] after a step over the vehicles at ``after`` within ``ittc_range``:
+        both at constant velocity, boxes aligned with the road (inf: no contact within ``ttc_horizon_s``)."""
+        p, vehicle = self.params, self.params.mpc.vehicle
+        close = after[np.hypot(scene.s[after] - x[0], scene.d[after] - x[2]) <= p.ittc_range]
+        if len(close) == 0:
+            return np.inf
+        v = ego_velocity(x)
+        ttc = time_to_collision(scene.s[close] - x[0], scene.d[close] - x[2], scene.vs[close] - v[0],
+                                scene.vd[close] - v[1], 0.5 * (scene.length[close] + vehicle.length),
+                                0.5 * (scene.width[close] + vehicle.width), p.ttc_horizon_s)
+        return float(ttc.min())
+
+    def _plan_distance(self, scene: RecordingScene, after: NDArray[np.int64], x: NDArray[np.float64],
+                       plan: NDArray[np.float64]) -> float:
+        """Distance [m] from the EV's planned trajectory to the nearest vehicle within ``ittc_range`` (inf: none)."""
+        close = after[np.hypot(scene.s[after] - x[0], scene.d[after] - x[2]) <= self.params.ittc_range]
+        if len(close) == 0:
+            return np.inf
+        points = np.stack([scene.s[close], scene.d[close]], axis=1)
+        return float(distance_to_polyline(points, plan[:, [0, 2]]).min())
+
+    def _recently_observed(self, others: Others, lengths: NDArray[np.int64], s_ev: float, ev_slot: int) -> bool:
+        """Whether the own-lane leader, the target lane's leader or its lag vehicle has been observed for
+        less than ``recent_s`` [s]."""
+        slot = self.planner_road_slot(others)
+        recent = lengths < round(self.params.recent_s / self.params.mpc.dt)
+        ahead, behind = others.s_now > s_ev, others.s_now <= s_ev
+        picks = []
+        for lane, side in ((ev_slot, ahead), (MERGE_SLOT + 1, ahead), (MERGE_SLOT + 1, behind)):
+            rows = np.flatnonzero((slot == lane) & side)
+            if len(rows):
+                picks.append(rows[np.argmin(np.abs(others.s_now[rows] - s_ev))])
+        return bool(len(picks) and recent[picks].any())
+
+    def _lag_gap_s(self, others: Others, speed: NDArray[np.float64], s_ev: float, ev_length: float) -> float:
+        """Time gap [s] of main lane 1's nearest vehicle behind the EV at its recorded ``speed`` ``(M,)``
+        [m/s] (inf: none perceived)."""
+        slot = self.planner_road_slot(others)
+        rows = np.flatnonzero((slot == MERGE_SLOT + 1) & (others.s_now <= s_ev))
+        if not len(rows):
+            return np.inf
+        lag = rows[np.argmax(others.s_now[rows])]
+        gap = s_ev - others.s_now[lag] - 0.5 * (ev_length + others.length[lag])
+        return float(max(gap, 0.0) / max(float(speed[lag]), 0.1))
+
+    def planner_road_slot(self, others: Others) -> NDArray[np.int64]:
+        """Current lane slot of every perceived vehicle."""
+        return self._road.slot_of(others.s_now, others.d_now)
 
     def _time_in_lane_s(self, slots: list[int]) -> float:
         """Seconds since the EV's centre last changed slot (inf when it has not in this scenario)."""

@@ -77,9 +77,10 @@ def recorded_future(scene: RecordingScene, rows: NDArray[np.int64], horizon: int
 
 
 class NoisyGroundTruthForecaster(GroundTruthForecaster):
-    """The recorded future plus independent Gaussian noise of ``sigma_m`` [m] on every predicted
-    position and axis, reported to the planner as its standard deviation; seeded per scenario and step
-    so that a rerun draws the same noise."""
+    """The recorded future displaced by Gaussian noise of ``sigma_m`` [m] per vehicle and axis, drawn
+    anew at every planning step and the same over the horizon (a forecast that is off, not one that
+    jitters from step to step of its own horizon), reported to the planner as its standard deviation;
+    seeded by recording and step so that a rerun draws the same noise."""
 
     def __init__(self, horizon: int, sigma_m: float, seed: int = 0) -> None:
         super().__init__(horizon)
@@ -91,7 +92,7 @@ class NoisyGroundTruthForecaster(GroundTruthForecaster):
         exact = super().forecast(scene, perceived)
         rng = np.random.default_rng([self.seed, scene.recording_id, perceived.observations.step,
                                      round(self.sigma_m * 1000)])
-        noise = rng.normal(0.0, self.sigma_m, exact.positions.shape)
+        noise = rng.normal(0.0, self.sigma_m, (len(exact.positions), 1, 2))
         return Forecast(exact.positions + noise, np.full_like(exact.positions, self.sigma_m))
 
 
