@@ -359,7 +359,9 @@ class ClosedLoop:
         if len(close) == 0:
             return np.inf
         points = np.stack([scene.s[close], scene.d[close]], axis=1)
-        return float(distance_to_polyline(points, plan[:, [0, 2]]).min())
+        path = plan[:, [0, 2]]
+        path = path[np.isfinite(path).all(axis=1)]
+        return float(distance_to_polyline(points, path if len(path) else x[None, [0, 2]]).min())
 
     def _recently_observed(self, others: Others, lengths: NDArray[np.int64], s_ev: float, ev_slot: int) -> bool:
         """Whether the own-lane leader, the target lane's leader or its lag vehicle has been observed for

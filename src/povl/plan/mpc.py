@@ -38,6 +38,9 @@ MODES = ("safe", "paper")
 SOLVERS = ("ipopt", "sqp")
 
 
+ROLLOUT_STANDSTILL_SPEED = 0.5  # [m/s] below which the fail-safe's braking rollout stands
+
+
 @dataclass(frozen=True)
 class SafetyParams:
     """The safe mode's constraints and fail-safe.
@@ -434,9 +437,10 @@ class MPCPlanner:
         states = [state]
         for _ in range(p.horizon):  # the braking rollout, for the record (brakes hold at standstill)
             nxt = np.asarray(self._rollout_step(states[-1], control, kappa)).ravel()
-            if nxt[1] < 0.0:
+            # near standstill the tyre model is stiff at this step: the braked car stands where it is
+            if nxt[1] < ROLLOUT_STANDSTILL_SPEED or not np.isfinite(nxt).all():
+                nxt = states[-1].copy()
                 nxt[1] = nxt[3] = nxt[5] = 0.0
-                nxt[0] = states[-1][0]
             states.append(nxt)
         inputs = np.tile(control, (p.horizon, 1))
         return PlanResult(control, np.array(states), inputs, solved, True, slack, cost, elapsed,
