@@ -44,6 +44,7 @@ from povl.road import MERGE_SLOT
 
 SIM_SUBSTEPS = 20  # RK4 sub-steps of 10 ms per 0.2-s control step (stiff tyre dynamics at low speed)
 STANDSTILL_SPEED = 0.05  # [m/s] below which a braking EV stands (the tyre model does not hold at rest)
+PLAN_SANE_M = 1e6  # [m] planned positions beyond this are a diverged solve's, not a trajectory
 DENSITY_WINDOW_M = 100.0  # |s| window [m] around the EV's start in which main lane 1's density is counted
 
 
@@ -360,7 +361,7 @@ class ClosedLoop:
             return np.inf
         points = np.stack([scene.s[close], scene.d[close]], axis=1)
         path = plan[:, [0, 2]]
-        path = path[np.isfinite(path).all(axis=1)]
+        path = path[(np.abs(path) < PLAN_SANE_M).all(axis=1)]  # a diverged solve's plan is no trajectory
         return float(distance_to_polyline(points, path if len(path) else x[None, [0, 2]]).min())
 
     def _recently_observed(self, others: Others, lengths: NDArray[np.int64], s_ev: float, ev_slot: int) -> bool:
