@@ -161,8 +161,17 @@ def test_merge_scenarios_contain_the_merge_and_the_study_resumes(short_prepared:
     out = tmp_path / "planning"
     fixed = small_checkpoint.parent / "small-fixed15"
     metrics = run_study(short_prepared, out, small_checkpoint, None, max_scenarios=2, workers=1,
-                        fixed_checkpoint=fixed, noise_levels=(1.0,), figures=False)
+                        fixed_checkpoint=fixed, noise_levels=(1.0,), figures=False, log_steps=True)
     assert metrics["scenario_kind"] == "merge"
+    logs = sorted((out / "log").glob("*.npz"))
+    assert len(logs) == 2
+    with np.load(logs[0], allow_pickle=False) as log:
+        assert list(log["forecasters"]) == ["GT", "GT+1m", "CV", "POVL", "FL"]
+        k = len(log["CV/controls"])
+        assert log["CV/ev_states"].shape == (k + 1, 6) and log["CV/plans"].shape == (k, 26, 6)
+        assert log["CV/forecast"].shape[::2] == (k, 25) and log["CV/track_id"].shape[0] == k
+        seen = log["GT/track_id"] >= 0
+        assert seen.any() and np.isfinite(log["GT/forecast"][seen]).all()
     assert metrics["forecasters"] == ["GT", "GT+1m", "CV", "POVL", "FL"]
     stored = sorted((out / "scenarios").glob("*.json"))
     assert len(stored) == metrics["scenarios"] == 2
@@ -180,7 +189,7 @@ def test_merge_scenarios_contain_the_merge_and_the_study_resumes(short_prepared:
         payload["results"][0]["distance_m"] = -1.0
         path.write_text(json.dumps(payload))
     again = run_study(short_prepared, out, small_checkpoint, None, max_scenarios=2, workers=1,
-                      fixed_checkpoint=fixed, noise_levels=(1.0,), figures=False)
+                      fixed_checkpoint=fixed, noise_levels=(1.0,), figures=False, log_steps=True)
     assert again["closed_loop"][0]["distance_mean_m"] == -1.0
     table = (out / "table.md").read_text()
     assert "Paired per-scenario differences CV − POVL" in table and "Sensitivity check" in table

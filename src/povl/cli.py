@@ -274,6 +274,8 @@ def evaluate(prepared_dir: Path, models: tuple[str, ...], out_dir: Path, max_sam
                    "(e.g. checkpoints/small-fixed15); CV until it has 15 frames of a vehicle.")
 @click.option("--sensitivity", is_flag=True,
               help="Also plan with GT displaced by Gaussian noise of 0.5, 1 and 2 m (the study's own check).")
+@click.option("--log-steps", is_flag=True,
+              help="Write every scenario's per-step log (world, forecasts, plans, metrics) to OUT/log/.")
 @click.option("--max-scenarios", type=click.IntRange(min=1), default=None,
               help="Run at most this many scenarios, spread evenly over all of them (default: all).")
 @click.option("--mode", type=click.Choice(["safe", "paper"]), default="safe", show_default=True,
@@ -285,8 +287,8 @@ def evaluate(prepared_dir: Path, models: tuple[str, ...], out_dir: Path, max_sam
               help="Safe mode: obstacle fields and constraint margins grow by this many forecast σ.")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel processes (default: cores).")
 def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, kind: str, start_offsets: str,
-         fixed_checkpoint: Path | None, sensitivity: bool, max_scenarios: int | None, mode: str, solver: str,
-         sigma_factor: float, workers: int | None) -> None:
+         fixed_checkpoint: Path | None, sensitivity: bool, log_steps: bool, max_scenarios: int | None, mode: str,
+         solver: str, sigma_factor: float, workers: int | None) -> None:
     """Closed-loop merging study on the test recordings with the MPC: Table II, closed-loop outcomes, paired
     differences with intervals, figures. Resumes from the per-scenario results in OUT/scenarios."""
     from povl.plan.closed_loop import ClosedLoopParams
@@ -301,7 +303,8 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, ki
         raise PovlInputError("--start-offsets must not be negative")
     params = ClosedLoopParams(mpc=MPCParams(mode=mode, solver=solver, safety=SafetyParams(sigma_factor=sigma_factor)))
     run_study(prepared_dir, out_dir, None if no_model else checkpoint, None if kind == "merge" else offsets,
-              max_scenarios, workers, params, fixed_checkpoint, (0.5, 1.0, 2.0) if sensitivity else ())
+              max_scenarios, workers, params, fixed_checkpoint, (0.5, 1.0, 2.0) if sensitivity else (),
+              log_steps=log_steps)
     click.echo((out_dir / "table.md").read_text(encoding="utf-8"))
 
 

@@ -36,6 +36,7 @@ from povl.plan.closed_loop import ClosedLoop, ClosedLoopParams, ScenarioTrace
 from povl.plan.forecast import Forecaster, GroundTruthForecaster, ModelForecaster, NoisyGroundTruthForecaster
 from povl.plan.mpc import PLANNER_VERSION
 from povl.plan.scenarios import RecordingScene, Scenario, find_merge_scenarios, find_scenarios, load_scene, road_keys
+from povl.plan.step_log import log_name
 from povl.plan.study_tables import (
     COMFORT_ACCEL,
     COMFORT_JERK,
@@ -92,7 +93,7 @@ def make_forecasters(checkpoint: Path | None, config: FeatureConfig, cv_sigma: N
 
 def _init_worker(prepared_dir: str, checkpoint: str | None, params: ClosedLoopParams,
                  cv_sigma: NDArray[np.float64] | None, fixed_checkpoint: str | None = None,
-                 noise_levels: Sequence[float] = ()) -> None:
+                 noise_levels: Sequence[float] = (), log_dir: str | None = None) -> None:
     import torch
 
     torch.set_num_threads(1)
@@ -105,6 +106,7 @@ def _init_worker(prepared_dir: str, checkpoint: str | None, params: ClosedLoopPa
         forecasters=make_forecasters(Path(checkpoint) if checkpoint else None, config, cv_sigma,
                                      Path(fixed_checkpoint) if fixed_checkpoint else None, noise_levels),
         loop=ClosedLoop(params, config),
+        log_dir=Path(log_dir) if log_dir else None,
         scenes={},
     )
 
@@ -121,8 +123,13 @@ def _scene(recording_id: int, road_key: int) -> RecordingScene:
 def _run_scenario(scenario: Scenario) -> list[dict[str, Any]]:
     scene = _scene(scenario.recording_id, scenario.road_key)
     loop: ClosedLoop = _WORKER["loop"]
-    return [summarise_trace(loop.run(scene, scenario, f), _WORKER["dt"], loop.params.ttc_horizon_s)
-            for f in _WORKER["forecasters"]]
+    log_dir: Path | None = _WORKER.get("log_dir")
+    traces = [loop.run(scene, scenario, f, record=log_dir is not None) for f in _WORKER["forecasters"]]
+    if log_dir is not None:
+        from povl.plan.step_log import write_log
+
+        write_log(log_dir, scene, scenario, traces)
+    return [summarise_trace(trace, _WORKER["dt"], loop.params.ttc_horizon_s) for trace in traces]
 
 
 def summarise_trace(trace: ScenarioTrace, dt: float, ttc_horizon_s: float) -> dict[str, Any]:
@@ -178,12 +185,14 @@ def run_study(
     fixed_checkpoint: Path | None = None,
     noise_levels: Sequence[float] = (),
     figures: bool = True,
+    log_steps: bool = False,
 ) -> dict[str, Any]:
     """Run every scenario with every forecaster; write tables and figures to ``out_dir``.
 
     Scenarios contain the merge (``start_offsets`` ``None``) or are the paper's 5-s ones from each
     start offset. Each scenario's results are written to ``out_dir/scenarios/`` as it finishes, so an
-    interrupted study resumes where it stopped (with the same settings).
+    interrupted study resumes where it stopped (with the same settings). With ``log_steps`` every
+    scenario's per-step log goes to ``out_dir/log/`` (:mod:`povl.plan.step_log`).
     """
     params = params or ClosedLoopParams()
     for folder in (checkpoint, fixed_checkpoint):
@@ -200,14 +209,16 @@ def run_study(
     manifest, recordings = open_prepared(prepared_dir)
     cv_sigma = cv_error_scale(recordings, FeatureConfig.from_json(manifest["config"]))  # once, not per worker
     init = (str(prepared_dir), str(checkpoint) if checkpoint else None, params, cv_sigma,
-            str(fixed_checkpoint) if fixed_checkpoint else None, tuple(noise_levels))
+            str(fixed_checkpoint) if fixed_checkpoint else None, tuple(noise_levels),
+            str(out_dir / "log") if log_steps else None)
     store = ResultStore(out_dir / "scenarios", {
         "params": asdict(params), "checkpoint": str(checkpoint), "fixed": str(fixed_checkpoint),
         "noise": list(noise_levels), "offsets": None if start_offsets is None else list(start_offsets),
         "planner": PLANNER_VERSION, "data": [r["key"] for r in manifest["recordings"]],
     })
     results_by: dict[Scenario, list[dict[str, Any]]] = {s: store.load(s) for s in scenarios}
-    todo = [s for s, r in results_by.items() if r is None]
+    logged = (lambda s: (out_dir / "log" / log_name(s)).is_file()) if log_steps else (lambda s: True)
+    todo = [s for s, r in results_by.items() if r is None or not logged(s)]
     workers = max(1, min(workers or os.cpu_count() or 1, max(len(todo), 1)))
     progress = tqdm(total=len(scenarios), initial=len(scenarios) - len(todo), desc="plan", unit="scenario")
     if todo and workers == 1:

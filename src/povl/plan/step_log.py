@@ -1,0 +1,79 @@
+"""The per-step log of a closed-loop scenario: what the world was, what was forecast and planned.
+
+One compressed NumPy archive per scenario (``log/r<rec>_k<road>_t<track>_s<start>.npz``; read it
+with ``numpy.load(path, allow_pickle=False)``), keys ``<forecaster>/<name>``, with ``K`` closed-loop
+steps, ``H`` horizon steps and the ``LOG_VEHICLES`` perceived vehicles nearest to the EV (padded):
+
+| name | shape, type | meaning |
+|---|---|---|
+| ``ev_states`` | ``(K + 1, 6)`` float64 | EV ``[s, u, d, v, psi, psi_dot]`` (SI units), main Frenet frame |
+| ``controls`` | ``(K, 2)`` float64 | applied force [N] and steering [rad] |
+| ``plans`` | ``(K, H + 1, 6)`` float32 | the planned states of each step (the fail-safe's rollout where it acted) |
+| ``track_id`` | ``(K, V)`` int64 | perceived vehicles nearest first, -1 for padding |
+| ``position`` | ``(K, V, 2)`` float32 | their recorded ``(s, d)`` [m] at the step |
+| ``size`` | ``(K, V, 2)`` float32 | their length and width [m] |
+| ``forecast`` | ``(K, V, H, 2)`` float32 | the forecast ``(s, d)`` [m] the planner received |
+| ``ttc_s``, ``plan_distance_m``, ``clearance_m`` | ``(K,)`` float64 | the step's metrics (``ScenarioTrace``) |
+| ``collision``, ``at_fault``, ``failsafe`` | ``(K,)`` bool | contact after the step, the EV's fault, fail-safe |
+
+Archive-level keys: ``scenario`` (int64 ``[recording_id, road_key, track_id, start_step]``),
+``forecasters`` (unicode names), ``dt`` (float, the step [s]).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from povl.atomic import atomic_path
+from povl.plan.closed_loop import ScenarioTrace
+from povl.plan.scenarios import RecordingScene, Scenario
+
+LOG_VEHICLES = 12
+
+
+def log_name(scenario: Scenario) -> str:
+    """The scenario's file name in a study's ``log/`` folder."""
+    s = scenario
+    return f"r{s.recording_id}_k{s.road_key}_t{s.track_id}_s{s.start_step}.npz"
+
+
+def trace_arrays(scene: RecordingScene, trace: ScenarioTrace) -> dict[str, np.ndarray]:
+    """The log's arrays of one recorded trace (``ClosedLoop.run(..., record=True)``)."""
+    steps, v = len(trace.controls), LOG_VEHICLES
+    horizon = trace.plans[0].shape[0] - 1 if trace.plans else 0
+    track_id = np.full((steps, v), -1, np.int64)
+    position = np.full((steps, v, 2), np.nan, np.float32)
+    size = np.full((steps, v, 2), np.nan, np.float32)
+    forecast = np.full((steps, v, horizon, 2), np.nan, np.float32)
+    ids = np.asarray(scene.arrays["track_id"])
+    for k, (rows, predicted) in enumerate(zip(trace.predicted_rows, trace.predictions, strict=True)):
+        n = min(len(rows), v)
+        track_id[k, :n] = ids[rows[:n]]
+        position[k, :n] = np.stack([scene.s[rows[:n]], scene.d[rows[:n]]], axis=1)
+        size[k, :n] = np.stack([scene.length[rows[:n]], scene.width[rows[:n]]], axis=1)
+        forecast[k, :n] = predicted[:n]
+    return {
+        "ev_states": trace.states, "controls": trace.controls,
+        "plans": np.asarray(trace.plans, np.float32).reshape(steps, horizon + 1, -1),
+        "track_id": track_id, "position": position, "size": size, "forecast": forecast,
+        "ttc_s": trace.ttc, "plan_distance_m": trace.plan_distance, "clearance_m": trace.clearance,
+        "collision": trace.collision, "at_fault": trace.at_fault, "failsafe": trace.failsafe,
+    }
+
+
+def write_log(folder: Path, scene: RecordingScene, scenario: Scenario, traces: list[ScenarioTrace]) -> Path:
+    """Write one scenario's log (every forecaster's trace) atomically; returns its path."""
+    folder.mkdir(parents=True, exist_ok=True)
+    arrays: dict[str, np.ndarray] = {
+        "scenario": np.array([scenario.recording_id, scenario.road_key, scenario.track_id, scenario.start_step]),
+        "forecasters": np.array([t.forecaster for t in traces]),
+        "dt": np.array(scene.dt),
+    }
+    for trace in traces:
+        arrays.update({f"{trace.forecaster}/{k}": v for k, v in trace_arrays(scene, trace).items()})
+    path = folder / log_name(scenario)
+    with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+        np.savez_compressed(handle, **arrays)
+    return path
