@@ -58,8 +58,9 @@ def test_demo_report_holds_every_table_and_figure(demo_run) -> None:
     for rel, _ in FIGURES:
         assert f"]({rel})" in markdown and (out / rel).read_bytes()[:4] == b"\x89PNG"
     page = (out / "report.html").read_text()
-    # stages, prediction (cumulative, at-step), Table II, planning outcomes, merges per density stratum
-    assert page.count("<table>") == 6
+    # stages, prediction (cumulative, at-step), Table II, closed-loop outcomes, paired CV − POVL, planning
+    # summary, merges per density stratum
+    assert page.count("<table>") == 8
     assert page.count("data:image/png;base64,") == len(FIGURES)
 
 

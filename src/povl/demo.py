@@ -51,8 +51,7 @@ class DemoConfig:
         reuse_checkpoint: a checkpoint used instead of training when it was trained with this preset
             on exactly these prepared recordings.
         eval_samples: seeded test samples of the prediction evaluation.
-        plan_scenarios: planning scenarios (spread evenly over all of them).
-        start_offsets: planning start steps after each merging vehicle's first acceleration-lane step.
+        plan_scenarios: planning scenarios (merge-containing, spread evenly over all of them).
         workers: processes for simulation, preparation and planning (default: cores).
         seed: seed of training and evaluation.
     """
@@ -66,8 +65,7 @@ class DemoConfig:
     val_every: int = 250
     reuse_checkpoint: Path | None = None
     eval_samples: int = 50_000
-    plan_scenarios: int = 48
-    start_offsets: tuple[int, ...] = (0, 5, 10)
+    plan_scenarios: int = 32
     workers: int | None = None
     seed: int = 0
 
@@ -200,14 +198,13 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
     from povl.plan.mpc import PLANNER_VERSION
 
     # the planner's settings and version are in the key: a changed planner replans
-    plan_key = {"train": train_key, "scenarios": config.plan_scenarios, "offsets": list(config.start_offsets),
+    plan_key = {"train": train_key, "scenarios": config.plan_scenarios, "kind": "merge",
                 "planner": PLANNER_VERSION, "params": asdict(ClosedLoopParams())}
 
     def do_plan() -> dict[str, Any]:
         from povl.plan.study import run_study
 
-        metrics = run_study(config.prepared_dir, planning, checkpoint, config.start_offsets,
-                            config.plan_scenarios, config.workers)
+        metrics = run_study(config.prepared_dir, planning, checkpoint, None, config.plan_scenarios, config.workers)
         return {"scenarios": metrics["scenarios"]}
 
     _stage(out, "plan", plan_key, [planning / "table.md", planning / "metrics.json"], do_plan, log)

@@ -15,7 +15,7 @@ from povl.features.config import (
 )
 from povl.features.features import compute_features
 from povl.features.samples import Batch, make_batch, observation_batch, observation_window, sample_index
-from povl.features.scene import Scene, build_scenes, road_of
+from povl.features.scene import Scene, SiteRoads, build_scenes, road_of, roads_of_site
 from povl.features.surrounding import surrounding_rows
 
 __all__ = [
@@ -31,6 +31,7 @@ __all__ = [
     "FeatureConfig",
     "PreparedRecording",
     "Scene",
+    "SiteRoads",
     "assign_splits",
     "build_scenes",
     "compute_features",
@@ -40,6 +41,7 @@ __all__ = [
     "open_prepared",
     "prepare",
     "road_of",
+    "roads_of_site",
     "sample_index",
     "surrounding_rows",
 ]

@@ -252,11 +252,15 @@ class ClosedLoop:
             field_rows = np.flatnonzero(np.hypot(others.s_now - x[0], others.d_now - x[2]) <= p.obstacle_range)
             field_rows = field_rows[: mpc.max_obstacles]
             bounds = np.stack([road.boundary_d(0, s_ahead), road.boundary_d(road.n_slots, s_ahead)], axis=1)
+            # the EV keeps to its lane, and during a lane change to its lane and the target lane
+            low, high = (MERGE_SLOT, max(ev_slot, target_slot)) if changing else (ev_slot, ev_slot)
+            low, high = max(low, 0), min(high, road.n_slots - 1)
+            lanes = np.stack([road.boundary_d(low, s_ahead), road.boundary_d(high + 1, s_ahead)], axis=1)
             markings = [float(road.boundary_d(i, s0)[0]) for i in range(1, road.n_slots)]
             result = self.planner.plan(
                 x, u, forecast.positions[field_rows], markings, bounds, target_y, speed,
                 np.stack([others.length, others.width], axis=1)[field_rows], forecast.sigma[field_rows],
-                curvature, lead, lag, changing,
+                curvature, lead, lag, changing, lanes,
             )
             u = result.control
             x = self.advance(x, u, float(curvature(np.array([x[0] + 0.5 * x[1] * mpc.dt]))[0]))

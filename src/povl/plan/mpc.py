@@ -33,7 +33,7 @@ from povl.plan.field import FieldParams, lane_field, obstacle_scales, road_field
 from povl.plan.vehicle import VehicleParams, linearised, rk4_step
 
 FAR = 1.0e4  # position of an absent obstacle or constraint [m]
-PLANNER_VERSION = 2  # raised when the planner's behaviour changes, so that cached plans are redone
+PLANNER_VERSION = 3  # raised when the planner's behaviour changes, so that cached plans are redone
 MODES = ("safe", "paper")
 SOLVERS = ("ipopt", "sqp")
 
@@ -248,6 +248,7 @@ class MPCPlanner:
         if p.safe:
             self._lead = opti.parameter(n)  # s_k + h u_k may not exceed this [m]
             self._lag = opti.parameter(n)  # s_k may not fall below this [m]
+            self._lanes = opti.parameter(2, n)  # right and left edge [m] of the lanes the EV may use
             self._slack = opti.variable(3, n)  # leader, lag, road [m]
             half_width = 0.5 * p.vehicle.width
             opti.subject_to(ca.vec(self._slack) >= 0)
@@ -255,8 +256,8 @@ class MPCPlanner:
                 xk = self._x[:, k + 1]
                 opti.subject_to(xk[0] + p.safety.time_headway * xk[1] - self._lead[k] <= self._slack[0, k])
                 opti.subject_to(self._lag[k] - xk[0] <= self._slack[1, k])
-                opti.subject_to(self._bounds[0, k] + half_width - xk[2] <= self._slack[2, k])
-                opti.subject_to(xk[2] + half_width - self._bounds[1, k] <= self._slack[2, k])
+                opti.subject_to(self._lanes[0, k] + half_width - xk[2] <= self._slack[2, k])
+                opti.subject_to(xk[2] + half_width - self._lanes[1, k] <= self._slack[2, k])
                 opti.subject_to(xk[1] >= 0)
             cost += p.safety.slack_weight * (ca.sum1(ca.vec(self._slack)) + ca.sumsqr(self._slack))
         opti.minimize(cost)
@@ -303,6 +304,7 @@ class MPCPlanner:
         leader_limit: NDArray[np.float64] | None = None,
         lag_limit: NDArray[np.float64] | None = None,
         changing_lane: bool = False,
+        lane_bounds: NDArray[np.float64] | None = None,
     ) -> PlanResult:
         """Plan from ``state`` ``(6,)`` [Frenet frame, see :mod:`povl.plan.vehicle`].
 
@@ -322,6 +324,9 @@ class MPCPlanner:
             changing_lane: a lane change is under way; the safe mode then weighs the lateral target
                 with ``safety.lane_change_lateral_weight`` so that the EV finishes it rather than
                 hovering on the marking.
+            lane_bounds: ``(horizon, 2)`` right and left edge [m] of the lanes the EV may use (its own
+                and, during a lane change, the target lane); the safe mode keeps the EV's body inside
+                them (with slack). Default: the road's edges.
         """
         started = time.perf_counter()
         p = self.params
@@ -330,7 +335,7 @@ class MPCPlanner:
         state = np.asarray(state, dtype=np.float64)
         u_prev_si = np.asarray(previous_input, dtype=np.float64)
         given = [obstacles, markings, road_bounds, [target_y, target_speed]]
-        given += [a for a in (obstacle_sigma, leader_limit, lag_limit) if a is not None]
+        given += [a for a in (obstacle_sigma, leader_limit, lag_limit, lane_bounds) if a is not None]
         if not all(np.isfinite(np.asarray(a, np.float64)).all() for a in given if np.size(a)):
             self.failures += 1  # nothing to plan with: brake
             return self._failsafe(state, u_prev_si, curvature, False, np.full(3, np.nan), np.nan, 0.0, started)
@@ -354,6 +359,8 @@ class MPCPlanner:
         if p.safe:
             opti.set_value(self._lead, np.full(n, FAR) if leader_limit is None else np.minimum(leader_limit, FAR))
             opti.set_value(self._lag, np.full(n, -FAR) if lag_limit is None else np.maximum(lag_limit, -FAR))
+            lanes = bounds if lane_bounds is None else np.asarray(lane_bounds, dtype=np.float64)
+            opti.set_value(self._lanes, np.broadcast_to(lanes.reshape(-1, 2), (n, 2)).T)
         if self._warm_x is not None and self._warm_u is not None:
             opti.set_initial(self._x, np.hstack([self._warm_x[:, 1:], self._warm_x[:, -1:]]))
             opti.set_initial(self._u, np.hstack([self._warm_u[:, 1:], self._warm_u[:, -1:]]))
