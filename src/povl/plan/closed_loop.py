@@ -44,6 +44,7 @@ from povl.road import MERGE_SLOT
 
 SIM_SUBSTEPS = 20  # RK4 sub-steps of 10 ms per 0.2-s control step (stiff tyre dynamics at low speed)
 STANDSTILL_SPEED = 0.05  # [m/s] below which a braking EV stands (the tyre model does not hold at rest)
+LANE_END_RESOLUTION_M = 0.5  # [m] sampling of the acceleration lane's width
 PLAN_SANE_M = 1e6  # [m] planned positions beyond this are a diverged solve's, not a trajectory
 DENSITY_WINDOW_M = 100.0  # |s| window [m] around the EV's start in which main lane 1's density is counted
 
@@ -223,9 +224,12 @@ class ClosedLoop:
             )
             s_ahead = self.planner.expected_longitudinal(x)
             ev_slot = slots[-1]
+            aborted = False
             if ev_slot > MERGE_SLOT:
                 committed = True
-            elif not committed:
+            elif committed and results and results[-1].slack_m[1] > p.gap.abort_lag_slack:
+                committed, aborted = False, True  # the gap closed before the EV's centre left its lane
+            if not committed and not aborted and ev_slot <= MERGE_SLOT:
                 lane_speed = target_speed(others, x[0], float(x[1]), vehicle.length, None, MERGE_SLOT + 1, None,
                                           p.gap)
                 manoeuvre = merge_profile(float(x[0]), float(x[1]), lane_speed, p.gap.merge_accel, mpc.dt,
@@ -401,13 +405,18 @@ class ClosedLoop:
         changes = np.flatnonzero(np.diff(slots) != 0)
         return (len(slots) - 2 - int(changes[-1])) * self.params.mpc.dt if len(changes) else np.inf
 
-    @staticmethod
-    def _lane_end(scene: RecordingScene, scenario: Scenario) -> float:
-        """``s`` [m] where the scenario's acceleration lane ends."""
+    def _lane_end(self, scene: RecordingScene, scenario: Scenario) -> float:
+        """``s`` [m] where the scenario's acceleration lane stops being wide enough for the EV: its
+        last point at least the EV's width plus ``gap.corridor_margin`` on each side wide (a lane
+        that tapers to nothing ends, for the EV, where its body would start to stick out)."""
         ramps = [r for r in scene.road.ramps if r.name == scenario.ramp and r.lane_range is not None]
         if not ramps:
             ramps = [r for r in scene.road.ramps if r.joins and r.lane_range is not None]
-        return float(ramps[0].lane_range[1])  # type: ignore[index]
+        start, end = ramps[0].lane_range  # type: ignore[misc]
+        s = np.linspace(start, end, max(int((end - start) / LANE_END_RESOLUTION_M), 2))
+        width = scene.road.boundary_d(MERGE_SLOT + 1, s) - scene.road.boundary_d(MERGE_SLOT, s)
+        wide = np.flatnonzero(width >= self.params.mpc.vehicle.width + 2.0 * self.params.gap.corridor_margin)
+        return float(s[wide[-1]]) if len(wide) else float(end)
 
     def _recorded_merge(self, scene: RecordingScene, scenario: Scenario, steps: int) -> bool:
         """Whether the recorded vehicle was in a main lane within ``steps`` steps of the start."""

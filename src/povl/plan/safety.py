@@ -44,6 +44,9 @@ class GapRule:
         leader_window: [m] bumper gap within which the own-lane leader caps the target speed.
         end_decel: [m/s^2] comfortable braking towards the end of the acceleration lane.
         end_margin: [m] the EV's front stops this far before the lane's end.
+        abort_lag_slack: [m] a lane change whose plan needs more lag slack than this while the EV's
+            centre is still in its own lane is given up (the gap has closed); the gap acceptance then
+            decides afresh.
     """
 
     merge_accel: float = 1.5
@@ -54,6 +57,7 @@ class GapRule:
     leader_window: float = 50.0
     end_decel: float = 2.0
     end_margin: float = 2.0
+    abort_lag_slack: float = 0.5
 
 
 @dataclass
