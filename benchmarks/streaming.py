@@ -8,13 +8,23 @@ forecasts. Reported: the median and 95th percentile over the sample steps with 5
 the road (64 +- 8), and the features' share. Default recording: wide-benchmark recording 21
 (about 90 vehicles per frame; ``povl simulate --wide 1`` writes it).
 
-Usage: python benchmarks/streaming.py [--tracks CSV] [--model checkpoints/small] [--backend torch]
+By default the ``small`` checkpoint runs in PyTorch and, exported to a temporary ONNX file, in
+ONNX Runtime (fp32).
+
+Usage: python benchmarks/streaming.py [--tracks CSV] [--model CHECKPOINT_OR_ONNX ...]
 """
 
 from __future__ import annotations
 
+import os
+
+# one OpenBLAS thread: numpy's BLAS threads otherwise spin between calls and take the cores from
+# PyTorch's (the features' numpy work runs between predictions); set before numpy is imported
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import json
+import tempfile
 import time
 from pathlib import Path
 
@@ -72,7 +82,17 @@ def main() -> None:
     if not args.tracks.is_file():
         raise SystemExit(f"{args.tracks} is missing: run `povl simulate --wide 1` first")
     torch.set_num_threads(2)
-    results = [run(args.tracks, model, args.max_ticks) for model in (args.model or [Path("checkpoints/small")])]
+    if args.model is not None:
+        results = [run(args.tracks, model, args.max_ticks) for model in args.model]
+    else:  # PyTorch first, before ONNX Runtime has any thread in the process
+        results = [run(args.tracks, Path("checkpoints/small"), args.max_ticks)]
+        with tempfile.TemporaryDirectory() as folder:
+            from povl.models import load_checkpoint
+            from povl.models.export import export_onnx
+
+            onnx_file = Path(folder) / "small.onnx"
+            export_onnx(*load_checkpoint("checkpoints/small"), onnx_file)
+            results.append(run(args.tracks, onnx_file, args.max_ticks))
     print(json.dumps({"benchmark": "streaming", **machine(), "threads": torch.get_num_threads(),
                       "budget_ms": 10.0, "results": results}, indent=2))
 

@@ -239,3 +239,20 @@ def test_predict_refuses_bad_input_in_one_line(tmp_path: Path, small_checkpoint:
         assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
         assert "Traceback" not in result.stderr
     assert not out.exists(), "no half-written output"
+
+
+def test_predict_with_the_exported_onnx_model_equals_pytorch(ramp_dataset: Path, small_checkpoint: Path,
+                                                             tmp_path: Path) -> None:
+    onnx_file = tmp_path / "small.onnx"
+    result = run_povl("export", str(small_checkpoint), "--out", str(onnx_file))
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["fp32_max_deviation_m"] < 0.01
+    tracks = ramp_dataset / "data" / "02_tracks.csv"
+    for model, out in ((small_checkpoint, tmp_path / "torch.parquet"), (onnx_file, tmp_path / "onnx.parquet")):
+        result = run_povl("predict", str(tracks), "--model", str(model), "--out", str(out))
+        assert result.returncode == 0, result.stderr
+    torch_table, onnx_table = pd.read_parquet(tmp_path / "torch.parquet"), pd.read_parquet(tmp_path / "onnx.parquet")
+    assert len(torch_table) == len(onnx_table) > 10_000
+    np.testing.assert_array_equal(torch_table["track_id"], onnx_table["track_id"])
+    gap = np.hypot(torch_table["x"] - onnx_table["x"], torch_table["y"] - onnx_table["y"])
+    assert gap.max() < 0.01, "fp32 ONNX Runtime forecasts are within 1 cm of PyTorch's"

@@ -435,6 +435,35 @@ def predict(tracks: Path, model: Path, out: Path, as_json: bool) -> None:
         click.echo(f"wrote {summary['forecasts']} forecasts of {summary['vehicles']} vehicles to {out}")
 
 
+@cli.command()
+@click.argument("checkpoint", type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="The .onnx file to write (weights and the checkpoint's metadata in one file).")
+@click.option("--precision", type=click.Choice(["fp32", "int8"]), default="fp32", show_default=True,
+              help="int8: ONNX Runtime's dynamic quantisation of the weights' matrix products.")
+@click.option("--data", "prepared_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="With int8: a prepared folder whose training samples measure the int8 error.")
+def export(checkpoint: Path, out: Path, precision: str, prepared_dir: Path | None) -> None:
+    """Export a checkpoint to ONNX for ONNX Runtime (povl predict --model FILE.onnx reads it)."""
+    from povl.models import load_checkpoint
+    from povl.models.export import export_onnx
+
+    model, meta = load_checkpoint(checkpoint)
+    calibration = None
+    if prepared_dir is not None:
+        import numpy as np
+
+        from povl.eval.evaluate import calibration_batch
+        from povl.features import FeatureConfig, open_prepared
+
+        manifest, recordings = open_prepared(prepared_dir)
+        batch = calibration_batch(recordings, FeatureConfig.from_json(manifest["config"]))
+        if batch is None:
+            raise PovlInputError(f"{prepared_dir}: no training samples")
+        calibration = (batch.observation[:2048], np.asarray(batch.padding_mask[:2048]))
+    click.echo(json.dumps(export_onnx(model, meta, out, precision, calibration), indent=2))
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Entry point: bad input exits with status 2 and one line on stderr, never a traceback."""
     try:
