@@ -322,7 +322,7 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, ki
 @click.option("--reuse-checkpoint", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Use this checkpoint instead of training if it was trained on exactly these recordings.")
 @click.option("--eval-samples", type=click.IntRange(min=100), default=50_000, show_default=True)
-@click.option("--plan-scenarios", type=click.IntRange(min=1), default=48, show_default=True)
+@click.option("--plan-scenarios", type=click.IntRange(min=1), default=32, show_default=True)
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel processes (default: cores).")
 @click.option("--seed", type=int, default=0, show_default=True)
 def demo(out_dir: Path, data_dir: Path | None, splits: Path | None, preset: str, iterations: int, val_every: int,
