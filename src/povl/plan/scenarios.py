@@ -175,12 +175,13 @@ def _merging_vehicles(scene: RecordingScene, lane_range: tuple[float, float], on
     rows_of = np.flatnonzero(on_lane)
     firsts = rows_of[np.concatenate([[True], segment[rows_of][1:] != segment[rows_of][:-1]])] if len(rows_of) else []
     main_rows = np.flatnonzero(slot >= 1)
-    out = []
-    for first in firsts:
-        later = main_rows[(main_rows > first) & (segment[main_rows] == segment[first])] if len(main_rows) else []
-        if len(later):
-            out.append((int(first), int(later[0])))
-    return on_lane, out
+    firsts = np.asarray(firsts, np.int64)
+    if not len(main_rows) or not len(firsts):
+        return on_lane, []
+    # each vehicle's first main-lane row after its first acceleration-lane row, in the same segment
+    nxt = main_rows[np.minimum(np.searchsorted(main_rows, firsts, side="right"), len(main_rows) - 1)]
+    merges = (nxt > firsts) & (segment[nxt] == segment[firsts])
+    return on_lane, [(int(f), int(m)) for f, m in zip(firsts[merges], nxt[merges], strict=True)]
 
 
 def _ramp_scenarios(scene: RecordingScene, lane_range: tuple[float, float], on_ramp: NDArray[np.bool_],
