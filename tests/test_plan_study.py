@@ -15,6 +15,7 @@ from povl.plan.forecast import GroundTruthForecaster, ModelForecaster, NoisyGrou
 from povl.plan.perception import Perceived, Perception, recorded_ego
 from povl.plan.scenarios import RecordingScene, find_merge_scenarios, find_scenarios, load_scene
 from povl.plan.study import DISTANCE_BINS_M, run_study
+from povl.plan.world import Snapshot
 from tests.conftest import run_povl
 
 
@@ -53,7 +54,8 @@ def _perceive_from(scene: RecordingScene, ego_row: int, steps: int, view: float 
     perception = Perception(scene, FeatureConfig(), track_id, (float(scene.length[ego_row]),
                                                               float(scene.width[ego_row])), view)
     for back in range(steps - 1, -1, -1):
-        seen = perception.observe(step - back, scene.rows_at(step - back), recorded_ego(scene, ego_row - back))
+        seen = perception.observe(step - back, Snapshot.of_rows(scene, scene.rows_at(step - back)),
+                                  recorded_ego(scene, ego_row - back))
     return seen
 
 

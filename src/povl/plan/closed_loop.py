@@ -1,12 +1,13 @@
-"""One closed-loop merging scenario: the EV plans with the MPC at 5 Hz while the others replay.
+"""One closed-loop merging scenario: the EV plans with the MPC at 5 Hz in a world (:mod:`povl.plan.world`).
 
 At every step the EV perceives the vehicles within ``perception_range`` (centre distance), predicts
 each with a :class:`~povl.plan.forecast.Forecaster` from the frames it has observed of it (at most
 15, as many as it has seen since the vehicle came into range or appeared), decides its target lane
 (gap acceptance), sets the safe mode's leader and lag limits from the forecasts
-(:mod:`povl.plan.safety`), plans, applies the first input for one step on the bicycle model and is
-scored against the recorded positions of the others at the next step (oriented boxes, nuPlan-like
-fault rule, :mod:`povl.plan.collisions`).
+(:mod:`povl.plan.safety`), plans, applies the first input for one step on the bicycle model, hands
+that motion to the world (which moves the others: replayed, or SUMO's reacting drivers) and is
+scored against the others' positions at the next step (oriented boxes, nuPlan-like fault rule,
+:mod:`povl.plan.collisions`).
 
 Planning frame: the main carriageway's Frenet frame with its curvature (``s`` along the reference
 path, ``d`` to the left); the EV moves on the Frenet-frame bicycle model with the path's curvature at
@@ -21,12 +22,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from povl.features.config import FeatureConfig
-from povl.models.baselines import V_D, V_S
 from povl.plan.collisions import FaultRule, at_fault, box_corners, boxes_overlap
 from povl.plan.forecast import Forecaster
 from povl.plan.metrics import distance_to_polyline, inverse_ttc, time_to_collision
 from povl.plan.mpc import MPCParams, MPCPlanner, PlanResult
-from povl.plan.perception import Perception, ego_kinematics, recorded_ego
+from povl.plan.perception import Perception, ego_kinematics, kinematics_of
 from povl.plan.safety import (
     GapRule,
     Others,
@@ -40,9 +40,11 @@ from povl.plan.safety import (
 )
 from povl.plan.scenarios import RecordingScene, Scenario
 from povl.plan.vehicle import rk4_step
+from povl.plan.world import BLINKER_LEFT, ReplayWorld, Snapshot, World
 from povl.road import MERGE_SLOT
 
 SIM_SUBSTEPS = 20  # RK4 sub-steps of 10 ms per 0.2-s control step (stiff tyre dynamics at low speed)
+WORLD_POINTS = 5  # EV states handed to the world per control step (SUMO's 0.04-s steps)
 STANDSTILL_SPEED = 0.05  # [m/s] below which a braking EV stands (the tyre model does not hold at rest)
 LANE_END_RESOLUTION_M = 0.5  # [m] sampling of the acceleration lane's width
 PLAN_SANE_M = 1e6  # [m] planned positions beyond this are a diverged solve's, not a trajectory
@@ -97,14 +99,15 @@ class ScenarioTrace:
         merged: EV ends in a main lane; merge_step: first step after which it is there (-1: never).
         recorded_merged: the replaced vehicle was in a main lane within the same steps.
         density: main lane 1's vehicles per km within ``DENSITY_WINDOW_M`` of the EV at the start.
-        plans, predictions, predicted_rows: per step, the planned states ``(H + 1, 6)``, the
-            perceived vehicles' predictions ``(M, H, 2)`` and their rows (kept when ``record`` is set).
+        plans, predictions, perceived: per step, the planned states ``(H + 1, 6)``, the perceived
+            vehicles' predictions ``(M, H, 2)`` and the vehicles themselves (kept when ``record`` is set).
         ttc: ``(K,)`` smallest time to collision [s] after the step (inf: none within the bound).
         plan_distance: ``(K,)`` distance [m] of the nearest nearby vehicle to the step's planned trajectory.
         commit_step: the step at which the EV committed to the target lane (-1: never).
         recently_observed: at that step a relevant vehicle (own-lane leader, target-lane leader or lag
             vehicle) had been observed for less than ``recent_s``.
         lag_gap_s: time gap [s] of main lane 1's nearest vehicle behind the EV at the start (inf: none).
+        world: the world's name (``replay``, ``sumo``).
     """
 
     scenario: Scenario
@@ -128,19 +131,13 @@ class ScenarioTrace:
     density: float
     plans: list[NDArray[np.float64]] = field(default_factory=list)
     predictions: list[NDArray[np.float64]] = field(default_factory=list)
-    predicted_rows: list[NDArray[np.int64]] = field(default_factory=list)
+    perceived: list[Snapshot] = field(default_factory=list)
     ttc: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     plan_distance: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     commit_step: int = -1
     recently_observed: bool = False
     lag_gap_s: float = np.inf
-
-
-def initial_state(scene: RecordingScene, row: int) -> NDArray[np.float64]:
-    """EV state at a recorded row: position, speed along its path, heading relative to the road."""
-    features = scene.arrays["features"][row]
-    v_s, v_d = float(features[V_S]), float(features[V_D])
-    return np.array([scene.s[row], v_s, scene.d[row], 0.0, np.arctan2(v_d, max(v_s, 0.1)), 0.0])
+    world: str = "replay"
 
 
 def ego_velocity(state: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -149,18 +146,11 @@ def ego_velocity(state: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.stack([u * np.cos(psi) - v * np.sin(psi), u * np.sin(psi) + v * np.cos(psi)], axis=-1)
 
 
-def _gaps(scene: RecordingScene, rows: NDArray[np.int64], state: NDArray[np.float64],
-          ev_size: tuple[float, float]) -> NDArray[np.float64]:
-    """Bounding-box clearance [m] (axis-aligned in the road frame) to the vehicles at ``rows``."""
-    gap_s = np.abs(scene.s[rows] - state[0]) - 0.5 * (scene.length[rows] + ev_size[0])
-    gap_d = np.abs(scene.d[rows] - state[2]) - 0.5 * (scene.width[rows] + ev_size[1])
+def _gaps(others: Snapshot, state: NDArray[np.float64], ev_size: tuple[float, float]) -> NDArray[np.float64]:
+    """Bounding-box clearance [m] (axis-aligned in the road frame) to ``others``."""
+    gap_s = np.abs(others.s - state[0]) - 0.5 * (others.length + ev_size[0])
+    gap_d = np.abs(others.d - state[2]) - 0.5 * (others.width + ev_size[1])
     return np.hypot(np.maximum(gap_s, 0.0), np.maximum(gap_d, 0.0))
-
-
-def _headings(scene: RecordingScene, rows: NDArray[np.int64]) -> NDArray[np.float64]:
-    """Heading [rad] relative to the road of the vehicles at ``rows``, from their velocity (0 when slow)."""
-    moving = np.hypot(scene.vs[rows], scene.vd[rows]) > 0.5
-    return np.where(moving, np.arctan2(scene.vd[rows], np.maximum(scene.vs[rows], 1e-3)), 0.0)
 
 
 class ClosedLoop:
@@ -175,52 +165,63 @@ class ClosedLoop:
     def advance(self, x: NDArray[np.float64], control: NDArray[np.float64], kappa: float) -> NDArray[np.float64]:
         """The EV's state after one control step under ``control`` on a path of curvature ``kappa``;
         the brakes hold it at standstill instead of driving it backwards."""
-        for _ in range(SIM_SUBSTEPS):
+        return self.advance_path(x, control, kappa, 1)[-1]
+
+    def advance_path(self, x: NDArray[np.float64], control: NDArray[np.float64], kappa: float,
+                     points: int) -> NDArray[np.float64]:
+        """The EV's states ``(points, 6)`` at ``points`` even instants of one control step (the last at
+        its end), as :meth:`advance` moves it."""
+        out = []
+        every = SIM_SUBSTEPS // points
+        for i in range(SIM_SUBSTEPS):
             if x[1] < STANDSTILL_SPEED and control[0] <= 0.0:  # (nearly) standing, brakes on: it holds
                 x = x.copy()
                 x[1] = x[3] = x[5] = 0.0
-                break
-            nxt = np.asarray(self._substep(x, control, kappa)).ravel()
-            if nxt[1] <= 0.0:  # comes to a stop within the sub-step: it stays where it was
-                nxt = x.copy()
-                nxt[1] = nxt[3] = nxt[5] = 0.0
-            x = nxt
-        return x
+            else:
+                nxt = np.asarray(self._substep(x, control, kappa)).ravel()
+                if nxt[1] <= 0.0:  # comes to a stop within the sub-step: it stays where it was
+                    nxt = x.copy()
+                    nxt[1] = nxt[3] = nxt[5] = 0.0
+                x = nxt
+            if (i + 1) % every == 0:
+                out.append(x)
+        return np.array(out)
 
     def run(self, scene: RecordingScene, scenario: Scenario, forecaster: Forecaster,
-            record: bool = False) -> ScenarioTrace:
+            record: bool = False, world: World | None = None) -> ScenarioTrace:
         """Close the loop from the scenario's start for its ``steps`` steps (fewer if the recording ends),
-        until ``after_merge`` steps after the EV's merge where set, or until the EV reaches the lane's end."""
+        until ``after_merge`` steps after the EV's merge where set, or until the EV reaches the lane's end.
+
+        ``world`` moves the others (default: a :class:`~povl.plan.world.ReplayWorld` of ``scene``).
+        """
         p, road = self.params, scene.road
         self._road = road
+        world = world or ReplayWorld(scene)
         mpc = p.mpc
         vehicle = mpc.vehicle
         curvature = road.main_path.curvature_at
         lane_end = self._lane_end(scene, scenario)
         self.planner.reset()
-        perception = self._warm_perception(scene, scenario)
-        ego = recorded_ego(scene, scenario.start_row)
-        x = initial_state(scene, scenario.start_row)
+        perception = self._warm_perception(scene, scenario, world)
+        ego = kinematics_of(world.replaced())
+        x = world.ev_start()
         u = np.zeros(2)
         steps = min(scenario.steps, scene.last_step - scenario.start_step)
-        track_id = np.asarray(scene.arrays["track_id"])
         states, controls, results = [x], [], []
         clearance, ittc, collision, fault, off_road = [], [], [], [], []
-        trace_plans, trace_preds, trace_rows = [], [], []
+        trace_plans, trace_preds, trace_seen = [], [], []
         committed, slots = False, [int(road.slot_of(x[:1], x[2:3])[0])]
         merged_at = commit_step = -1
         recent, lag_gap = False, np.inf
         ttc, plan_distance = [], []
         for k in range(steps):
             t = scenario.start_step + k
-            seen = perception.observe(t, scene.rows_at(t), ego)
-            perceived = seen.rows
+            seen = perception.observe(t, world.others(), ego)
+            near = seen.vehicles
             forecast = forecaster.forecast(scene, seen)
             others = Others(
-                scene.s[perceived], scene.d[perceived], forecast.positions, forecast.sigma,
-                predicted_speed(scene.s[perceived], forecast.positions, mpc.dt),
-                scene.length[perceived], scene.width[perceived],
-                road.slot_of(forecast.positions[..., 0], forecast.positions[..., 1]),
+                near.s, near.d, forecast.positions, forecast.sigma, predicted_speed(near.s, forecast.positions, mpc.dt),
+                near.length, near.width, road.slot_of(forecast.positions[..., 0], forecast.positions[..., 1]),
             )
             s_ahead = self.planner.expected_longitudinal(x)
             ev_slot = slots[-1]
@@ -240,7 +241,7 @@ class ClosedLoop:
                 commit_step = k
                 recent = self._recently_observed(others, seen.lengths, float(x[0]), ev_slot)
             if k == 0:
-                lag_gap = self._lag_gap_s(others, scene.vs[perceived], float(x[0]), vehicle.length)
+                lag_gap = self._lag_gap_s(others, near.vs, float(x[0]), vehicle.length)
             target_slot = MERGE_SLOT + 1 if committed else MERGE_SLOT
             s0 = np.array([x[0]])
             target_y = float(0.5 * (road.boundary_d(target_slot, s0) + road.boundary_d(target_slot + 1, s0))[0])
@@ -267,26 +268,28 @@ class ClosedLoop:
                 curvature, lead, lag, changing, lanes,
             )
             u = result.control
-            x = self.advance(x, u, float(curvature(np.array([x[0] + 0.5 * x[1] * mpc.dt]))[0]))
+            path = self.advance_path(x, u, float(curvature(np.array([x[0] + 0.5 * x[1] * mpc.dt]))[0]),
+                                     WORLD_POINTS)
+            x = path[-1]
+            world.advance(path, BLINKER_LEFT if changing and ev_slot <= MERGE_SLOT else 0)
             ego = ego_kinematics(scene, x, ego)
             states.append(x)
             controls.append(u)
             results.append(result)
             slots.append(int(road.slot_of(x[:1], x[2:3])[0]))
-            after = scene.rows_at(t + 1)
-            after = after[track_id[after] != scenario.track_id]
-            gap, hit, blame = self._score(scene, after, x, slots)
+            after = world.others()
+            gap, hit, blame = self._score(after, x, slots)
             clearance.append(gap)
             collision.append(hit)
             fault.append(blame)
-            ittc.append(self._ittc(scene, after, x))
-            ttc.append(self._ttc(scene, after, x))
-            plan_distance.append(self._plan_distance(scene, after, x, result.states))
+            ittc.append(self._ittc(after, x))
+            ttc.append(self._ttc(after, x))
+            plan_distance.append(self._plan_distance(after, x, result.states))
             off_road.append(bool(x[2] < road.boundary_d(0, x[:1])[0] or x[2] > road.boundary_d(road.n_slots, x[:1])[0]))
             if record:
                 trace_plans.append(result.states)
                 trace_preds.append(forecast.positions)
-                trace_rows.append(perceived)
+                trace_seen.append(near)
             if merged_at < 0 and slots[-1] > MERGE_SLOT:
                 merged_at = k
             if scenario.after_merge is not None and merged_at >= 0 and k - merged_at >= scenario.after_merge:
@@ -294,7 +297,8 @@ class ClosedLoop:
             if slots[-1] == MERGE_SLOT and x[0] >= lane_end:
                 break
         trace = self._trace(scene, scenario, forecaster.name, states, controls, results, clearance, ittc, collision,
-                            fault, off_road, slots, (trace_plans, trace_preds, trace_rows))
+                            fault, off_road, slots, (trace_plans, trace_preds, trace_seen))
+        trace.world = world.name
         trace.ttc, trace.plan_distance = np.array(ttc), np.array(plan_distance)
         trace.commit_step, trace.recently_observed, trace.lag_gap_s = commit_step, recent, lag_gap
         return trace
@@ -319,55 +323,56 @@ class ClosedLoop:
             self._recorded_merge(scene, scenario, len(results)), self._density(scene, scenario), *recorded,
         )
 
-    def _score(self, scene: RecordingScene, after: NDArray[np.int64], x: NDArray[np.float64],
-               slots: list[int]) -> tuple[float, bool, bool]:
-        """Clearance [m], contact and the EV's fault after a step, against the recorded others at rows ``after``."""
+    def _score(self, after: Snapshot, x: NDArray[np.float64], slots: list[int]) -> tuple[float, bool, bool]:
+        """Clearance [m], contact and the EV's fault after a step, against the others ``after`` it."""
         vehicle = self.params.mpc.vehicle
         if len(after) == 0:
             return np.inf, False, False
-        gap = _gaps(scene, after, x, (vehicle.length, vehicle.width))
-        near = after[gap < 1.0]
+        gap = _gaps(after, x, (vehicle.length, vehicle.width))
+        near = after.take(np.flatnonzero(gap < 1.0))
         if len(near) == 0:
             return float(gap.min()), False, False
         ego = box_corners(x[:1], x[2:3], x[4:5], np.array([vehicle.length]), np.array([vehicle.width]))[0]
-        hit = boxes_overlap(ego, box_corners(scene.s[near], scene.d[near], _headings(scene, near),
-                                             scene.length[near], scene.width[near]))
+        hit = boxes_overlap(ego, box_corners(near.s, near.d, near.heading, near.length, near.width))
         if not hit.any():
             return float(gap.min()), False, False
         lateral = float(ego_velocity(x)[1])
         blame = at_fault(self.params.fault, float(x[0]), float(x[2]), vehicle.length, float(x[1]), lateral,
-                         self._time_in_lane_s(slots), scene.s[near][hit], scene.d[near][hit])
+                         self._time_in_lane_s(slots), near.s[hit], near.d[hit])
         return float(gap.min()), True, blame
 
-    def _ittc(self, scene: RecordingScene, after: NDArray[np.int64], x: NDArray[np.float64]) -> float:
-        """Largest iTTC [1/s] after a step over the vehicles at rows ``after`` within ``ittc_range``."""
-        close = after[np.hypot(scene.s[after] - x[0], scene.d[after] - x[2]) <= self.params.ittc_range]
+    def _nearby(self, after: Snapshot, x: NDArray[np.float64]) -> Snapshot:
+        """The vehicles of ``after`` within ``ittc_range`` (centre distance) of the EV at ``x``."""
+        return after.take(np.flatnonzero(np.hypot(after.s - x[0], after.d - x[2]) <= self.params.ittc_range))
+
+    def _ittc(self, after: Snapshot, x: NDArray[np.float64]) -> float:
+        """Largest iTTC [1/s] after a step over the vehicles ``after`` it within ``ittc_range``."""
+        close = self._nearby(after, x)
         if len(close) == 0:
             return 0.0
-        itt = inverse_ttc(np.array([x[0], x[2]]), ego_velocity(x), np.stack([scene.s[close], scene.d[close]], axis=1),
-                          np.stack([scene.vs[close], scene.vd[close]], axis=1))
+        itt = inverse_ttc(np.array([x[0], x[2]]), ego_velocity(x), np.stack([close.s, close.d], axis=1),
+                          np.stack([close.vs, close.vd], axis=1))
         return float(itt.max())
 
-    def _ttc(self, scene: RecordingScene, after: NDArray[np.int64], x: NDArray[np.float64]) -> float:
-        """Smallest time to collision [s] after a step over the vehicles at ``after`` within ``ittc_range``:
+    def _ttc(self, after: Snapshot, x: NDArray[np.float64]) -> float:
+        """Smallest time to collision [s] after a step over the vehicles ``after`` it within ``ittc_range``:
         both at constant velocity, boxes aligned with the road (inf: no contact within ``ttc_horizon_s``)."""
         p, vehicle = self.params, self.params.mpc.vehicle
-        close = after[np.hypot(scene.s[after] - x[0], scene.d[after] - x[2]) <= p.ittc_range]
+        close = self._nearby(after, x)
         if len(close) == 0:
             return np.inf
         v = ego_velocity(x)
-        ttc = time_to_collision(scene.s[close] - x[0], scene.d[close] - x[2], scene.vs[close] - v[0],
-                                scene.vd[close] - v[1], 0.5 * (scene.length[close] + vehicle.length),
-                                0.5 * (scene.width[close] + vehicle.width), p.ttc_horizon_s)
+        ttc = time_to_collision(close.s - x[0], close.d - x[2], close.vs - v[0], close.vd - v[1],
+                                0.5 * (close.length + vehicle.length), 0.5 * (close.width + vehicle.width),
+                                p.ttc_horizon_s)
         return float(ttc.min())
 
-    def _plan_distance(self, scene: RecordingScene, after: NDArray[np.int64], x: NDArray[np.float64],
-                       plan: NDArray[np.float64]) -> float:
+    def _plan_distance(self, after: Snapshot, x: NDArray[np.float64], plan: NDArray[np.float64]) -> float:
         """Distance [m] from the EV's planned trajectory to the nearest vehicle within ``ittc_range`` (inf: none)."""
-        close = after[np.hypot(scene.s[after] - x[0], scene.d[after] - x[2]) <= self.params.ittc_range]
+        close = self._nearby(after, x)
         if len(close) == 0:
             return np.inf
-        points = np.stack([scene.s[close], scene.d[close]], axis=1)
+        points = np.stack([close.s, close.d], axis=1)
         path = plan[:, [0, 2]]
         path = path[(np.abs(path) < PLAN_SANE_M).all(axis=1)]  # a diverged solve's plan is no trajectory
         return float(distance_to_polyline(points, path if len(path) else x[None, [0, 2]]).min())
@@ -433,14 +438,15 @@ class ClosedLoop:
         count = int((scene.road.slot_of(scene.s[near], scene.d[near]) == MERGE_SLOT + 1).sum())
         return count / (2.0 * DENSITY_WINDOW_M / 1000.0)
 
-    def _warm_perception(self, scene: RecordingScene, scenario: Scenario) -> Perception:
-        """The EV's perception, fed the replaced vehicle's recorded view of the steps before the start
-        (as many as a prediction uses, or since it appeared)."""
+    def _warm_perception(self, scene: RecordingScene, scenario: Scenario, world: World) -> Perception:
+        """The EV's perception, fed the replaced vehicle's view of the world in the steps before the
+        start (as many as a prediction uses, or since it appeared); leaves ``world`` at the start."""
         vehicle = self.params.mpc.vehicle
         perception = Perception(scene, self.features, scenario.track_id, (vehicle.length, vehicle.width),
                                 self.params.perception_range)
         history = min(self.features.max_observation - 1, int(scene.segment_position[scenario.start_row]))
+        world.reset(scenario, history)
         for back in range(history, 0, -1):
-            step = scenario.start_step - back
-            perception.observe(step, scene.rows_at(step), recorded_ego(scene, scenario.start_row - back))
+            perception.observe(scenario.start_step - back, world.others(), kinematics_of(world.replaced()))
+            world.advance(None)
         return perception

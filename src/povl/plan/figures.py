@@ -79,8 +79,7 @@ def plot_scenario(scene: RecordingScene, scenario: Scenario, traces: dict[str, S
         rows = rows[track_id[rows] != scenario.track_id]
         ax.scatter(scene.s[rows], scene.d[rows], s=18, c="0.4", marker="s", zorder=3)
         trace = traces[shown]
-        predicted_rows = trace.predicted_rows[k]
-        recorded = recorded_future(scene, predicted_rows, trace.predictions[k].shape[1])
+        recorded = recorded_future(scene, trace.perceived[k].rows, trace.predictions[k].shape[1])
         for j, (truth, pred) in enumerate(zip(recorded, trace.predictions[k], strict=True)):
             ax.plot(truth[:, 0], truth[:, 1], color="k", lw=0.8, label="recorded future" if j == 0 else None)
             ax.plot(pred[:, 0], pred[:, 1], color=COLOURS.get(shown, "tab:blue"), lw=0.8, ls=":",

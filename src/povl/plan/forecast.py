@@ -16,11 +16,13 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from povl.errors import PovlInputError
 from povl.features.config import FeatureConfig
 from povl.features.samples import Batch
 from povl.models import KinematicPredictor, Predictor
 from povl.plan.perception import Perceived
 from povl.plan.scenarios import RecordingScene
+from povl.plan.world import NO_ROW
 
 
 @dataclass
@@ -55,6 +57,9 @@ class GroundTruthForecaster:
         self.horizon = horizon
 
     def forecast(self, scene: RecordingScene, perceived: Perceived) -> Forecast:
+        if (perceived.rows == NO_ROW).any():
+            raise PovlInputError("the ground-truth forecasters need the replay world: in a reactive world the "
+                                 "others' recorded futures are not theirs any more")
         positions = recorded_future(scene, perceived.rows, self.horizon)
         return Forecast(positions, np.zeros_like(positions))
 

@@ -1,7 +1,7 @@
 """What the EV perceives: the vehicles within range, and itself, in an online scene.
 
-Every step the vehicles of the world within ``perception_range`` (centre distance) of the EV and
-the EV itself go into one :class:`~povl.online.OnlineScene` as a frame, exactly as a perception
+Every step the vehicles of the world (:mod:`povl.plan.world`) within ``perception_range`` (centre
+distance) of the EV and the EV itself go into one :class:`~povl.online.OnlineScene` as a frame, exactly as a perception
 stack would hand them over; the features of every perceived vehicle are then computed from that
 scene, so their surrounding vehicles include the EV (and not the recorded vehicle it replaced). A
 vehicle's observation starts when it comes into range (after a gap in range it starts again).
@@ -20,6 +20,7 @@ from povl.features.config import FeatureConfig
 from povl.features.samples import Batch
 from povl.online import Frame, Observations, OnlineScene
 from povl.plan.scenarios import RecordingScene
+from povl.plan.world import Snapshot
 
 
 @dataclass
@@ -27,14 +28,19 @@ class Perceived:
     """The other vehicles the EV perceives at one step, nearest first.
 
     Attributes:
-        rows: ``(M,)`` their rows in the world's recording scene.
+        vehicles: the ``M`` perceived vehicles, as the world has them at this step.
         observations: the online scene's output at this step (the EV included).
         index: ``(M,)`` each one's position in ``observations``.
     """
 
-    rows: NDArray[np.int64]
+    vehicles: Snapshot
     observations: Observations
     index: NDArray[np.int64]
+
+    @property
+    def rows(self) -> NDArray[np.int64]:
+        """``(M,)`` their rows in the recording scene (``NO_ROW`` in a reactive world)."""
+        return self.vehicles.rows
 
     @property
     def lengths(self) -> NDArray[np.int64]:
@@ -79,14 +85,19 @@ def ego_kinematics(scene: RecordingScene, state: NDArray[np.float64], previous: 
 
 def recorded_ego(scene: RecordingScene, row: int) -> EgoKinematics:
     """The replaced vehicle's recorded kinematics at ``row`` (the EV's history before the start)."""
-    return EgoKinematics(*(float(v) for v in scene.kinematics[row]))
+    return kinematics_of(scene.kinematics[row])
+
+
+def kinematics_of(values: NDArray[np.float64]) -> EgoKinematics:
+    """:class:`EgoKinematics` of one ``(7,)`` row ``x, y, heading, vx, vy, ax, ay``."""
+    return EgoKinematics(*(float(v) for v in values))
 
 
 class Perception:
     """The EV's online scene; one :meth:`observe` per step, steps consecutive.
 
     Args:
-        scene: the world's recording scene (roads, sizes, recorded kinematics of the others).
+        scene: the recording scene (its roads; the carriageway the EV drives on).
         config: the feature settings of the forecasters.
         ego_track: the replaced vehicle's track id, which the EV takes.
         ego_size: the EV's ``(length, width)`` [m].
@@ -95,37 +106,32 @@ class Perception:
 
     def __init__(self, scene: RecordingScene, config: FeatureConfig, ego_track: int, ego_size: tuple[float, float],
                  perception_range: float) -> None:
-        self.scene = scene
         self.config = config
         self.online = OnlineScene(scene.roads, config, config.sample_rate_hz)
         self.ego_track = ego_track
         self.ego_size = ego_size
         self.perception_range = perception_range
-        self._track_id = np.asarray(scene.arrays["track_id"]).astype(np.int64)
+        self._road_key = int(np.asarray(scene.arrays["direction"])[0]) if len(scene.s) else 0
 
-    def observe(self, step: int, rows: NDArray[np.int64], ego: EgoKinematics) -> Perceived:
-        """Perceive the vehicles at ``rows`` (the others at ``step``) from the EV at ``ego``."""
-        scene = self.scene
-        k = scene.kinematics
-        rows = rows[self._track_id[rows] != self.ego_track]
-        dist = np.hypot(k[rows, 0] - ego.x, k[rows, 1] - ego.y)
-        inside = dist <= self.perception_range
-        rows = rows[inside][np.argsort(dist[inside], kind="stable")]
+    def observe(self, step: int, others: Snapshot, ego: EgoKinematics) -> Perceived:
+        """Perceive ``others`` (the world's vehicles at ``step``, the EV excluded) from the EV at ``ego``."""
+        others = others.take(np.flatnonzero(others.track_id != self.ego_track))
+        k = others.kinematics
+        dist = np.hypot(k[:, 0] - ego.x, k[:, 1] - ego.y)
+        inside = np.flatnonzero(dist <= self.perception_range)
+        near = others.take(inside[np.argsort(dist[inside], kind="stable")])
         ego_row = np.array([[ego.x, ego.y, ego.heading, ego.vx, ego.vy, ego.ax, ego.ay]])
-        kin = np.concatenate([k[rows], ego_row])
+        kin = np.concatenate([near.kinematics, ego_row])
         frame = Frame(
-            step, np.r_[self._track_id[rows], self.ego_track], *kin.T,
-            length=np.r_[scene.length[rows], self.ego_size[0]], width=np.r_[scene.width[rows], self.ego_size[1]],
-            lanelet_id=np.r_[scene.lanelet[rows], -1], direction=np.full(len(rows) + 1, self._road_key(), np.int64),
+            step, np.r_[near.track_id, self.ego_track], *kin.T,
+            length=np.r_[near.length, self.ego_size[0]], width=np.r_[near.width, self.ego_size[1]],
+            lanelet_id=np.r_[near.lanelet, -1], direction=np.full(len(near) + 1, self._road_key, np.int64),
         )
         observations = self.online.update(frame)
         assert observations is not None  # the scene runs at the sample rate: every step is a sample step
         order = np.argsort(observations.track_id, kind="stable")
-        found = np.searchsorted(observations.track_id[order], self._track_id[rows])
+        found = np.searchsorted(observations.track_id[order], near.track_id)
         found = np.minimum(found, max(len(order) - 1, 0))
-        placed = observations.track_id[order][found] == self._track_id[rows] if len(order) else np.zeros(0, bool)
+        placed = observations.track_id[order][found] == near.track_id if len(order) else np.zeros(0, bool)
         # a vehicle the scene could not place on a modelled road is not perceived
-        return Perceived(rows[placed], observations, order[found[placed]])
-
-    def _road_key(self) -> int:
-        return int(np.asarray(self.scene.arrays["direction"])[0]) if len(self.scene.s) else 0
+        return Perceived(near.take(np.flatnonzero(placed)), observations, order[found[placed]])

@@ -10,14 +10,16 @@ steps, ``H`` horizon steps and the ``LOG_VEHICLES`` perceived vehicles nearest t
 | ``controls`` | ``(K, 2)`` float64 | applied force [N] and steering [rad] |
 | ``plans`` | ``(K, H + 1, 6)`` float32 | the planned states of each step (the fail-safe's rollout where it acted) |
 | ``track_id`` | ``(K, V)`` int64 | perceived vehicles nearest first, -1 for padding |
-| ``position`` | ``(K, V, 2)`` float32 | their recorded ``(s, d)`` [m] at the step |
+| ``position`` | ``(K, V, 2)`` float32 | their ``(s, d)`` [m] at the step, as the world had them |
 | ``size`` | ``(K, V, 2)`` float32 | their length and width [m] |
 | ``forecast`` | ``(K, V, H, 2)`` float32 | the forecast ``(s, d)`` [m] the planner received |
 | ``ttc_s``, ``plan_distance_m``, ``clearance_m`` | ``(K,)`` float64 | the step's metrics (``ScenarioTrace``) |
 | ``collision``, ``at_fault``, ``failsafe`` | ``(K,)`` bool | contact after the step, the EV's fault, fail-safe |
 
 Archive-level keys: ``scenario`` (int64 ``[recording_id, road_key, track_id, start_step]``),
-``forecasters`` (unicode names), ``dt`` (float, the step [s]).
+``forecasters`` (unicode names), ``dt`` (float, the step [s]), ``world`` (unicode: ``replay`` or
+``sumo``; in the SUMO world track ids of vehicles that were not in the recording at the start are
+new ones, above the recording's).
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ def log_name(scenario: Scenario) -> str:
     return f"r{s.recording_id}_k{s.road_key}_t{s.track_id}_s{s.start_step}.npz"
 
 
-def trace_arrays(scene: RecordingScene, trace: ScenarioTrace) -> dict[str, np.ndarray]:
+def trace_arrays(trace: ScenarioTrace) -> dict[str, np.ndarray]:
     """The log's arrays of one recorded trace (``ClosedLoop.run(..., record=True)``)."""
     steps, v = len(trace.controls), LOG_VEHICLES
     horizon = trace.plans[0].shape[0] - 1 if trace.plans else 0
@@ -47,12 +49,11 @@ def trace_arrays(scene: RecordingScene, trace: ScenarioTrace) -> dict[str, np.nd
     position = np.full((steps, v, 2), np.nan, np.float32)
     size = np.full((steps, v, 2), np.nan, np.float32)
     forecast = np.full((steps, v, horizon, 2), np.nan, np.float32)
-    ids = np.asarray(scene.arrays["track_id"])
-    for k, (rows, predicted) in enumerate(zip(trace.predicted_rows, trace.predictions, strict=True)):
-        n = min(len(rows), v)
-        track_id[k, :n] = ids[rows[:n]]
-        position[k, :n] = np.stack([scene.s[rows[:n]], scene.d[rows[:n]]], axis=1)
-        size[k, :n] = np.stack([scene.length[rows[:n]], scene.width[rows[:n]]], axis=1)
+    for k, (seen, predicted) in enumerate(zip(trace.perceived, trace.predictions, strict=True)):
+        n = min(len(seen), v)
+        track_id[k, :n] = seen.track_id[:n]
+        position[k, :n] = np.stack([seen.s[:n], seen.d[:n]], axis=1)
+        size[k, :n] = np.stack([seen.length[:n], seen.width[:n]], axis=1)
         forecast[k, :n] = predicted[:n]
     return {
         "ev_states": trace.states, "controls": trace.controls,
@@ -70,9 +71,10 @@ def write_log(folder: Path, scene: RecordingScene, scenario: Scenario, traces: l
         "scenario": np.array([scenario.recording_id, scenario.road_key, scenario.track_id, scenario.start_step]),
         "forecasters": np.array([t.forecaster for t in traces]),
         "dt": np.array(scene.dt),
+        "world": np.array(traces[0].world if traces else "replay"),
     }
     for trace in traces:
-        arrays.update({f"{trace.forecaster}/{k}": v for k, v in trace_arrays(scene, trace).items()})
+        arrays.update({f"{trace.forecaster}/{k}": v for k, v in trace_arrays(trace).items()})
     path = folder / log_name(scenario)
     with atomic_path(path) as tmp, open(tmp, "wb") as handle:
         np.savez_compressed(handle, **arrays)
