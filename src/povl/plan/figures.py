@@ -38,9 +38,11 @@ def pick_scenario(scenarios: Sequence[Scenario], outcomes: pd.DataFrame) -> Scen
 
 def plot_study_figures(prepared_dir: Path, checkpoint: Path | None, scenarios: Sequence[Scenario],
                        outcomes: pd.DataFrame, out_dir: Path, params: ClosedLoopParams,
-                       cv_sigma: np.ndarray | None = None) -> None:
-    """Re-run the chosen scenario with every forecaster (recording the plans) and draw the three figures."""
+                       cv_sigma: np.ndarray | None = None, world: str = "replay") -> None:
+    """Re-run the chosen scenario with every forecaster (recording the plans) in ``world`` and draw the
+    three figures."""
     from povl.plan.study import make_forecasters
+    from povl.plan.world import ReplayWorld, World
 
     manifest, recordings = open_prepared(prepared_dir)
     config = FeatureConfig.from_json(manifest["config"])
@@ -49,7 +51,19 @@ def plot_study_figures(prepared_dir: Path, checkpoint: Path | None, scenarios: S
     prepared = next(r for r in recordings if r.recording_id == scenario.recording_id)
     scene = load_scene(prepared, records[scenario.recording_id], 1.0 / config.sample_rate_hz, scenario.road_key)
     loop = ClosedLoop(params, config)
-    traces = {f.name: loop.run(scene, scenario, f, record=True) for f in make_forecasters(checkpoint, config, cv_sigma)}
+    if world == "sumo":
+        from povl.plan.sumo_world import SumoWorld, recording_spec
+
+        vehicle = params.mpc.vehicle
+        the_world: World = SumoWorld(scene, recording_spec(records[scenario.recording_id]),
+                                     (vehicle.length, vehicle.width))
+    else:
+        the_world = ReplayWorld(scene)
+    try:
+        traces = {f.name: loop.run(scene, scenario, f, record=True, world=the_world)
+                  for f in make_forecasters(checkpoint, config, cv_sigma, ground_truth=world == "replay")}
+    finally:
+        the_world.close()
     plot_scenario(scene, scenario, traces, out_dir / "plan_scenario.png")
     plot_controls(traces, params.mpc.dt, out_dir / "plan_controls.png")
     plot_potential_field(scene, scenario, traces, loop, out_dir / "potential_field.png")
@@ -64,24 +78,55 @@ def _lane_lines(ax: plt.Axes, scene: RecordingScene, s_range: tuple[float, float
                 ls="-" if edge else "--")
 
 
+def _recorded_rows(scene: RecordingScene, track_id: np.ndarray, step: int) -> np.ndarray:
+    """Rows of ``scene`` of the vehicles ``track_id`` ``(M,)`` at ``step`` (-1 where not recorded then)."""
+    rows = scene.rows_at(step)
+    ids = np.asarray(scene.arrays["track_id"])[rows]
+    order = np.argsort(ids, kind="stable")
+    found = np.minimum(np.searchsorted(ids[order], track_id), max(len(rows) - 1, 0))
+    hit = (ids[order][found] == track_id) if len(rows) else np.zeros(len(track_id), bool)
+    return np.where(hit, rows[order][found] if len(rows) else -1, -1)
+
+
+def _world_future(trace: ScenarioTrace, k: int, horizon: int) -> np.ndarray:
+    """``(M, horizon, 2)`` where the vehicles perceived at step ``k`` went in the world (NaN once unseen)."""
+    seen = trace.perceived[k]
+    out = np.full((len(seen), horizon, 2), np.nan)
+    for j in range(1, min(horizon, len(trace.perceived) - 1 - k) + 1):
+        later = trace.perceived[k + j]
+        match = np.flatnonzero(np.isin(later.track_id, seen.track_id))
+        index = np.searchsorted(seen.track_id, later.track_id[match], sorter=np.argsort(seen.track_id))
+        where = np.argsort(seen.track_id)[index]
+        out[where, j - 1] = np.stack([later.s[match], later.d[match]], axis=1)
+    return out
+
+
 def plot_scenario(scene: RecordingScene, scenario: Scenario, traces: dict[str, ScenarioTrace], path: Path) -> None:
-    """At each 1-s mark: the EV's plan for each forecaster, POVL's (else CV's) predictions and the recorded futures."""
+    """At each 1-s mark: the EV's plan for each forecaster, POVL's (else CV's) predictions and the recorded
+    futures; in a reactive world also where the others really went (they react to the EV)."""
     shown = "POVL" if "POVL" in traces else "CV"
     marks = [k for k in MARKS_STEPS if k < len(traces[shown].plans)]
     fig, axes = plt.subplots(len(marks), 1, figsize=(11, 1.9 * len(marks)), sharex=True, squeeze=False)
-    track_id = np.asarray(scene.arrays["track_id"])
     s_all = np.concatenate([t.states[:, 0] for t in traces.values()])
     s_range = (float(s_all.min()) - 40.0, float(s_all.max()) + 60.0)
+    trace = traces[shown]
+    reactive = trace.world != "replay"
     for ax, k in zip(axes[:, 0], marks, strict=True):
         _lane_lines(ax, scene, s_range)
         t = scenario.start_step + k
-        rows = scene.rows_at(t)
-        rows = rows[track_id[rows] != scenario.track_id]
-        ax.scatter(scene.s[rows], scene.d[rows], s=18, c="0.4", marker="s", zorder=3)
-        trace = traces[shown]
-        recorded = recorded_future(scene, trace.perceived[k].rows, trace.predictions[k].shape[1])
+        seen = trace.perceived[k]
+        ax.scatter(seen.s, seen.d, s=18, c="0.4", marker="s", zorder=3)
+        horizon = trace.predictions[k].shape[1]
+        rows = _recorded_rows(scene, seen.track_id, t) if reactive else seen.rows
+        recorded = recorded_future(scene, np.maximum(rows, 0), horizon)
+        recorded[rows < 0] = np.nan
+        world = _world_future(trace, k, horizon) if reactive else None
         for j, (truth, pred) in enumerate(zip(recorded, trace.predictions[k], strict=True)):
-            ax.plot(truth[:, 0], truth[:, 1], color="k", lw=0.8, label="recorded future" if j == 0 else None)
+            ax.plot(truth[:, 0], truth[:, 1], color="k", lw=0.8, ls="--" if reactive else "-",
+                    label="recorded future" if j == 0 else None)
+            if world is not None:
+                ax.plot(world[j, :, 0], world[j, :, 1], color="tab:purple", lw=1.0,
+                        label=f"{trace.world} world's future" if j == 0 else None)
             ax.plot(pred[:, 0], pred[:, 1], color=COLOURS.get(shown, "tab:blue"), lw=0.8, ls=":",
                     label=f"{shown} prediction" if j == 0 else None)
         for name, tr in traces.items():
@@ -96,7 +141,8 @@ def plot_scenario(scene: RecordingScene, scenario: Scenario, traces: dict[str, S
     axes[0, 0].legend(loc="upper left", fontsize=7, ncol=3)
     axes[-1, 0].set_xlabel("s along the main carriageway [m]")
     fig.suptitle(f"recording {scenario.recording_id}, EV replaces vehicle {scenario.track_id} "
-                 f"(start +{scenario.start_offset * scene.dt:.0f} s on the acceleration lane)", fontsize=10)
+                 f"(start +{scenario.start_offset * scene.dt:.0f} s on the acceleration lane), {trace.world} world",
+                 fontsize=10)
     save_png(fig, path)
 
 

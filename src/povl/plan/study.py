@@ -47,11 +47,15 @@ from povl.plan.study_tables import (
     paired_table,
     sensitivity_table,
 )
+from povl.plan.sumo_world import SumoWorld, recording_spec
+from povl.plan.world import ReplayWorld, World
 
 DISTANCE_BINS_M = (3.0, 5.0, 7.0, 10.0, 20.0, 30.0, 50.0)
 DENSITY_BINS = (10.0, 25.0)  # main lane 1's vehicles per km: free, medium, dense
 SLACK_USED_M = 0.05  # a constraint's slack above this [m] counts as used
 METRICS = (("ittc", "iTTC [1/s]"), ("jerk", "jerk [m/s³]"), ("force_kN", "force [kN]"))
+
+WORLDS = ("replay", "sumo")
 
 _WORKER: dict[str, Any] = {}
 
@@ -70,16 +74,17 @@ def cv_error_scale(recordings: Sequence[Any], config: FeatureConfig, seed: int =
 
 
 def make_forecasters(checkpoint: Path | None, config: FeatureConfig, cv_sigma: NDArray[np.float64] | None = None,
-                     fixed_checkpoint: Path | None = None, noise_levels: Sequence[float] = ()) -> list[Forecaster]:
-    """GT, GT with Gaussian noise of each of ``noise_levels`` [m], CV (with the per-step error scale
-    ``cv_sigma``, :func:`cv_error_scale`; unit without), POVL given a checkpoint, and the fixed-length
-    transformer given ``fixed_checkpoint`` (``FL``: CV until a vehicle has been observed for 15 steps).
-    Vehicles observed once get CV."""
+                     fixed_checkpoint: Path | None = None, noise_levels: Sequence[float] = (),
+                     ground_truth: bool = True) -> list[Forecaster]:
+    """GT, GT with Gaussian noise of each of ``noise_levels`` [m] (only with ``ground_truth``: a reactive
+    world has none), CV (with the per-step error scale ``cv_sigma``, :func:`cv_error_scale`; unit
+    without), POVL given a checkpoint, and the fixed-length transformer given ``fixed_checkpoint``
+    (``FL``: CV until a vehicle has been observed for 15 steps). Vehicles observed once get CV."""
     from povl.models import KinematicPredictor, NeuralPredictor, load_checkpoint
 
     cv = KinematicPredictor("cv", config.horizon, 1.0 / config.sample_rate_hz, sigma=cv_sigma)
-    out: list[Forecaster] = [GroundTruthForecaster(config.horizon)]
-    out += [NoisyGroundTruthForecaster(config.horizon, level) for level in noise_levels]
+    out: list[Forecaster] = [GroundTruthForecaster(config.horizon)] if ground_truth else []
+    out += [NoisyGroundTruthForecaster(config.horizon, level) for level in noise_levels] if ground_truth else []
     out.append(ModelForecaster(cv, config, fallback=cv))
     if checkpoint is not None:
         model, _ = load_checkpoint(checkpoint)
@@ -93,7 +98,7 @@ def make_forecasters(checkpoint: Path | None, config: FeatureConfig, cv_sigma: N
 
 def _init_worker(prepared_dir: str, checkpoint: str | None, params: ClosedLoopParams,
                  cv_sigma: NDArray[np.float64] | None, fixed_checkpoint: str | None = None,
-                 noise_levels: Sequence[float] = (), log_dir: str | None = None) -> None:
+                 noise_levels: Sequence[float] = (), log_dir: str | None = None, world: str = "replay") -> None:
     import torch
 
     torch.set_num_threads(1)
@@ -104,10 +109,13 @@ def _init_worker(prepared_dir: str, checkpoint: str | None, params: ClosedLoopPa
         prepared={r.recording_id: r for r in recordings},
         dt=1.0 / config.sample_rate_hz,
         forecasters=make_forecasters(Path(checkpoint) if checkpoint else None, config, cv_sigma,
-                                     Path(fixed_checkpoint) if fixed_checkpoint else None, noise_levels),
+                                     Path(fixed_checkpoint) if fixed_checkpoint else None, noise_levels,
+                                     ground_truth=world == "replay"),
         loop=ClosedLoop(params, config),
         log_dir=Path(log_dir) if log_dir else None,
         scenes={},
+        world=world,
+        worlds={},
     )
 
 
@@ -120,11 +128,29 @@ def _scene(recording_id: int, road_key: int) -> RecordingScene:
     return scenes[recording_id, road_key]
 
 
+def _world(scene: RecordingScene, scenario: Scenario) -> World:
+    """The worker's world for ``scenario``: the replay of ``scene``, or its recording's SUMO co-simulation
+    (one at a time: libsumo runs one simulation per process)."""
+    if _WORKER["world"] == "replay":
+        return ReplayWorld(scene)
+    worlds: dict[tuple[int, int], World] = _WORKER["worlds"]
+    key = (scenario.recording_id, scenario.road_key)
+    if key not in worlds:
+        for old in worlds.values():
+            old.close()
+        worlds.clear()
+        vehicle = _WORKER["loop"].params.mpc.vehicle
+        worlds[key] = SumoWorld(scene, recording_spec(_WORKER["records"][scenario.recording_id]),
+                                (vehicle.length, vehicle.width))
+    return worlds[key]
+
+
 def _run_scenario(scenario: Scenario) -> list[dict[str, Any]]:
     scene = _scene(scenario.recording_id, scenario.road_key)
     loop: ClosedLoop = _WORKER["loop"]
     log_dir: Path | None = _WORKER.get("log_dir")
-    traces = [loop.run(scene, scenario, f, record=log_dir is not None) for f in _WORKER["forecasters"]]
+    world = _world(scene, scenario)
+    traces = [loop.run(scene, scenario, f, record=log_dir is not None, world=world) for f in _WORKER["forecasters"]]
     if log_dir is not None:
         from povl.plan.step_log import write_log
 
@@ -186,8 +212,12 @@ def run_study(
     noise_levels: Sequence[float] = (),
     figures: bool = True,
     log_steps: bool = False,
+    world: str = "replay",
 ) -> dict[str, Any]:
     """Run every scenario with every forecaster; write tables and figures to ``out_dir``.
+
+    ``world``: ``replay`` (the others replay their recording) or ``sumo`` (SUMO's drivers react to the
+    EV, :mod:`povl.plan.sumo_world`; there is no ground truth there, so no GT forecasters).
 
     Scenarios contain the merge (``start_offsets`` ``None``) or are the paper's 5-s ones from each
     start offset. Each scenario's results are written to ``out_dir/scenarios/`` as it finishes, so an
@@ -203,18 +233,27 @@ def run_study(
 
             _, meta = load_checkpoint(folder)  # a corrupt one fails here, with its one-line error, not in a worker
             require_matching_features(meta, open_prepared(prepared_dir)[0], folder)
+    if world not in WORLDS:
+        raise PovlInputError(f"unknown world {world!r}: one of {', '.join(WORLDS)}")
+    if world != "replay" and noise_levels:
+        raise PovlInputError("the sensitivity check needs ground truth, which only the replay world has")
     scenarios = scenarios_of(prepared_dir, start_offsets, max_scenarios)
     if not scenarios:
         raise PovlInputError(f"{prepared_dir}: the test recordings have no vehicle merging from an acceleration lane")
     manifest, recordings = open_prepared(prepared_dir)
+    if world == "sumo":  # a recording the co-simulation cannot rebuild fails here, in one line
+        records = {r["recording_id"]: r for r in manifest["recordings"]}
+        for recording_id in sorted({s.recording_id for s in scenarios}):
+            recording_spec(records[recording_id])
     cv_sigma = cv_error_scale(recordings, FeatureConfig.from_json(manifest["config"]))  # once, not per worker
     init = (str(prepared_dir), str(checkpoint) if checkpoint else None, params, cv_sigma,
             str(fixed_checkpoint) if fixed_checkpoint else None, tuple(noise_levels),
-            str(out_dir / "log") if log_steps else None)
+            str(out_dir / "log") if log_steps else None, world)
     store = ResultStore(out_dir / "scenarios", {
         "params": asdict(params), "checkpoint": str(checkpoint), "fixed": str(fixed_checkpoint),
         "noise": list(noise_levels), "offsets": None if start_offsets is None else list(start_offsets),
         "planner": PLANNER_VERSION, "data": [r["key"] for r in manifest["recordings"]],
+        **({"world": world} if world != "replay" else {}),  # replay results stored before worlds existed stay valid
     })
     results_by: dict[Scenario, list[dict[str, Any]]] = {s: store.load(s) for s in scenarios}
     logged = (lambda s: (out_dir / "log" / log_name(s)).is_file()) if log_steps else (lambda s: True)
@@ -226,6 +265,9 @@ def run_study(
         for scenario in todo:
             results_by[scenario] = store.save(scenario, _run_scenario(scenario))
             progress.update()
+        for opened in _WORKER["worlds"].values():
+            opened.close()
+        _WORKER["worlds"].clear()
     elif todo:
         # one BLAS/OpenMP thread per worker: the solver's linear algebra otherwise spins a second
         # thread in every process, and two workers on two cores run at half speed
@@ -242,6 +284,7 @@ def run_study(
     names = list(dict.fromkeys(r["forecaster"] for r in results))
     metrics = {
         "scenarios": len(scenarios),
+        "world": world,
         "scenario_kind": "merge" if start_offsets is None else "paper",
         "start_offsets_steps": None if start_offsets is None else list(start_offsets),
         "distance_bins_m": list(DISTANCE_BINS_M),
@@ -265,7 +308,8 @@ def run_study(
     if figures:
         from povl.plan.figures import plot_study_figures
 
-        plot_study_figures(prepared_dir, checkpoint, scenarios, outcomes, out_dir / "figures", params, cv_sigma)
+        plot_study_figures(prepared_dir, checkpoint, scenarios, outcomes, out_dir / "figures", params, cv_sigma,
+                           world)
     return metrics
 
 

@@ -17,11 +17,11 @@ FCD_ATTRIBUTES = ("angle", "speed", "pos", "lane", "posLat", "type")
 EDGE_MARGIN_S = 4.0
 
 
-def run_simulation(
-    net_file: Path, route_file: Path, duration_s: float, seed: int, lane_width: float, workdir: Path,
-    ballistic: bool = False, remove_stuck_s: float | None = None,
-) -> Path:
-    """Simulate warm-up plus ``duration_s`` at 25 Hz with the sublane model; return the FCD parquet.
+def simulation_options(
+    net_file: Path, route_file: Path, seed: int, lane_width: float, ballistic: bool = False,
+    remove_stuck_s: float | None = None,
+) -> list[str]:
+    """SUMO's options for a recording of a site, without its end and outputs: 25 Hz, the sublane model.
 
     Each lane is split into four sublanes, so that sublane borders fall on the lane markings.
     ``ballistic`` selects SUMO's ballistic position update, which SUMO needs (and would switch
@@ -29,23 +29,36 @@ def run_simulation(
     ``remove_stuck_s`` [s]: a vehicle that has waited this long on a lane that ends on a fast road
     (SUMO's ``--time-to-teleport.highways``; the acceleration lane, a lane drop) is removed, where
     it would otherwise wait, blocking the lane beside it, for ever (a merge deadlock); nobody is
-    ever teleported.
+    ever teleported. The co-simulation (:mod:`povl.plan.sumo_world`) starts SUMO with the same
+    options, so that it re-simulates the recording exactly.
     """
-    fcd = workdir / "fcd.parquet"
     update = ["--step-method.ballistic", "true"] if ballistic else []
     if remove_stuck_s is not None:
         update += ["--time-to-teleport.highways", f"{remove_stuck_s:g}", "--time-to-teleport.remove", "true"]
+    return [
+        "--net-file", str(net_file), "--route-files", str(route_file),
+        "--step-length", f"{STEP_LENGTH_S}", "--lateral-resolution", f"{lane_width / 4.0:.4f}",
+        *update,
+        "--seed", str(seed), "--begin", "0",
+        "--time-to-teleport", "-1", "--collision.action", "warn",
+        "--no-step-log", "true", "--no-warnings", "true",
+    ]
+
+
+def run_simulation(
+    net_file: Path, route_file: Path, duration_s: float, seed: int, lane_width: float, workdir: Path,
+    ballistic: bool = False, remove_stuck_s: float | None = None,
+) -> Path:
+    """Simulate warm-up plus ``duration_s`` (:func:`simulation_options`) in ``workdir``; return the FCD parquet."""
+    fcd = workdir / "fcd.parquet"
     run_sumo_tool(
         "sumo",
         [
-            "--net-file", net_file.name, "--route-files", route_file.name,
-            "--step-length", f"{STEP_LENGTH_S}", "--lateral-resolution", f"{lane_width / 4.0:.4f}",
-            *update,
-            "--seed", str(seed), "--begin", "0", "--end", f"{WARMUP_S + duration_s + EDGE_MARGIN_S:.2f}",
+            *simulation_options(Path(net_file.name), Path(route_file.name), seed, lane_width, ballistic,
+                                remove_stuck_s),
+            "--end", f"{WARMUP_S + duration_s + EDGE_MARGIN_S:.2f}",
             "--fcd-output", fcd.name, "--fcd-output.attributes", ",".join(FCD_ATTRIBUTES),
             "--device.fcd.begin", f"{WARMUP_S - EDGE_MARGIN_S:.2f}",
-            "--time-to-teleport", "-1", "--collision.action", "warn",
-            "--no-step-log", "true", "--no-warnings", "true",
         ],
         cwd=workdir,
     )

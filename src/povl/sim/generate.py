@@ -112,7 +112,7 @@ def slow_main_share(tracks: pd.DataFrame, lanelet_ids: np.ndarray, site_map: Sit
     return float(np.mean(speed[on_main] < SLOW_SPEED_MS))
 
 
-def _prepare(site: AnySite, traffic: TrafficSpec, duration_s: float, work: Path) -> tuple[SiteNetwork, Path]:
+def site_files(site: AnySite, traffic: TrafficSpec, duration_s: float, work: Path) -> tuple[SiteNetwork, Path]:
     """The site's SUMO network (read back into the main frame) and its route file, written in ``work``."""
     if isinstance(site, InterchangeSite):
         network = read_interchange_network(write_interchange_network(site, work), site)
@@ -121,7 +121,7 @@ def _prepare(site: AnySite, traffic: TrafficSpec, duration_s: float, work: Path)
     return network, write_routes(site, traffic, duration_s, work)
 
 
-def _site_map(site: AnySite, network: SiteNetwork) -> SiteMap:
+def site_map_of(site: AnySite, network: SiteNetwork) -> SiteMap:
     """The site's lanelet2 map, built from its network's lane shapes."""
     if isinstance(site, InterchangeSite):
         return build_interchange_map(site, network)
@@ -148,7 +148,7 @@ def simulate_recording(spec: RecordingSpec, dataset_dir: Path) -> dict[str, obje
 
     with tempfile.TemporaryDirectory(prefix="povl_sumo_") as tmp:
         work = Path(tmp)
-        network, routes = _prepare(site, spec.traffic, spec.duration_s, work)
+        network, routes = site_files(site, spec.traffic, spec.duration_s, work)
         lap("netconvert")
         fcd_file = run_simulation(
             network.net_file, routes, spec.duration_s, spec.seed, site.lane_width, work,
@@ -161,7 +161,7 @@ def simulate_recording(spec: RecordingSpec, dataset_dir: Path) -> dict[str, obje
     if spec.tracking_noise is not None:
         tracks = add_tracking_noise(tracks, site.main_path(), spec.tracking_noise)
     lap("trajectories")
-    site_map = _site_map(site, network)
+    site_map = site_map_of(site, network)
     lanelets = locate_lanelets(
         tracks["x"].to_numpy(), tracks["y"].to_numpy(), tracks["s"].to_numpy(), tracks["d"].to_numpy(),
         tracks["width"].to_numpy(), site_map,
