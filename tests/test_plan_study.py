@@ -47,12 +47,13 @@ def test_scenarios_start_on_the_acceleration_lane_and_the_vehicle_merges_later(t
             assert sc.start_step == firsts[sc.track_id] + 5
 
 
-def _perceive_from(scene: RecordingScene, ego_row: int, steps: int, view: float = 1e6) -> Perceived:
+def _perceive_from(scene: RecordingScene, ego_row: int, steps: int, view: float = 1e6,
+                   occlusion: bool = False) -> Perceived:
     """The perception of the vehicle at ``ego_row`` over its last ``steps`` recorded steps, at its recorded motion."""
     track_id = int(np.asarray(scene.arrays["track_id"])[ego_row])
     step = int(np.asarray(scene.arrays["step"])[ego_row])
     perception = Perception(scene, FeatureConfig(), track_id, (float(scene.length[ego_row]),
-                                                              float(scene.width[ego_row])), view)
+                                                              float(scene.width[ego_row])), view, occlusion)
     for back in range(steps - 1, -1, -1):
         seen = perception.observe(step - back, Snapshot.of_rows(scene, scene.rows_at(step - back)),
                                   recorded_ego(scene, ego_row - back))
@@ -72,6 +73,10 @@ def test_perception_with_the_recorded_vehicle_as_ev_sees_the_prepared_features(t
     k = test_scene.kinematics
     assert (np.hypot(k[near.rows, 0] - k[ego_row, 0], k[near.rows, 1] - k[ego_row, 1]) <= 60.0).all()
     assert len(near.rows) < len(seen.rows)
+    # with occlusion the EV sees fewer, and a vehicle that comes out from behind another starts a new observation
+    hidden = _perceive_from(test_scene, ego_row, 15, occlusion=True)
+    assert set(hidden.rows) < set(seen.rows)
+    assert (hidden.lengths <= seen.lengths[np.isin(seen.rows, hidden.rows)]).all()
 
 
 def test_ground_truth_forecast_is_the_recorded_future_and_cv_matches_it_at_first(test_scene: RecordingScene) -> None:

@@ -285,13 +285,15 @@ def evaluate(prepared_dir: Path, models: tuple[str, ...], out_dir: Path, max_sam
               help="IPOPT, or CasADi's SQP method with qpOASES.")
 @click.option("--sigma-factor", type=click.FloatRange(min=0.0, max=5.0), default=1.0, show_default=True,
               help="Safe mode: obstacle fields and constraint margins grow by this many forecast σ.")
+@click.option("--occlusion", is_flag=True,
+              help="The EV does not perceive vehicles hidden behind others (every line of sight blocked).")
 @click.option("--world", type=click.Choice(["replay", "sumo"]), default="replay", show_default=True,
               help="replay: the others replay their recording; sumo: SUMO's drivers, co-simulated with the EV, "
                    "react to it (recordings this project generated only; no GT there).")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel processes (default: cores).")
 def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, kind: str, start_offsets: str,
          fixed_checkpoint: Path | None, sensitivity: bool, log_steps: bool, max_scenarios: int | None, mode: str,
-         solver: str, sigma_factor: float, world: str, workers: int | None) -> None:
+         solver: str, sigma_factor: float, occlusion: bool, world: str, workers: int | None) -> None:
     """Closed-loop merging study on the test recordings with the MPC: Table II, closed-loop outcomes, paired
     differences with intervals, figures. Resumes from the per-scenario results in OUT/scenarios."""
     from povl.plan.closed_loop import ClosedLoopParams
@@ -304,7 +306,8 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, ki
         raise PovlInputError(f"--start-offsets expects comma-separated integers, got {start_offsets!r}") from None
     if any(v < 0 for v in offsets):
         raise PovlInputError("--start-offsets must not be negative")
-    params = ClosedLoopParams(mpc=MPCParams(mode=mode, solver=solver, safety=SafetyParams(sigma_factor=sigma_factor)))
+    params = ClosedLoopParams(mpc=MPCParams(mode=mode, solver=solver, safety=SafetyParams(sigma_factor=sigma_factor)),
+                              occlusion=occlusion)
     run_study(prepared_dir, out_dir, None if no_model else checkpoint, None if kind == "merge" else offsets,
               max_scenarios, workers, params, fixed_checkpoint, (0.5, 1.0, 2.0) if sensitivity else (),
               log_steps=log_steps, world=world)

@@ -65,6 +65,7 @@ class ClosedLoopParams:
             TTC and distance to the planned trajectory.
         ttc_horizon_s: how far ahead [s] a time to collision is looked for.
         recent_s: a relevant vehicle observed for less than this [s] at the EV's commit is recent.
+        occlusion: the EV does not perceive vehicles hidden behind others (:mod:`povl.plan.occlusion`).
         gap: gap acceptance and target speed; fault: the collision fault rule.
         mpc: the planner's parameters.
     """
@@ -75,6 +76,7 @@ class ClosedLoopParams:
     ittc_range: float = 50.0
     ttc_horizon_s: float = 5.0
     recent_s: float = 2.0
+    occlusion: bool = False
     gap: GapRule = field(default_factory=GapRule)
     fault: FaultRule = field(default_factory=FaultRule)
     mpc: MPCParams = field(default_factory=MPCParams)
@@ -443,7 +445,7 @@ class ClosedLoop:
         start (as many as a prediction uses, or since it appeared); leaves ``world`` at the start."""
         vehicle = self.params.mpc.vehicle
         perception = Perception(scene, self.features, scenario.track_id, (vehicle.length, vehicle.width),
-                                self.params.perception_range)
+                                self.params.perception_range, self.params.occlusion)
         history = min(self.features.max_observation - 1, int(scene.segment_position[scenario.start_row]))
         world.reset(scenario, history)
         for back in range(history, 0, -1):

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from povl.features.config import FeatureConfig
 from povl.features.samples import Batch
 from povl.online import Frame, Observations, OnlineScene
+from povl.plan.occlusion import visible
 from povl.plan.scenarios import RecordingScene
 from povl.plan.world import Snapshot
 
@@ -102,10 +103,12 @@ class Perception:
         ego_track: the replaced vehicle's track id, which the EV takes.
         ego_size: the EV's ``(length, width)`` [m].
         perception_range: centre distance [m] within which the EV perceives a vehicle.
+        occlusion: a vehicle hidden behind others (:mod:`povl.plan.occlusion`) is not perceived either.
     """
 
     def __init__(self, scene: RecordingScene, config: FeatureConfig, ego_track: int, ego_size: tuple[float, float],
-                 perception_range: float) -> None:
+                 perception_range: float, occlusion: bool = False) -> None:
+        self.occlusion = occlusion
         self.config = config
         self.online = OnlineScene(scene.roads, config, config.sample_rate_hz)
         self.ego_track = ego_track
@@ -120,6 +123,10 @@ class Perception:
         dist = np.hypot(k[:, 0] - ego.x, k[:, 1] - ego.y)
         inside = np.flatnonzero(dist <= self.perception_range)
         near = others.take(inside[np.argsort(dist[inside], kind="stable")])
+        if self.occlusion:
+            k = near.kinematics
+            near = near.take(np.flatnonzero(visible((ego.x, ego.y), k[:, 0], k[:, 1], k[:, 2], near.length,
+                                                    near.width)))
         ego_row = np.array([[ego.x, ego.y, ego.heading, ego.vx, ego.vy, ego.ax, ego.ay]])
         kin = np.concatenate([near.kinematics, ego_row])
         frame = Frame(

@@ -249,8 +249,11 @@ def run_study(
     init = (str(prepared_dir), str(checkpoint) if checkpoint else None, params, cv_sigma,
             str(fixed_checkpoint) if fixed_checkpoint else None, tuple(noise_levels),
             str(out_dir / "log") if log_steps else None, world)
+    stored_params = asdict(params)
+    if not params.occlusion:  # results stored before the occlusion model existed stay valid
+        stored_params.pop("occlusion")
     store = ResultStore(out_dir / "scenarios", {
-        "params": asdict(params), "checkpoint": str(checkpoint), "fixed": str(fixed_checkpoint),
+        "params": stored_params, "checkpoint": str(checkpoint), "fixed": str(fixed_checkpoint),
         "noise": list(noise_levels), "offsets": None if start_offsets is None else list(start_offsets),
         "planner": PLANNER_VERSION, "data": [r["key"] for r in manifest["recordings"]],
         **({"world": world} if world != "replay" else {}),  # replay results stored before worlds existed stay valid
