@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from povl.report import FIGURES
+from povl.report import FIGURES, REACTIVE_FIGURE
 from tests.conftest import run_povl
 
 DEMO_ARGS = ("--preset", "tiny", "--iterations", "80", "--val-every", "20", "--eval-samples", "2000",
-             "--plan-scenarios", "2", "--workers", "2")
+             "--plan-scenarios", "2", "--reactive-scenarios", "1", "--workers", "2")
 
 
 def _demo_command(out: Path, data: Path, splits: Path) -> list[str]:
@@ -49,19 +49,22 @@ def _results(out: Path) -> tuple[dict, list, list]:
 def test_demo_report_holds_every_table_and_figure(demo_run) -> None:
     out, first, timings, _ = demo_run
     assert first.returncode == 0, first.stderr[-2000:]
-    assert [s["stage"] for s in timings["stages"]] == ["simulate", "prepare", "train", "evaluate", "plan"]
+    assert [s["stage"] for s in timings["stages"]] == ["simulate", "prepare", "train", "evaluate", "plan", "plan-sumo"]
     assert all(s["status"] in ("ran", "skipped (given data)") for s in timings["stages"])
     markdown = (out / "report.md").read_text()
-    for heading in ("## Stages", "## Trajectory prediction", "## Merging with the MPC planner"):
+    for heading in ("## Stages", "## Trajectory prediction", "## Merging with the MPC planner",
+                    "## Merging among reacting drivers (SUMO world)"):
         assert heading in markdown
     assert "RMSE" in markdown and "POVL" in markdown and "(CV−POVL)/CV" in markdown and "solver_failures" in markdown
-    for rel, _ in FIGURES:
+    for rel, _ in (*FIGURES, REACTIVE_FIGURE):
         assert f"]({rel})" in markdown and (out / rel).read_bytes()[:4] == b"\x89PNG"
     page = (out / "report.html").read_text()
-    # stages, prediction (cumulative, at-step), Table II, closed-loop outcomes, paired CV − POVL, planning
-    # summary, merges per density stratum
-    assert page.count("<table>") == 8
-    assert page.count("data:image/png;base64,") == len(FIGURES)
+    # stages, prediction (cumulative, at-step), then in each world Table II, closed-loop outcomes,
+    # paired CV − POVL, planning summary, merges per density stratum
+    assert page.count("<table>") == 3 + 2 * 5
+    assert page.count("data:image/png;base64,") == len(FIGURES) + 1
+    reactive = json.loads((out / "planning-sumo" / "metrics.json").read_text())
+    assert reactive["world"] == "sumo" and reactive["forecasters"] == ["CV", "POVL"]
 
 
 def test_second_demo_run_reuses_every_stage(demo_run) -> None:
@@ -69,7 +72,7 @@ def test_second_demo_run_reuses_every_stage(demo_run) -> None:
     assert second.returncode == 0, second.stderr[-2000:]
     stages = {s["stage"]: s["status"] for s in json.loads((out / "timings.json").read_text())["stages"]}
     assert stages == {"simulate": "skipped (given data)", "prepare": "cached", "train": "reused",
-                      "evaluate": "reused", "plan": "reused"}
+                      "evaluate": "reused", "plan": "reused", "plan-sumo": "reused"}
 
 
 def test_interrupted_demo_resumes_to_the_same_results(demo_run, short_dataset: Path, splits: Path,

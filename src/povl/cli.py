@@ -329,11 +329,13 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, ki
               help="Use this checkpoint instead of training if it was trained on exactly these recordings.")
 @click.option("--eval-samples", type=click.IntRange(min=100), default=50_000, show_default=True)
 @click.option("--plan-scenarios", type=click.IntRange(min=1), default=32, show_default=True)
+@click.option("--reactive-scenarios", type=click.IntRange(min=0), default=12, show_default=True,
+              help="Scenarios of the short study in the SUMO world (0: none; generated recordings only).")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel processes (default: cores).")
 @click.option("--seed", type=int, default=0, show_default=True)
 def demo(out_dir: Path, data_dir: Path | None, splits: Path | None, preset: str, iterations: int, val_every: int,
-         reuse_checkpoint: Path | None, eval_samples: int, plan_scenarios: int, workers: int | None,
-         seed: int) -> None:
+         reuse_checkpoint: Path | None, eval_samples: int, plan_scenarios: int, reactive_scenarios: int,
+         workers: int | None, seed: int) -> None:
     """The whole study: simulate, prepare, train, evaluate, plan; one run folder with report.html/report.md.
 
     Rerun the same command to continue an interrupted demo: finished stages are reused.
@@ -342,7 +344,8 @@ def demo(out_dir: Path, data_dir: Path | None, splits: Path | None, preset: str,
 
     config = DemoConfig(out=out_dir, data=data_dir, splits=splits, preset=preset, iterations=iterations,
                         val_every=val_every, reuse_checkpoint=reuse_checkpoint, eval_samples=eval_samples,
-                        plan_scenarios=plan_scenarios, workers=workers, seed=seed)
+                        plan_scenarios=plan_scenarios, reactive_scenarios=reactive_scenarios, workers=workers,
+                        seed=seed)
     result = run_demo(config)
     click.echo((out_dir / "report.md").read_text(encoding="utf-8").split("## Figures")[0])
     click.echo(f"report: {result['report']}")

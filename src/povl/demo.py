@@ -1,7 +1,8 @@
 """``povl demo``: the whole study in one command, resumable stage by stage, with a report.
 
 Stages: simulate (the default benchmark, cached) -> prepare (cached) -> train (the ``small`` preset
-on a demo budget, or a matching checkpoint reused) -> evaluate -> plan -> report. Every stage writes
+on a demo budget, or a matching checkpoint reused) -> evaluate -> plan (replay world) -> plan-sumo
+(a short study among SUMO's reacting drivers) -> report. Every stage writes
 its outputs atomically and, when it is complete, a marker ``stages/<name>.json`` holding the hash of
 everything it depends on. A rerun skips a stage whose marker matches and whose outputs exist, resumes
 an interrupted training from its last checkpoint, and redoes any other interrupted stage; nothing
@@ -13,6 +14,7 @@ Run folder::
     train/               best/ and last/ checkpoints, log.csv (unless a checkpoint is reused)
     evaluation/          prediction table, metrics, figures (povl evaluate)
     planning/            Table II, outcomes, figures (povl plan)
+    planning-sumo/       the same in the SUMO world (povl plan --world sumo), or a note why it could not run
     report.md, report.html
 """
 
@@ -52,6 +54,8 @@ class DemoConfig:
             on exactly these prepared recordings.
         eval_samples: seeded test samples of the prediction evaluation.
         plan_scenarios: planning scenarios (merge-containing, spread evenly over all of them).
+        reactive_scenarios: scenarios of the SUMO-world study (0: none); it runs on recordings this
+            project generated only (their simulation is re-run), and is skipped, with a note, for others.
         workers: processes for simulation, preparation and planning (default: cores).
         seed: seed of training and evaluation.
     """
@@ -66,6 +70,7 @@ class DemoConfig:
     reuse_checkpoint: Path | None = None
     eval_samples: int = 50_000
     plan_scenarios: int = 32
+    reactive_scenarios: int = 12
     workers: int | None = None
     seed: int = 0
 
@@ -208,6 +213,24 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
         return {"scenarios": metrics["scenarios"]}
 
     _stage(out, "plan", plan_key, [planning / "table.md", planning / "metrics.json"], do_plan, log)
+
+    reactive = out / "planning-sumo"
+    reactive_key = {**plan_key, "scenarios": config.reactive_scenarios, "world": "sumo"}
+
+    def do_plan_sumo() -> dict[str, Any]:
+        from povl.atomic import write_text_atomic
+        from povl.plan.study import run_study
+
+        try:
+            metrics = run_study(config.prepared_dir, reactive, checkpoint, None, config.reactive_scenarios,
+                                config.workers, world="sumo")
+        except PovlInputError as error:  # data the co-simulation cannot rebuild (real recordings): said so
+            write_text_atomic(reactive / "table.md", f"The SUMO world could not run on this data: {error}\n")
+            return {"scenarios": 0, "skipped": str(error)}
+        return {"scenarios": metrics["scenarios"]}
+
+    if config.reactive_scenarios > 0:
+        _stage(out, "plan-sumo", reactive_key, [reactive / "table.md"], do_plan_sumo, log)
 
     from povl.report import write_report
 

@@ -22,6 +22,8 @@ FIGURES = (
     ("planning/figures/plan_controls.png", "Control signals of that scenario, per forecaster"),
     ("planning/figures/potential_field.png", "The potential field at the scenario's start"),
 )
+REACTIVE_FIGURE = ("planning-sumo/figures/plan_scenario.png",
+                   "One scenario in the SUMO world: the others' recorded futures (dashed) and where they went")
 
 
 def _stage_table(log: list[dict[str, Any]]) -> str:
@@ -42,9 +44,15 @@ def report_markdown(out: Path, log: list[dict[str, Any]], config: dict[str, Any]
         (out / "evaluation" / "table.md").read_text(encoding="utf-8").strip(), "",
         "## Merging with the MPC planner (Table II layout)", "",
         (out / "planning" / "table.md").read_text(encoding="utf-8").strip(), "",
-        "## Figures", "",
     ]
-    for rel, caption in FIGURES:
+    reactive = out / "planning-sumo" / "table.md"
+    if reactive.is_file():
+        parts += ["## Merging among reacting drivers (SUMO world)", "",
+                  "SUMO's drivers, co-simulated with the EV, react to it (no GT: their recorded futures are not "
+                  "theirs any more).", "", reactive.read_text(encoding="utf-8").strip(), ""]
+    parts += ["## Figures", ""]
+    figures = [*FIGURES, *([REACTIVE_FIGURE] if (out / REACTIVE_FIGURE[0]).is_file() else [])]
+    for rel, caption in figures:
         parts += [f"### {caption}", "", f"![{caption}]({rel})", ""]
     return "\n".join(parts)
 
