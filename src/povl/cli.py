@@ -445,6 +445,38 @@ def predict(tracks: Path, model: Path, out: Path, as_json: bool) -> None:
 
 
 @cli.command()
+@click.argument("tracks", type=click.Path(path_type=Path))
+@click.option("--forecasts", "forecast_files", type=click.Path(dir_okay=False, path_type=Path), multiple=True,
+              help="A povl predict file of this recording (repeat for several models).")
+@click.option("--plan-log", "plan_logs", type=click.Path(dir_okay=False, path_type=Path), multiple=True,
+              help="A per-step log of povl plan --log-steps of a scenario of this recording (repeatable).")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=Path("view.html"), show_default=True,
+              help="The page to write (one self-contained HTML file).")
+@click.option("--start", "start_s", type=click.FloatRange(min=0.0), default=None,
+              help="Show from this time [s after the recording's first frame].")
+@click.option("--end", "end_s", type=click.FloatRange(min=0.0), default=None, help="Show until this time [s].")
+@click.option("--rate", "rate_hz", type=click.FloatRange(min=0.1, max=100.0), default=5.0, show_default=True,
+              help="Frames shown per second of recording.")
+@click.option("--serve", is_flag=True, help="Also serve the page on http://127.0.0.1 until interrupted.")
+@click.option("--port", type=click.IntRange(min=0, max=65535), default=8765, show_default=True)
+def view(tracks: Path, forecast_files: tuple[Path, ...], plan_logs: tuple[Path, ...], out: Path,
+         start_s: float | None, end_s: float | None, rate_hz: float, serve: bool, port: int) -> None:
+    """Write a self-contained HTML page of a recording: its map, vehicles moving, forecasts, planning scenarios."""
+    from povl.view import build_view
+
+    summary = build_view(tracks, out, forecast_files, plan_logs, start_s, end_s, rate_hz)
+    click.echo(json.dumps(summary, indent=2))
+    if serve:
+        import functools
+        import http.server
+
+        handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(out.resolve().parent))
+        with http.server.ThreadingHTTPServer(("127.0.0.1", port), handler) as server:
+            click.echo(f"serving http://127.0.0.1:{server.server_address[1]}/{out.name} (Ctrl-C stops)")
+            server.serve_forever()
+
+
+@cli.command()
 @click.argument("checkpoint", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="The .onnx file to write (weights and the checkpoint's metadata in one file).")
