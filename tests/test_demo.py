@@ -49,11 +49,12 @@ def _results(out: Path) -> tuple[dict, list, list]:
 def test_demo_report_holds_every_table_and_figure(demo_run) -> None:
     out, first, timings, _ = demo_run
     assert first.returncode == 0, first.stderr[-2000:]
-    assert [s["stage"] for s in timings["stages"]] == ["simulate", "prepare", "train", "evaluate", "plan", "plan-sumo"]
+    assert [s["stage"] for s in timings["stages"]] == ["simulate", "prepare", "train", "evaluate", "plan", "plan-sumo",
+                                                       "view"]
     assert all(s["status"] in ("ran", "skipped (given data)") for s in timings["stages"])
     markdown = (out / "report.md").read_text()
     for heading in ("## Stages", "## Trajectory prediction", "## Merging with the MPC planner",
-                    "## Merging among reacting drivers (SUMO world)"):
+                    "## Merging among reacting drivers (SUMO world)", "## Views"):
         assert heading in markdown
     assert "RMSE" in markdown and "POVL" in markdown and "(CV−POVL)/CV" in markdown and "solver_failures" in markdown
     for rel, _ in (*FIGURES, REACTIVE_FIGURE):
@@ -63,6 +64,9 @@ def test_demo_report_holds_every_table_and_figure(demo_run) -> None:
     # paired CV − POVL, planning summary, merges per density stratum
     assert page.count("<table>") == 3 + 2 * 5
     assert page.count("data:image/png;base64,") == len(FIGURES) + 1
+    views = json.loads((out / "views" / "index.json").read_text())["views"]
+    assert len(views) == 1 and f"]({views[0]})" in markdown and f'href="{views[0]}"' in page
+    assert "povl-data" in (out / views[0]).read_text()
     reactive = json.loads((out / "planning-sumo" / "metrics.json").read_text())
     assert reactive["world"] == "sumo" and reactive["forecasters"] == ["CV", "POVL"]
 
@@ -72,7 +76,7 @@ def test_second_demo_run_reuses_every_stage(demo_run) -> None:
     assert second.returncode == 0, second.stderr[-2000:]
     stages = {s["stage"]: s["status"] for s in json.loads((out / "timings.json").read_text())["stages"]}
     assert stages == {"simulate": "skipped (given data)", "prepare": "cached", "train": "reused",
-                      "evaluate": "reused", "plan": "reused", "plan-sumo": "reused"}
+                      "evaluate": "reused", "plan": "reused", "plan-sumo": "reused", "view": "reused"}
 
 
 def test_interrupted_demo_resumes_to_the_same_results(demo_run, short_dataset: Path, splits: Path,

@@ -15,6 +15,7 @@ Run folder::
     evaluation/          prediction table, metrics, figures (povl evaluate)
     planning/            Table II, outcomes, figures (povl plan)
     planning-sumo/       the same in the SUMO world (povl plan --world sumo), or a note why it could not run
+    views/               a povl view page of the first test recording: forecasts and planning scenarios
     report.md, report.html
 """
 
@@ -35,6 +36,7 @@ from povl.defaults import DEFAULT_DATA_DIR, DEFAULT_PREPARED_DIR
 from povl.errors import PovlInputError
 
 DEMO_VERSION = 1  # bump when a stage's outputs change for the same configuration
+VIEW_LOGS = 3  # planning scenarios per study shown in the demo's view
 
 
 @dataclass(frozen=True)
@@ -209,7 +211,8 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
     def do_plan() -> dict[str, Any]:
         from povl.plan.study import run_study
 
-        metrics = run_study(config.prepared_dir, planning, checkpoint, None, config.plan_scenarios, config.workers)
+        metrics = run_study(config.prepared_dir, planning, checkpoint, None, config.plan_scenarios, config.workers,
+                            log_steps=True)
         return {"scenarios": metrics["scenarios"]}
 
     _stage(out, "plan", plan_key, [planning / "table.md", planning / "metrics.json"], do_plan, log)
@@ -223,7 +226,7 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
 
         try:
             metrics = run_study(config.prepared_dir, reactive, checkpoint, None, config.reactive_scenarios,
-                                config.workers, world="sumo")
+                                config.workers, log_steps=True, world="sumo")
         except PovlInputError as error:  # data the co-simulation cannot rebuild (real recordings): said so
             write_text_atomic(reactive / "table.md", f"The SUMO world could not run on this data: {error}\n")
             return {"scenarios": 0, "skipped": str(error)}
@@ -232,12 +235,47 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
     if config.reactive_scenarios > 0:
         _stage(out, "plan-sumo", reactive_key, [reactive / "table.md"], do_plan_sumo, log)
 
+    views = out / "views"
+    view_key = {"plan": plan_key, "reactive": reactive_key if config.reactive_scenarios > 0 else None,
+                "logs": VIEW_LOGS}
+
+    def do_view() -> dict[str, Any]:
+        return {"views": write_demo_views(config.prepared_dir, checkpoint, [planning, reactive], views)}
+
+    _stage(out, "view", view_key, [views / "index.json"], do_view, log)
+
     from povl.report import write_report
 
     report = write_report(out, log, config_summary(config))
     write_json_atomic(out / "timings.json", {"stages": log, "total_seconds": sum(s["seconds"] for s in log
                                                                                  if s["status"] != "reused")})
     return {"stages": log, "report": str(report)}
+
+
+def write_demo_views(prepared_dir: Path, checkpoint: Path, studies: list[Path], views: Path) -> list[str]:
+    """One viewer page (:mod:`povl.view`) of the first test recording: the model's forecasts of it
+    (``povl predict``) and the step logs of up to ``VIEW_LOGS`` of its planning scenarios per study.
+    Returns the pages' paths relative to the run folder (also in ``views/index.json``)."""
+    from povl.features import open_prepared
+    from povl.online.forecast import predict_recording
+    from povl.view import build_view
+
+    manifest, _ = open_prepared(prepared_dir)
+    test = [r for r in manifest["recordings"] if r["split"] == "test"]
+    if not test:
+        write_json_atomic(views / "index.json", {"views": []})
+        return []
+    record = test[0]
+    views.mkdir(parents=True, exist_ok=True)
+    forecasts = views / f"forecasts_{record['recording_id']:02d}.parquet"
+    predict_recording(Path(record["tracks_file"]), checkpoint, forecasts)
+    logs = [log for study in studies
+            for log in sorted((study / "log").glob(f"r{record['recording_id']}_*.npz"))[:VIEW_LOGS]]
+    page = views / f"recording_{record['recording_id']:02d}.html"
+    build_view(Path(record["tracks_file"]), page, [forecasts], logs)
+    pages = [str(page.relative_to(views.parent))]
+    write_json_atomic(views / "index.json", {"views": pages})
+    return pages
 
 
 def config_summary(config: DemoConfig) -> dict[str, Any]:

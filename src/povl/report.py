@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import html
+import json
 import re
 from pathlib import Path
 from typing import Any
@@ -50,6 +51,12 @@ def report_markdown(out: Path, log: list[dict[str, Any]], config: dict[str, Any]
         parts += ["## Merging among reacting drivers (SUMO world)", "",
                   "SUMO's drivers, co-simulated with the EV, react to it (no GT: their recorded futures are not "
                   "theirs any more).", "", reactive.read_text(encoding="utf-8").strip(), ""]
+    index = out / "views" / "index.json"
+    pages = json.loads(index.read_text(encoding="utf-8"))["views"] if index.is_file() else []
+    if pages:
+        parts += ["## Views", "", "Open in a browser (they work offline): the recording moving, the model's forecasts "
+                  "and the planning scenarios step by step.", ""]
+        parts += [f"- [{page}]({page})" for page in pages] + [""]
     parts += ["## Figures", ""]
     figures = [*FIGURES, *([REACTIVE_FIGURE] if (out / REACTIVE_FIGURE[0]).is_file() else [])]
     for rel, caption in figures:
@@ -60,11 +67,13 @@ def report_markdown(out: Path, log: list[dict[str, Any]], config: dict[str, Any]
 def _inline(text: str) -> str:
     escaped = html.escape(text)
     escaped = re.sub(r"`([^`]+)`", r"<code>\1</code>", escaped)
+    escaped = re.sub(r"\[([^\]]+)\]\(([^)\s]+)\)", r'<a href="\2">\1</a>', escaped)  # links, relative to the report
     return re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", escaped)
 
 
 def markdown_to_html(markdown: str, out: Path) -> str:
-    """The subset of Markdown the report uses (headings, paragraphs, pipe tables, images) as HTML."""
+    """The subset of Markdown the report uses (headings, paragraphs, list items, links, pipe tables,
+    images) as HTML."""
     body: list[str] = []
     table: list[list[str]] = []
 
@@ -88,6 +97,8 @@ def markdown_to_html(markdown: str, out: Path) -> str:
         elif line.startswith("#"):
             level = len(line) - len(line.lstrip("#"))
             body.append(f"<h{level}>{_inline(line[level:].strip())}</h{level}>")
+        elif line.startswith("- "):
+            body.append(f"<p>&bull; {_inline(line[2:])}</p>")
         elif line.strip():
             body.append(f"<p>{_inline(line)}</p>")
     flush()
