@@ -116,6 +116,7 @@ def forecast_layer(path: Path, recording: Recording, window: Window, every_step:
         table = pd.read_parquet(path, columns=["track_id", "frame", "step", "x", "y", "cov_xx", "cov_xy", "cov_yy"])
     except (OSError, ValueError, KeyError) as error:
         raise PovlInputError(f"{path}: not a forecast file of povl predict ({str(error).splitlines()[0]})") from None
+    name = name or _model_name(path)
     frame = table["frame"].to_numpy()
     step = table["step"].to_numpy()
     keep = ((frame >= window.first) & (frame <= window.last) & ((frame - window.first) % every_frame == 0)
@@ -124,7 +125,7 @@ def forecast_layer(path: Path, recording: Recording, window: Window, every_step:
     steps = np.unique(table["step"].to_numpy())
     n_steps = len(steps)
     if n_steps == 0:
-        return {"name": name or path.stem, "steps": [], "frame": packed(np.zeros(0), "int32"),
+        return {"name": name, "steps": [], "frame": packed(np.zeros(0), "int32"),
                 "track": packed(np.zeros(0), "int32"), "mean": packed(np.zeros((0, 0, 2)), "float32"),
                 "cov": packed(np.zeros((0, 0, 3)), "float32")}
     key = table["frame"].to_numpy().astype(np.int64) * (1 << 32) + table["track_id"].to_numpy()
@@ -146,13 +147,26 @@ def forecast_layer(path: Path, recording: Recording, window: Window, every_step:
     order = np.argsort(meta_ids)
     track_index = order[np.searchsorted(meta_ids[order], firsts["track_id"].to_numpy())]
     return {
-        "name": name or path.stem,
+        "name": name,
         "steps": [int(s) for s in steps],
         "frame": packed(firsts["frame"].to_numpy(), "int32"),
         "track": packed(track_index, "int32"),
         "mean": packed(xy, "float32"),
         "cov": packed(np.stack([cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]], axis=-1), "float32"),
     }
+
+
+def _model_name(path: Path) -> str:
+    """The model a forecast file was made with (its metadata's model path's name), else the file's name."""
+    import json
+
+    import pyarrow.parquet as pq
+
+    try:
+        meta = json.loads(pq.read_schema(path).metadata[b"povl"])
+        return Path(str(meta["predictor"])).name or path.stem
+    except (OSError, KeyError, TypeError, ValueError):
+        return path.stem
 
 
 def plan_layers(path: Path, recording: Recording, frame_step: int) -> list[dict[str, Any]]:

@@ -133,13 +133,14 @@
     while (lo <= hi) { const mid = (lo + hi) >> 1; if (sorted[mid] <= value) { found = mid; lo = mid + 1; } else hi = mid - 1; }
     return found;
   }
-  function drawForecasts(frame) {
+  function drawForecasts(frame, replacedIndex) {
     for (const f of forecasts) {
       if (!f.on || !f.frame.length) continue;
       const last = latestAtOrBefore(f.frame, frame);  // the latest forecast, shown until the next one
       if (last < 0 || frame - f.frame[last] >= data.meta.forecast_hold) continue;
       const made = f.frame[last], h = f.steps.length;
       for (let i = last; i >= 0 && f.frame[i] === made; i--) {
+        if (f.track[i] === replacedIndex) continue;  // the recorded vehicle the EV has replaced
         const base = i * h;
         ctx.beginPath();
         for (let j = 0; j < h; j++) { const [px, py] = toCanvas(f.mean[2 * (base + j)], f.mean[2 * (base + j) + 1]);
@@ -198,7 +199,7 @@
       box(a.x, a.y, a.heading, a.length, a.width, COLOURS.classes[a.cls] || COLOURS.other,
           a.t === state.selected ? COLOURS.selected : null);
     }
-    drawForecasts(frame);
+    drawForecasts(frame, replaced === null ? -1 : ids.indexOf(replaced));
     drawPlan(frame);
     label.textContent = `frame ${frame}  t = ${(frame / data.meta.frame_rate).toFixed(2)} s`;
     slider.value = String(i);
