@@ -188,3 +188,26 @@ def test_bad_view_inputs_fail_in_one_line(recording_file: Path, tmp_path: Path) 
     assert done.returncode == 2 and "per-step log" in done.stderr
     done = run_povl("view", str(recording_file), "--start", "1000", "--out", str(tmp_path / "v.html"))
     assert done.returncode == 2 and "holds no frame" in done.stderr
+
+
+def test_serve_answers_on_the_loopback_only(recording_file: Path, tmp_path: Path) -> None:
+    import subprocess
+    import sys
+    import urllib.request
+
+    out = tmp_path / "v.html"
+    process = subprocess.Popen([sys.executable, "-m", "povl", "view", str(recording_file), "--out", str(out),
+                                "--serve", "--port", "0", "--end", "5"], stdout=subprocess.PIPE, text=True)
+    try:
+        url = ""
+        deadline = time.monotonic() + 120
+        while not url.startswith("serving"):
+            assert time.monotonic() < deadline and process.poll() is None, "povl view --serve never served"
+            url = process.stdout.readline().strip()
+        address = url.split()[1]
+        assert address.startswith("http://127.0.0.1:")
+        with urllib.request.urlopen(address, timeout=10) as response:
+            assert b"povl-data" in response.read()
+    finally:
+        process.kill()
+        process.wait()
