@@ -94,15 +94,29 @@ def paired_table(outcomes: pd.DataFrame, first: str = "CV", second: str = "POVL"
     return rows
 
 
+def wilson_interval(events: int, trials: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval (95 % for ``z`` = 1.96) of a proportion of ``events`` in ``trials``; it stays
+    informative at 0 events, where a bootstrap interval collapses to [0, 0]."""
+    if trials <= 0:
+        return (float("nan"), float("nan"))
+    p = events / trials
+    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
+    half = z * np.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / (1 + z * z / trials)
+    return (max(0.0, float(centre - half)), min(1.0, float(centre + half)))
+
+
 def outcome_table(outcomes: pd.DataFrame, steps: pd.DataFrame, names: Sequence[str]) -> list[dict[str, Any]]:
-    """nuPlan-like closed-loop metrics per forecaster."""
+    """nuPlan-like closed-loop metrics per forecaster (the at-fault rate with its Wilson 95 % interval [%])."""
     rows = []
     for name in names:
         o, s = outcomes[outcomes["forecaster"] == name], steps[steps["forecaster"] == name]
         merged = o[o["merged"].astype(bool)]
         rows.append({
             "forecaster": name, "scenarios": len(o), "steps": len(s),
-            "at_fault": int(o["at_fault"].sum()), "collisions": int(o["collided"].sum()),
+            "at_fault": int(o["at_fault"].sum()),
+            "at_fault_%_95ci": "[" + ", ".join(f"{100 * v:.1f}" for v in wilson_interval(int(o["at_fault"].sum()),
+                                                                                       len(o))) + "]",
+            "collisions": int(o["collided"].sum()),
             "ttc_within_bound_%": 100.0 * float(o["ttc_within_bound"].mean()),
             "min_ttc_median_s": float(o["min_ttc_s"].median()),
             "drivable_%": 100.0 * float(o["drivable"].mean()),

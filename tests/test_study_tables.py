@@ -1,0 +1,29 @@
+"""The study's comparisons: paired bootstrap differences and the at-fault rate's interval."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from povl.plan.study_tables import paired, wilson_interval
+
+
+def test_wilson_interval_matches_known_values_and_stays_open_at_zero_events() -> None:
+    lo, hi = wilson_interval(5, 10)
+    assert abs(lo - 0.2366) < 1e-3 and abs(hi - 0.7634) < 1e-3
+    lo, hi = wilson_interval(0, 245)
+    assert lo == 0.0 and 0.01 < hi < 0.02
+
+
+def test_paired_difference_is_per_scenario_and_its_interval_holds_the_mean() -> None:
+    rng = np.random.default_rng(0)
+    n = 200
+    base = rng.normal(2.0, 1.0, n)
+    rows = []
+    for name, shift in (("CV", 0.0), ("POVL", 0.3)):  # POVL keeps 0.3 s more TTC in every scenario
+        rows += [{"forecaster": name, "recording_id": 1, "road": 0, "track_id": i, "start_step": 0,
+                  "min_ttc_s": base[i] + shift} for i in range(n)]
+    result = paired(pd.DataFrame(rows), "min_ttc_s", "CV", "POVL")
+    assert result["scenarios"] == n
+    assert abs(result["mean"] + 0.3) < 1e-9
+    assert result["ci95"][0] <= -0.3 <= result["ci95"][1] and result["ci95"][1] - result["ci95"][0] < 1e-6
