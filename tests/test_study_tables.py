@@ -26,4 +26,4 @@ def test_paired_difference_is_per_scenario_and_its_interval_holds_the_mean() -> 
     result = paired(pd.DataFrame(rows), "min_ttc_s", "CV", "POVL")
     assert result["scenarios"] == n
     assert abs(result["mean"] + 0.3) < 1e-9
-    assert result["ci95"][0] <= -0.3 <= result["ci95"][1] and result["ci95"][1] - result["ci95"][0] < 1e-6
+    np.testing.assert_allclose(result["ci95"], [-0.3, -0.3], atol=1e-9)  # a constant difference has no spread
