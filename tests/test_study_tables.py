@@ -27,3 +27,18 @@ def test_paired_difference_is_per_scenario_and_its_interval_holds_the_mean() -> 
     assert result["scenarios"] == n
     assert abs(result["mean"] + 0.3) < 1e-9
     np.testing.assert_allclose(result["ci95"], [-0.3, -0.3], atol=1e-9)  # a constant difference has no spread
+
+
+def test_the_bootstrap_interval_has_the_width_of_the_mean_s_spread() -> None:
+    rng = np.random.default_rng(1)
+    n = 400
+    noise = rng.normal(0.0, 1.0, n)
+    rows = [{"forecaster": "CV", "recording_id": 1, "road": 0, "track_id": i, "start_step": 0, "mean_jerk": 0.0}
+            for i in range(n)]
+    rows += [{"forecaster": "POVL", "recording_id": 1, "road": 0, "track_id": i, "start_step": 0,
+              "mean_jerk": float(noise[i])} for i in range(n)]
+    result = paired(pd.DataFrame(rows), "mean_jerk", "CV", "POVL")
+    lo, hi = result["ci95"]
+    assert lo < result["mean"] < hi
+    expected = 2 * 1.96 * noise.std() / np.sqrt(n)
+    assert 0.8 * expected < hi - lo < 1.2 * expected
