@@ -42,7 +42,9 @@ from povl.sim.sites import ALL_SITES, AnySite
 from povl.sim.sumo_tools import sumo_binary
 from povl.sim.traffic import FRAME_RATE, STEP_LENGTH_S, WARMUP_S, TrafficSpec, vehicle_classes
 
-MATCH_M = 1.0  # [m] a SUMO vehicle within this of a recorded one at the warm-up start is that vehicle
+# [m] a SUMO vehicle within this of a recorded one at the warm-up start is that vehicle: the recording's
+# lateral smoothing over 10 m of travel moves a slow vehicle that changes lanes by up to about 1.1 m
+MATCH_M = 2.5
 KEEP_ROUTE = 2  # moveToXY may place the EV on any lane (its route follows where it is put)
 
 
