@@ -525,8 +525,9 @@ def markdown_tables(metrics: dict[str, Any]) -> str:
            "steps with a time to collision (boxes at constant velocity, 5-s look-ahead), mean |longitudinal "
            f"jerk|, mean |F_u|. Steps per forecaster: {steps_line}.", "", *lines, ""]
     out += ["Closed-loop outcomes (nuPlan-like):", "", *_markdown(metrics["closed_loop"], [
-        "forecaster", "scenarios", "at_fault", "collisions", "ttc_within_bound_%", "min_ttc_median_s", "drivable_%",
-        "merged_%", "merge_time_median_s", "distance_mean_m", "comfortable_%", "mean_jerk", "failsafe_steps",
+        "forecaster", "scenarios", "at_fault", "at_fault_%_95ci", "collisions", "ttc_within_bound_%",
+        "min_ttc_median_s", "drivable_%", "merged_%", "merge_time_median_s", "distance_mean_m", "comfortable_%",
+        "mean_jerk", "failsafe_steps",
         "solver_failures", "plan_median_ms", "plan_p95_ms"], 1), ""]
     for pair, rows in metrics.get("paired", {}).items():
         first, second = pair.split("-")
