@@ -188,6 +188,18 @@ def test_bad_view_inputs_fail_in_one_line(recording_file: Path, tmp_path: Path) 
     assert done.returncode == 2 and "per-step log" in done.stderr
     done = run_povl("view", str(recording_file), "--start", "1000", "--out", str(tmp_path / "v.html"))
     assert done.returncode == 2 and "holds no frame" in done.stderr
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    other = tmp_path / "other.parquet"
+    columns = {name: pa.array([0.0]) for name in ("x", "y", "cov_xx", "cov_xy", "cov_yy")}
+    table = pa.table({"track_id": pa.array([1]), "frame": pa.array([0]), "step": pa.array([5]), **columns})
+    pq.write_table(table.replace_schema_metadata({"povl": json.dumps({"recording_id": 999})}), other)
+    done = run_povl("view", str(recording_file), "--forecasts", str(other), "--out", str(tmp_path / "v.html"))
+    assert done.returncode == 2 and "forecasts of recording 999" in done.stderr
+    assert not (tmp_path / "v.html").exists()
 
 
 def test_serve_answers_on_the_loopback_only(recording_file: Path, tmp_path: Path) -> None:

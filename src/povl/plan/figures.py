@@ -52,11 +52,10 @@ def plot_study_figures(prepared_dir: Path, checkpoint: Path | None, scenarios: S
     scene = load_scene(prepared, records[scenario.recording_id], 1.0 / config.sample_rate_hz, scenario.road_key)
     loop = ClosedLoop(params, config)
     if world == "sumo":
-        from povl.plan.sumo_world import SumoWorld, recording_spec
+        from povl.plan.sumo_world import SumoWorld
 
         vehicle = params.mpc.vehicle
-        the_world: World = SumoWorld(scene, recording_spec(records[scenario.recording_id]),
-                                     (vehicle.length, vehicle.width))
+        the_world: World = SumoWorld.of_record(scene, records[scenario.recording_id], (vehicle.length, vehicle.width))
     else:
         the_world = ReplayWorld(scene)
     try:

@@ -140,8 +140,8 @@ def _world(scene: RecordingScene, scenario: Scenario) -> World:
             old.close()
         worlds.clear()
         vehicle = _WORKER["loop"].params.mpc.vehicle
-        worlds[key] = SumoWorld(scene, recording_spec(_WORKER["records"][scenario.recording_id]),
-                                (vehicle.length, vehicle.width))
+        worlds[key] = SumoWorld.of_record(scene, _WORKER["records"][scenario.recording_id],
+                                          (vehicle.length, vehicle.width))
     return worlds[key]
 
 

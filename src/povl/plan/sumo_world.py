@@ -94,6 +94,11 @@ class SumoWorld:
     name = "sumo"
     reactive = True
 
+    @classmethod
+    def of_record(cls, scene: RecordingScene, record: dict[str, Any], ev_size: tuple[float, float]) -> SumoWorld:
+        """The world of a prepared recording (``record``: its prepared-manifest entry)."""
+        return cls(scene, recording_spec(record), ev_size)
+
     def __init__(self, scene: RecordingScene, spec: RecordingSpec, ev_size: tuple[float, float]) -> None:
         import libsumo
 
@@ -201,7 +206,8 @@ class SumoWorld:
             for state in ev_states:
                 self._move_ev(state)
                 sumo.simulationStep()
-        self._clean = False if ev_states is not None else self._clean
+        if ev_states is not None:
+            self._clean = False  # the EV has moved: no longer the recording's simulation
         self.step += 1
 
     def ev_position(self) -> NDArray[np.float64]:
@@ -212,8 +218,9 @@ class SumoWorld:
 
     def speed_of(self, track_id: int) -> float:
         """SUMO's speed [m/s] of the vehicle with ``track_id`` now (NaN: not in the simulation)."""
+        present = set(self._sumo.vehicle.getIDList())
         for vehicle, tid in self._ids.items():
-            if tid == track_id and vehicle in self._sumo.vehicle.getIDList():
+            if tid == track_id and vehicle in present:
                 return float(self._sumo.vehicle.getSpeed(vehicle))
         return float("nan")
 

@@ -21,6 +21,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from povl.models.baselines import V_D, V_S
 from povl.plan.scenarios import RecordingScene, Scenario
 
 NO_ROW = -1  # a vehicle of a reactive world has no row in the recording
@@ -112,8 +113,6 @@ BLINKER_LEFT = 2  # SUMO's signal bit of the left blinker
 
 def initial_state(scene: RecordingScene, row: int) -> NDArray[np.float64]:
     """EV state at a recorded row: position, speed along its path, heading relative to the road."""
-    from povl.models.baselines import V_D, V_S
-
     features = scene.arrays["features"][row]
     v_s, v_d = float(features[V_S]), float(features[V_D])
     return np.array([scene.s[row], v_s, scene.d[row], 0.0, np.arctan2(v_d, max(v_s, 0.1)), 0.0])

@@ -116,7 +116,10 @@ def forecast_layer(path: Path, recording: Recording, window: Window, every_step:
         table = pd.read_parquet(path, columns=["track_id", "frame", "step", "x", "y", "cov_xx", "cov_xy", "cov_yy"])
     except (OSError, ValueError, KeyError) as error:
         raise PovlInputError(f"{path}: not a forecast file of povl predict ({str(error).splitlines()[0]})") from None
-    name = name or _model_name(path)
+    made_for = _file_meta(path).get("recording_id")
+    if made_for is not None and int(made_for) != recording.recording_id:
+        raise PovlInputError(f"{path}: forecasts of recording {made_for}, not of recording {recording.recording_id}")
+    name = name or str(Path(str(_file_meta(path).get("predictor", path.stem))).name or path.stem)
     frame = table["frame"].to_numpy()
     step = table["step"].to_numpy()
     keep = ((frame >= window.first) & (frame <= window.last) & ((frame - window.first) % every_frame == 0)
@@ -156,17 +159,17 @@ def forecast_layer(path: Path, recording: Recording, window: Window, every_step:
     }
 
 
-def _model_name(path: Path) -> str:
-    """The model a forecast file was made with (its metadata's model path's name), else the file's name."""
+def _file_meta(path: Path) -> dict[str, Any]:
+    """The ``povl`` metadata of a forecast file (:mod:`povl.online.forecast`; empty where it has none)."""
     import json
 
     import pyarrow.parquet as pq
 
     try:
         meta = json.loads(pq.read_schema(path).metadata[b"povl"])
-        return Path(str(meta["predictor"])).name or path.stem
     except (OSError, KeyError, TypeError, ValueError):
-        return path.stem
+        return {}
+    return meta if isinstance(meta, dict) else {}
 
 
 def plan_layers(path: Path, recording: Recording, frame_step: int) -> list[dict[str, Any]]:
