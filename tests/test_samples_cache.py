@@ -10,6 +10,7 @@ import pytest
 
 from povl.errors import PovlInputError
 from povl.features import FeatureConfig, make_batch, open_prepared, prepare, sample_index
+from povl.features.cache import read_source
 from tests.conftest import run_povl
 
 
@@ -168,3 +169,23 @@ def test_a_folder_of_another_feature_version_is_refused_and_rebuilt(
     again, cached = prepare(short_dataset, tmp_path / "prep", splits_file=split_file, progress=False)
     assert not cached and again["feature_version"] == 99
     assert not {r["key"] for r in again["recordings"]} & {r["key"] for r in first["recordings"]}
+
+
+def test_a_recording_changed_after_prepare_is_refused_until_prepared_again(
+        short_dataset: Path, tmp_path: Path, split_file: Path) -> None:
+    data = tmp_path / "data_copy"
+    shutil.copytree(short_dataset, data)
+    out = tmp_path / "prep"
+    manifest, _ = prepare(data, out, splits_file=split_file, progress=False)
+    record = next(r for r in manifest["recordings"] if r["split"] == "test")
+    assert len(read_source(record).tracks) > 0
+    tracks = Path(record["tracks_file"])
+    lines = tracks.read_text().splitlines(keepends=True)
+    tracks.write_text("".join(lines[:-1]))  # a recording regenerated (or edited) after prepare
+    with pytest.raises(PovlInputError, match="changed since it was prepared"):
+        read_source(record)
+    proc = run_povl("evaluate", "--data", str(out), "--out", str(tmp_path / "eval"), "--max-samples", "200")
+    assert proc.returncode == 2 and "changed since it was prepared" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "eval" / "metrics.json").exists()
+    again, _ = prepare(data, out, splits_file=split_file, progress=False)
+    assert len(read_source(next(r for r in again["recordings"] if r["split"] == "test")).tracks) > 0

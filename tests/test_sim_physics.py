@@ -12,6 +12,7 @@ from lanelet2.core import BasicPoint2d
 
 from povl.data import ExidRoad, read_exid
 from povl.sim import SITES
+from povl.sim.trajectories import centres_of_fronts
 from tests.conftest import SHORT_SPECS
 
 DT = 0.04
@@ -111,3 +112,26 @@ def test_written_like_real_exid(short_dataset: Path, recording) -> None:
     assert np.hypot(loc.x - meta["xUtmOrigin"][0], loc.y - meta["yUtmOrigin"][0]) > 50.0
     assert set(recording.track_meta["vehicle_class"]) <= {"car", "van", "truck"}
     assert "truck" in set(recording.track_meta["vehicle_class"])
+
+
+def test_a_centre_is_midway_between_the_front_and_where_the_front_was_one_length_earlier() -> None:
+    # a 12-m truck's front on a 50-m circle at 10 m/s, then a car standing still from its first frame
+    radius, length, angle = 50.0, 12.0, 10.0 * DT * np.arange(100) / 50.0
+    x = np.concatenate([radius * np.sin(angle), np.full(20, 7.0)])
+    y = np.concatenate([radius * (1.0 - np.cos(angle)), np.full(20, -3.0)])
+    lengths = np.concatenate([np.full(100, length), np.full(20, 4.0)])
+    first = np.concatenate([np.zeros(100, int), np.full(20, 100)])
+    last = np.concatenate([np.full(100, 99), np.full(20, 119)])
+    start_heading = np.concatenate([np.zeros(100), np.full(20, np.pi / 2)])
+    cx, cy = centres_of_fronts(x, y, lengths, first, last, start_heading)
+    back_angle = angle - length / radius
+    later = back_angle >= 0.0  # the back is on the circle: the chord's midpoint
+    np.testing.assert_allclose(cx[:100][later], 0.5 * (x[:100] + radius * np.sin(back_angle))[later], atol=1e-3)
+    np.testing.assert_allclose(cy[:100][later], 0.5 * (y[:100] + radius * (1.0 - np.cos(back_angle)))[later],
+                               atol=1e-3)
+    # before it has travelled its length, the back is behind the start along the start's heading
+    np.testing.assert_allclose(cx[0], -0.5 * length)
+    np.testing.assert_allclose(cy[0], 0.0)
+    np.testing.assert_allclose(cx[100:], 7.0)
+    np.testing.assert_allclose(cy[100:], -5.0)
+    assert np.allclose(np.hypot(cx[:100] - x[:100], cy[:100] - y[:100]), 0.5 * length, atol=0.4)

@@ -61,6 +61,27 @@ def test_the_resimulation_reproduces_the_recording_at_a_scenario_start(scene: Re
     np.testing.assert_allclose(world.ev_start()[[0, 2]], recorded.ev_start()[[0, 2]], atol=0.2)
 
 
+def test_recorded_positions_are_centres_half_a_length_behind_sumos_front_bumper(
+        scene: RecordingScene, world: SumoWorld) -> None:
+    import libsumo
+
+    scenario = find_merge_scenarios(scene)[0]
+    world.reset(scenario, 0)
+    recorded = ReplayWorld(scene)
+    recorded.reset(scenario, 0)
+    replay = recorded.others()
+    k = replay.kinematics
+    half = 0.5 * replay.length
+    fronts = np.stack([k[:, 0] + half * np.cos(k[:, 2]), k[:, 1] + half * np.sin(k[:, 2])], axis=1)
+    sumo_xy = np.array([libsumo.vehicle.getPosition(v) for v in libsumo.vehicle.getIDList()])
+    nearest = np.argmin(np.hypot(*(fronts[:, None, :] - sumo_xy[None, :, :]).transpose(2, 0, 1)), axis=1)
+    to_front = np.hypot(*(fronts - sumo_xy[nearest]).T)
+    to_centre = np.hypot(*(k[:, :2] - sumo_xy[nearest]).T)
+    assert len(replay) >= 5
+    assert np.median(to_front) < 0.1 and np.quantile(to_front, 0.9) < 0.3
+    np.testing.assert_allclose(to_centre, half, atol=0.3)  # trucks (16.5 m) and cars alike
+
+
 def test_the_ev_in_sumo_is_where_the_planner_put_it_at_every_step_and_reruns_are_identical(
         scene: RecordingScene, world: SumoWorld) -> None:
     config = FeatureConfig()

@@ -16,10 +16,11 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from povl.atomic import atomic_path, write_json_atomic, write_text_atomic
-from povl.data import ExidRoad, Recording, read_recording
+from povl.data import ExidRoad, Recording
 from povl.errors import PovlInputError
 from povl.eval.metrics import ade_fde, gaussian_nll, rmse_at_step, rmse_cumulative, squared_mahalanobis
 from povl.features import Batch, FeatureConfig, PreparedRecording, make_batch, open_prepared, road_of
+from povl.features.cache import read_source
 from povl.models import (
     KinematicPredictor,
     LinearResidualPredictor,
@@ -55,7 +56,7 @@ def _test_data(manifest: dict[str, Any], recordings, config: FeatureConfig, max_
         local = chosen[(chosen >= offsets[position]) & (chosen < offsets[position + 1])] - offsets[position]
         if len(local) == 0:
             continue
-        recording = read_recording(record["tracks_file"])
+        recording = read_source(record)
         yield record, rec, local, road_of(recording), _site_name(recording)
 
 

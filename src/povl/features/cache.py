@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from povl import __version__
 from povl.atomic import config_hash, file_sha256, temporary_directory_beside, write_json_atomic
-from povl.data import read_recording
+from povl.data import Recording, read_recording
 from povl.data.exid import sibling
 from povl.errors import PovlInputError
 from povl.features.config import (
@@ -95,6 +95,27 @@ def assign_splits(dataset_dir: Path, ids: Sequence[int], splits_file: Path | Non
     if missing:
         raise PovlInputError(f"recordings {missing} have no split")
     return {i: mapping[i] for i in ids}
+
+
+def check_source(record: dict[str, Any]) -> Path:
+    """The tracks file of a prepared-manifest entry, checked to be still the one the folder was
+    prepared from (a regenerated or edited recording would otherwise be paired with the old
+    recording's samples).
+
+    Raises:
+        PovlInputError: the tracks file changed since ``povl prepare``.
+    """
+    tracks = Path(record["tracks_file"])
+    wanted = [h for name, h in record.get("files_sha256", {}).items() if Path(name).name == tracks.name]
+    if wanted and tracks.is_file() and file_sha256(tracks) != wanted[0]:
+        raise PovlInputError(f"{tracks}: changed since it was prepared (run povl prepare again; it rebuilds "
+                             "what changed)")
+    return tracks
+
+
+def read_source(record: dict[str, Any]) -> Recording:
+    """The source recording of a prepared-manifest entry (:func:`check_source`, then read)."""
+    return read_recording(check_source(record))
 
 
 def source_files(tracks: Path) -> list[Path]:

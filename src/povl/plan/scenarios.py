@@ -9,14 +9,13 @@ one start step; the EV takes that vehicle's place from the start step on.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from povl.data import Recording, read_recording
-from povl.features.cache import PreparedRecording
+from povl.data import Recording
+from povl.features.cache import PreparedRecording, read_source
 from povl.features.scene import SiteRoads, site_roads
 from povl.road import MERGE_SLOT, RoadModel
 from povl.trackops import gradient, track_bounds
@@ -105,7 +104,7 @@ def load_scene(prepared: PreparedRecording, record: dict[str, Any], dt: float, r
     mine = np.flatnonzero(direction == road_key)
     lo, hi = (int(mine[0]), int(mine[-1]) + 1) if len(mine) else (0, 0)
     a = {name: values[lo:hi] for name, values in prepared.arrays.items() if len(values) == len(direction)}
-    recording = read_recording(Path(record["tracks_file"]))
+    recording = read_source(record)
     roads = site_roads(recording)
     road = roads.roads[road_key]
     frenet = np.asarray(a["frenet"])

@@ -14,11 +14,12 @@ The others are SUMO's drivers and react to it (brake, open gaps, change lanes); 
 futures are not theirs any more, so the ground-truth forecasters do not exist here.
 
 The others are handed over as the recording has them: main-frame ``(s, d)`` from SUMO's lane,
-position and lateral position on the generator's road geometry, the same reference point as the
-recording's (the generator's), velocity and acceleration from SUMO's speed, angle and
-acceleration, lanelets from the site's map, only inside the recorded view. A vehicle keeps its
-recorded track id (matched at the warm-up start); one that enters later gets a new id above the
-recording's.
+position and lateral position on the generator's road geometry, moved back from SUMO's front
+bumper to the centre along SUMO's angle (the recording's reference point, as the generator
+writes it; the EV's front is placed half its length ahead of the planner's centre), velocity and
+acceleration from SUMO's speed, angle and acceleration, lanelets from the site's map, only inside
+the recorded view. A vehicle keeps its recorded track id (matched at the warm-up start); one that
+enters later gets a new id above the recording's.
 """
 
 from __future__ import annotations
@@ -245,9 +246,10 @@ class SumoWorld:
         s, d = np.array([state[0]]), np.array([state[2]])
         x, y = self._road.to_cartesian(s, d)
         heading = float(self._road.heading_at(s)[0]) + float(state[4])
+        ahead = 0.5 * self.ev_size[0]  # SUMO places the front bumper
+        x_front, y_front = float(x[0]) + ahead * np.cos(heading), float(y[0]) + ahead * np.sin(heading)
         try:
-            self._sumo.vehicle.moveToXY(self._ev, "", -1, float(x[0]), float(y[0]), 90.0 - np.rad2deg(heading),
-                                        KEEP_ROUTE)
+            self._sumo.vehicle.moveToXY(self._ev, "", -1, x_front, y_front, 90.0 - np.rad2deg(heading), KEEP_ROUTE)
         except self._sumo.TraCIException as error:
             raise SimulationError(f"SUMO cannot place the EV at s = {state[0]:.1f} m, d = {state[2]:.1f} m: "
                                   f"{error}") from None
@@ -255,8 +257,9 @@ class SumoWorld:
 
     def _positions(self, vehicles: list[str] | None = None) -> tuple[list[str], NDArray[np.float64],
                                                                       NDArray[np.float64]]:
-        """SUMO's vehicles (all, or ``vehicles``) and their ``x, y`` [m] in the recording's frame, from
-        their lane positions on the generator's road geometry (as the generator writes them)."""
+        """SUMO's vehicles (all, or ``vehicles``) and their centres ``x, y`` [m] in the recording's
+        frame: the front from the lane position on the generator's road geometry (as the generator
+        maps it), moved back by half the vehicle's length along SUMO's angle."""
         v = self._sumo.vehicle
         names = list(v.getIDList()) if vehicles is None else vehicles
         s, d = np.empty(len(names)), np.empty(len(names))
@@ -271,7 +274,9 @@ class SumoWorld:
         x, y = self._main.to_cartesian(s, d)
         for i in np.flatnonzero(off_lane):
             x[i], y[i] = v.getPosition(names[i])
-        return names, x, y
+        heading = np.deg2rad(90.0 - np.array([v.getAngle(name) for name in names]))
+        half = 0.5 * np.array([v.getLength(name) for name in names])
+        return names, x - half * np.cos(heading), y - half * np.sin(heading)
 
     def _snapshot(self, vehicles: list[str], x: NDArray[np.float64], y: NDArray[np.float64]) -> Snapshot:
         v = self._sumo.vehicle

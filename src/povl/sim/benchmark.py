@@ -27,7 +27,7 @@ from povl.sim.sites import ALL_SITES, SITES
 from povl.sim.traffic import TrafficSpec
 
 MANIFEST = "benchmark.json"
-GENERATOR_VERSION = 2  # bump when the generator's output changes for the same configuration
+GENERATOR_VERSION = 3  # bump when the generator's output changes for the same configuration
 # bump when the output of drawn-site (wide) recordings changes for the same configuration; part of
 # the configuration only where a drawn site is, so the fixed benchmarks' configurations stay as they were
 DRAWN_GENERATOR_VERSION = 1

@@ -8,6 +8,11 @@ Frenet frame), the longitudinal position is smoothed over time and the lateral o
 *distance travelled* (so lateral motion is bounded by the distance driven), and velocities,
 accelerations and headings are derived from the resulting positions by finite differences.
 
+SUMO's position is the vehicle's front bumper, and its back is on the lane ``length`` behind it;
+the recording's reference point is the centre, as in highD and exiD. A vehicle's back is therefore
+where its front was ``length`` metres of travel earlier, and its centre is midway between the two
+(:func:`centres_of_fronts`), which is also what SUMO's angle (front minus back) points along.
+
 Every SUMO lane takes part through its own shape in the main frame
 (:class:`povl.sim.network.LaneGeometry`): the main lanes, the acceleration, weaving or
 deceleration lane, the slip road and the off-ramp (which leaves at a moderate angle, so its
@@ -38,6 +43,14 @@ def _fill_heading(heading: np.ndarray, valid: np.ndarray, first: np.ndarray, las
     bwd = np.minimum.accumulate(rev_valid)[::-1]
     back = np.where(bwd <= last, heading[np.minimum(bwd, len(heading) - 1)], np.nan)
     return np.where(np.isnan(out), back, out)
+
+
+def _heading(x: np.ndarray, y: np.ndarray, first: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """Direction of motion [rad] of positions ``x, y`` [m], held through standstill; NaN for a
+    track that never moves."""
+    vx, vy = gradient(x, first, last, STEP_LENGTH_S), gradient(y, first, last, STEP_LENGTH_S)
+    moving = np.hypot(vx, vy) >= HEADING_MIN_SPEED
+    return _fill_heading(np.arctan2(vy, vx), moving, first, last)
 
 
 def local_linear_distance_smooth(
@@ -86,6 +99,38 @@ def local_linear_distance_smooth(
     return np.where((m0 > 1e-3) & (det > 1e-9 * np.maximum(m0, 1.0) ** 4), fit, values)
 
 
+def centres_of_fronts(
+    x_front: np.ndarray, y_front: np.ndarray, length: np.ndarray, first: np.ndarray, last: np.ndarray,
+    heading_at_start: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's vehicle centre ``(x, y)`` [m]: midway between its front and its back, the point its
+    front passed ``length`` [m] of travel earlier.
+
+    Args:
+        x_front, y_front: ``(N,)`` front-bumper positions [m], grouped by track and sorted by time.
+        length: ``(N,)`` vehicle lengths [m].
+        first, last: ``(N,)`` each row's track's first and last row index.
+        heading_at_start: ``(N,)`` [rad] the direction a row's back continues in before its track's
+            first position (used while the vehicle has travelled less than its length).
+    """
+    n = len(x_front)
+    if n == 0:
+        return x_front.copy(), y_front.copy()
+    idx = np.arange(n)
+    step = np.hypot(np.diff(x_front, prepend=x_front[:1]), np.diff(y_front, prepend=y_front[:1]))
+    start_row = first == idx
+    step[start_row] = 0.0
+    # one coordinate for all tracks, kept apart by more than any vehicle's length
+    travelled = np.cumsum(step + np.where(start_row, 2.0 * float(length.max()) + 1.0, 0.0))
+    back = travelled - length
+    behind_start = np.maximum(travelled[first] - back, 0.0)  # [m] of the back still before the first position
+    x_back = np.interp(np.maximum(back, travelled[first]), travelled, x_front)
+    y_back = np.interp(np.maximum(back, travelled[first]), travelled, y_front)
+    x_back -= behind_start * np.cos(heading_at_start)
+    y_back -= behind_start * np.sin(heading_at_start)
+    return 0.5 * (x_front + x_back), 0.5 * (y_front + y_back)
+
+
 def build_tracks(
     fcd: pd.DataFrame, network: SiteNetwork, site: AnySite, duration_frames: int, local_linear_lateral: bool = False
 ) -> pd.DataFrame:
@@ -98,7 +143,7 @@ def build_tracks(
 
     Returns:
         One row per vehicle and frame, grouped by ``track_id`` (0.. in order of appearance) and
-        sorted by frame, with ``s, d`` [m] (main frame), ``x, y`` [m], ``heading`` [rad],
+        sorted by frame, with ``s, d`` [m] (main frame), ``x, y`` [m] (the centre), ``heading`` [rad],
         ``vx, vy`` [m/s], ``ax, ay`` [m/s^2], ``v_lon, v_lat`` [m/s], ``a_lon, a_lat`` [m/s^2],
         ``length, width`` [m], ``vehicle_class`` and the SUMO ``lane``.
     """
@@ -122,20 +167,23 @@ def build_tracks(
     for _ in range(2):
         d = lateral(d, s, first, last, LATERAL_HALF_WIDTH_M)
 
-    x, y = main.to_cartesian(s, d)
-    vx, vy = gradient(x, first, last, STEP_LENGTH_S), gradient(y, first, last, STEP_LENGTH_S)
-    ax, ay = gradient(vx, first, last, STEP_LENGTH_S), gradient(vy, first, last, STEP_LENGTH_S)
-    moving = np.hypot(vx, vy) >= HEADING_MIN_SPEED
-    heading = _fill_heading(np.arctan2(vy, vx), moving, first, last)
-    heading = np.where(np.isnan(heading), main.heading_at(s), heading)
-    cos_h, sin_h = np.cos(heading), np.sin(heading)
-
     classes = vehicle_classes()
     vtype = fcd["vtype"].to_numpy()
     type_codes, type_names = pd.factorize(vtype)
     cls = np.array([classes[t][0] for t in type_names], dtype=object)[type_codes]
     length = np.array([classes[t][1] for t in type_names])[type_codes]
     width = np.array([classes[t][2] for t in type_names])[type_codes]
+
+    x_front, y_front = main.to_cartesian(s, d)
+    start_heading = _heading(x_front, y_front, first, last)[first]
+    start_heading = np.where(np.isnan(start_heading), main.heading_at(s[first]), start_heading)
+    x, y = centres_of_fronts(x_front, y_front, length, first, last, start_heading)
+    s, d = main.to_frenet(x, y)
+    vx, vy = gradient(x, first, last, STEP_LENGTH_S), gradient(y, first, last, STEP_LENGTH_S)
+    ax, ay = gradient(vx, first, last, STEP_LENGTH_S), gradient(vy, first, last, STEP_LENGTH_S)
+    heading = _heading(x, y, first, last)
+    heading = np.where(np.isnan(heading), main.heading_at(s), heading)
+    cos_h, sin_h = np.cos(heading), np.sin(heading)
 
     tracks = pd.DataFrame(
         {

@@ -30,6 +30,7 @@ from tqdm import tqdm
 
 from povl.errors import PovlInputError
 from povl.features import FeatureConfig, open_prepared
+from povl.features.cache import check_source
 from povl.models import POVL, ModelConfig, TrainConfig, bivariate_nll, load_checkpoint, save_checkpoint
 from povl.models.checkpoint import load_optimizer
 from povl.train.data import SplitSamples
@@ -103,7 +104,7 @@ def train(
                              f"{1.0 / feature_config.sample_rate_hz} s")
     val_indices = np.sort(np.random.default_rng([train_config.seed, 3]).choice(
         len(val_samples), min(train_config.val_samples, len(val_samples)), replace=False))
-    val_set = ValidationSet.build(val_samples, [record["tracks_file"] for record, _ in val_records], val_indices) \
+    val_set = ValidationSet.build(val_samples, [check_source(record) for record, _ in val_records], val_indices) \
         if rank == 0 else None
 
     torch.manual_seed(train_config.seed)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -45,7 +46,7 @@ class ValidationSet:
     roads: list[dict[int, RoadModel]]
 
     @classmethod
-    def build(cls, samples: SplitSamples, tracks_files: list[str], indices: NDArray[np.int64]) -> ValidationSet:
+    def build(cls, samples: SplitSamples, tracks_files: list[Path], indices: NDArray[np.int64]) -> ValidationSet:
         """Read the roads of every validation recording once."""
         return cls(samples, indices, [road_of(read_recording(path)) for path in tracks_files])
 
