@@ -65,7 +65,9 @@ BEFORE = {
         "osm": "8e57e4f4e6538f74", "yaml": "14c4dc6156763962",
     },
 }
-CONFIG_BEFORE = {"default": "3c83e0c50db6671b", "extended": "cdd7c50473c8129a"}
+# the benchmarks' configurations, generator version 3 (recorded centres; version 2: "3c83e0c50db6671b",
+# "cdd7c50473c8129a"): only a deliberate generator version bump may change them
+CONFIG_BEFORE = {"default": "f2d053513cc6a3fd", "extended": "dff8181935ec63a3"}
 DEMANDS = {"routes_1400": TrafficSpec(1400.0, 700.0), "routes_700": TrafficSpec(700.0, 300.0, 0.2, 0.05)}
 MODEL_ATTRIBUTES = {  # what SUMO reads for each model, and what it must not be given
     "Krauss": ({"accel", "decel", "tau", "sigma"}, {"actionStepLength", "cc1", "treaction"}),
