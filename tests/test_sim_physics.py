@@ -121,9 +121,8 @@ def test_a_centre_is_midway_between_the_front_and_where_the_front_was_one_length
     y = np.concatenate([radius * (1.0 - np.cos(angle)), np.full(20, -3.0)])
     lengths = np.concatenate([np.full(100, length), np.full(20, 4.0)])
     first = np.concatenate([np.zeros(100, int), np.full(20, 100)])
-    last = np.concatenate([np.full(100, 99), np.full(20, 119)])
     start_heading = np.concatenate([np.zeros(100), np.full(20, np.pi / 2)])
-    cx, cy = centres_of_fronts(x, y, lengths, first, last, start_heading)
+    cx, cy = centres_of_fronts(x, y, lengths, first, start_heading)
     back_angle = angle - length / radius
     later = back_angle >= 0.0  # the back is on the circle: the chord's midpoint
     np.testing.assert_allclose(cx[:100][later], 0.5 * (x[:100] + radius * np.sin(back_angle))[later], atol=1e-3)

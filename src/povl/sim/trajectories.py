@@ -100,8 +100,7 @@ def local_linear_distance_smooth(
 
 
 def centres_of_fronts(
-    x_front: np.ndarray, y_front: np.ndarray, length: np.ndarray, first: np.ndarray, last: np.ndarray,
-    heading_at_start: np.ndarray,
+    x_front: np.ndarray, y_front: np.ndarray, length: np.ndarray, first: np.ndarray, heading_at_start: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each row's vehicle centre ``(x, y)`` [m]: midway between its front and its back, the point its
     front passed ``length`` [m] of travel earlier.
@@ -109,7 +108,7 @@ def centres_of_fronts(
     Args:
         x_front, y_front: ``(N,)`` front-bumper positions [m], grouped by track and sorted by time.
         length: ``(N,)`` vehicle lengths [m].
-        first, last: ``(N,)`` each row's track's first and last row index.
+        first: ``(N,)`` each row's track's first row index.
         heading_at_start: ``(N,)`` [rad] the direction a row's back continues in before its track's
             first position (used while the vehicle has travelled less than its length).
     """
@@ -120,7 +119,8 @@ def centres_of_fronts(
     step = np.hypot(np.diff(x_front, prepend=x_front[:1]), np.diff(y_front, prepend=y_front[:1]))
     start_row = first == idx
     step[start_row] = 0.0
-    # one coordinate for all tracks, kept apart by more than any vehicle's length
+    # one coordinate for all tracks, kept apart by more than any vehicle's length; it stands still
+    # while a vehicle does (np.interp takes such repeated values as they are)
     travelled = np.cumsum(step + np.where(start_row, 2.0 * float(length.max()) + 1.0, 0.0))
     back = travelled - length
     behind_start = np.maximum(travelled[first] - back, 0.0)  # [m] of the back still before the first position
@@ -177,7 +177,7 @@ def build_tracks(
     x_front, y_front = main.to_cartesian(s, d)
     start_heading = _heading(x_front, y_front, first, last)[first]
     start_heading = np.where(np.isnan(start_heading), main.heading_at(s[first]), start_heading)
-    x, y = centres_of_fronts(x_front, y_front, length, first, last, start_heading)
+    x, y = centres_of_fronts(x_front, y_front, length, first, start_heading)
     s, d = main.to_frenet(x, y)
     vx, vy = gradient(x, first, last, STEP_LENGTH_S), gradient(y, first, last, STEP_LENGTH_S)
     ax, ay = gradient(vx, first, last, STEP_LENGTH_S), gradient(vy, first, last, STEP_LENGTH_S)
