@@ -184,6 +184,11 @@ def test_a_recording_changed_after_prepare_is_refused_until_prepared_again(
     tracks.write_text("".join(lines[:-1]))  # a recording regenerated (or edited) after prepare
     with pytest.raises(PovlInputError, match="changed since it was prepared"):
         read_source(record)
+    prepare(data, out, splits_file=split_file, progress=False)
+    meta = tracks.with_name(tracks.name.replace("_tracks.csv", "_tracksMeta.csv"))
+    meta.write_text(meta.read_text().replace(",car", ",Car", 1))  # any of its source files counts
+    with pytest.raises(PovlInputError, match="changed since it was prepared"):
+        read_source(record)
     proc = run_povl("evaluate", "--data", str(out), "--out", str(tmp_path / "eval"), "--max-samples", "200")
     assert proc.returncode == 2 and "changed since it was prepared" in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "eval" / "metrics.json").exists()

@@ -98,18 +98,18 @@ def assign_splits(dataset_dir: Path, ids: Sequence[int], splits_file: Path | Non
 
 
 def check_source(record: dict[str, Any]) -> Path:
-    """The tracks file of a prepared-manifest entry, checked to be still the one the folder was
-    prepared from (a regenerated or edited recording would otherwise be paired with the old
-    recording's samples).
+    """The tracks file of a prepared-manifest entry, checked to be read from the same files the
+    folder was prepared from (:func:`source_files`: the CSVs and, for exiD, the map and site file).
+    A regenerated or edited recording would otherwise be paired with the old recording's samples.
 
     Raises:
-        PovlInputError: the tracks file changed since ``povl prepare``.
+        PovlInputError: a source file changed since ``povl prepare``.
     """
     tracks = Path(record["tracks_file"])
-    wanted = [h for name, h in record.get("files_sha256", {}).items() if Path(name).name == tracks.name]
-    if wanted and tracks.is_file() and file_sha256(tracks) != wanted[0]:
-        raise PovlInputError(f"{tracks}: changed since it was prepared (run povl prepare again; it rebuilds "
-                             "what changed)")
+    prepared_from = set(record.get("files_sha256", {}).values())
+    if prepared_from and tracks.is_file() and {file_sha256(f) for f in source_files(tracks)} != prepared_from:
+        raise PovlInputError(f"{tracks}: its recording changed since it was prepared (run povl prepare again; "
+                             "it rebuilds what changed)")
     return tracks
 
 

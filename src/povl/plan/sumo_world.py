@@ -162,7 +162,7 @@ class SumoWorld:
         self._ids = {}
         self._driving = False
         recorded = Snapshot.of_rows(self.scene, self.scene.rows_at(self.step))
-        vehicles, x, y = self._positions()
+        vehicles, x, y, _ = self._positions()
         if len(vehicles) and len(recorded):
             k = recorded.kinematics
             dist = np.hypot(x[:, None] - k[None, :, 0], y[:, None] - k[None, :, 1])
@@ -177,21 +177,20 @@ class SumoWorld:
         self._ev = ev[0]
 
     def others(self) -> Snapshot:
-        vehicles, x, y = self._positions()
+        vehicles, x, y, heading = self._positions()
         s_site, _ = self._main.to_frenet(x, y)
         keep = np.flatnonzero((np.asarray(vehicles) != self._ev) & (s_site >= self._site.view[0])
                               & (s_site <= self._site.view[1])) if vehicles else np.zeros(0, np.int64)
-        return self._snapshot([vehicles[i] for i in keep], x[keep], y[keep])
+        return self._snapshot([vehicles[i] for i in keep], x[keep], y[keep], heading[keep])
 
     def replaced(self) -> NDArray[np.float64]:
-        _, x, y = self._positions([self._ev])
-        return self._snapshot([self._ev], x, y).kinematics[0]
+        _, x, y, heading = self._positions([self._ev])
+        return self._snapshot([self._ev], x, y, heading).kinematics[0]
 
     def ev_start(self) -> NDArray[np.float64]:
-        _, x, y = self._positions([self._ev])
+        _, x, y, heading = self._positions([self._ev])
         s, d = self._road.to_frenet(x, y)
-        heading = np.deg2rad(90.0 - self._sumo.vehicle.getAngle(self._ev))
-        psi = float(np.angle(np.exp(1j * (heading - float(self._road.heading_at(s)[0])))))
+        psi = float(np.angle(np.exp(1j * (heading[0] - float(self._road.heading_at(s)[0])))))
         return np.array([s[0], self._sumo.vehicle.getSpeed(self._ev), d[0], 0.0, psi, 0.0])
 
     def advance(self, ev_states: NDArray[np.float64] | None, signal: int = 0) -> None:
@@ -213,7 +212,7 @@ class SumoWorld:
 
     def ev_position(self) -> NDArray[np.float64]:
         """``(2,)`` the EV's planning-frame ``(s, d)`` [m] in SUMO now."""
-        _, x, y = self._positions([self._ev])
+        _, x, y, _ = self._positions([self._ev])
         s, d = self._road.to_frenet(x, y)
         return np.array([s[0], d[0]])
 
@@ -256,10 +255,10 @@ class SumoWorld:
         self._sumo.vehicle.setPreviousSpeed(self._ev, max(float(state[1]), 0.0))
 
     def _positions(self, vehicles: list[str] | None = None) -> tuple[list[str], NDArray[np.float64],
-                                                                      NDArray[np.float64]]:
-        """SUMO's vehicles (all, or ``vehicles``) and their centres ``x, y`` [m] in the recording's
-        frame: the front from the lane position on the generator's road geometry (as the generator
-        maps it), moved back by half the vehicle's length along SUMO's angle."""
+                                                                      NDArray[np.float64], NDArray[np.float64]]:
+        """SUMO's vehicles (all, or ``vehicles``), their centres ``x, y`` [m] in the recording's frame
+        and headings [rad]: the front from the lane position on the generator's road geometry (as the
+        generator maps it), moved back by half the vehicle's length along SUMO's angle."""
         v = self._sumo.vehicle
         names = list(v.getIDList()) if vehicles is None else vehicles
         s, d = np.empty(len(names)), np.empty(len(names))
@@ -276,16 +275,16 @@ class SumoWorld:
             x[i], y[i] = v.getPosition(names[i])
         heading = np.deg2rad(90.0 - np.array([v.getAngle(name) for name in names]))
         half = 0.5 * np.array([v.getLength(name) for name in names])
-        return names, x - half * np.cos(heading), y - half * np.sin(heading)
+        return names, x - half * np.cos(heading), y - half * np.sin(heading), heading
 
-    def _snapshot(self, vehicles: list[str], x: NDArray[np.float64], y: NDArray[np.float64]) -> Snapshot:
+    def _snapshot(self, vehicles: list[str], x: NDArray[np.float64], y: NDArray[np.float64],
+                  heading: NDArray[np.float64]) -> Snapshot:
         v = self._sumo.vehicle
         n = len(vehicles)
         s_site, d_site = self._main.to_frenet(x, y)
         s, d = self._road.to_frenet(x, y)
         speed = np.array([v.getSpeed(name) for name in vehicles])
         accel = np.array([v.getAcceleration(name) for name in vehicles])
-        heading = np.deg2rad(90.0 - np.array([v.getAngle(name) for name in vehicles]))
         size = np.array([self._classes[v.getTypeID(name)][1:] for name in vehicles]).reshape(n, 2)
         if self._ev in vehicles and self._driving:
             size[vehicles.index(self._ev)] = self.ev_size

@@ -45,10 +45,9 @@ def _fill_heading(heading: np.ndarray, valid: np.ndarray, first: np.ndarray, las
     return np.where(np.isnan(out), back, out)
 
 
-def _heading(x: np.ndarray, y: np.ndarray, first: np.ndarray, last: np.ndarray) -> np.ndarray:
-    """Direction of motion [rad] of positions ``x, y`` [m], held through standstill; NaN for a
+def _heading(vx: np.ndarray, vy: np.ndarray, first: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """Direction of motion [rad] of velocities ``vx, vy`` [m/s], held through standstill; NaN for a
     track that never moves."""
-    vx, vy = gradient(x, first, last, STEP_LENGTH_S), gradient(y, first, last, STEP_LENGTH_S)
     moving = np.hypot(vx, vy) >= HEADING_MIN_SPEED
     return _fill_heading(np.arctan2(vy, vx), moving, first, last)
 
@@ -123,9 +122,10 @@ def centres_of_fronts(
     # while a vehicle does (np.interp takes such repeated values as they are)
     travelled = np.cumsum(step + np.where(start_row, 2.0 * float(length.max()) + 1.0, 0.0))
     back = travelled - length
-    behind_start = np.maximum(travelled[first] - back, 0.0)  # [m] of the back still before the first position
-    x_back = np.interp(np.maximum(back, travelled[first]), travelled, x_front)
-    y_back = np.interp(np.maximum(back, travelled[first]), travelled, y_front)
+    start = travelled[first]
+    behind_start = np.maximum(start - back, 0.0)  # [m] of the back still before the first position
+    x_back = np.interp(np.maximum(back, start), travelled, x_front)
+    y_back = np.interp(np.maximum(back, start), travelled, y_front)
     x_back -= behind_start * np.cos(heading_at_start)
     y_back -= behind_start * np.sin(heading_at_start)
     return 0.5 * (x_front + x_back), 0.5 * (y_front + y_back)
@@ -175,13 +175,14 @@ def build_tracks(
     width = np.array([classes[t][2] for t in type_names])[type_codes]
 
     x_front, y_front = main.to_cartesian(s, d)
-    start_heading = _heading(x_front, y_front, first, last)[first]
+    front_vx, front_vy = gradient(x_front, first, last, STEP_LENGTH_S), gradient(y_front, first, last, STEP_LENGTH_S)
+    start_heading = _heading(front_vx, front_vy, first, last)[first]
     start_heading = np.where(np.isnan(start_heading), main.heading_at(s[first]), start_heading)
     x, y = centres_of_fronts(x_front, y_front, length, first, start_heading)
     s, d = main.to_frenet(x, y)
     vx, vy = gradient(x, first, last, STEP_LENGTH_S), gradient(y, first, last, STEP_LENGTH_S)
     ax, ay = gradient(vx, first, last, STEP_LENGTH_S), gradient(vy, first, last, STEP_LENGTH_S)
-    heading = _heading(x, y, first, last)
+    heading = _heading(vx, vy, first, last)
     heading = np.where(np.isnan(heading), main.heading_at(s), heading)
     cos_h, sin_h = np.cos(heading), np.sin(heading)
 

@@ -116,10 +116,11 @@ def forecast_layer(path: Path, recording: Recording, window: Window, every_step:
         table = pd.read_parquet(path, columns=["track_id", "frame", "step", "x", "y", "cov_xx", "cov_xy", "cov_yy"])
     except (OSError, ValueError, KeyError) as error:
         raise PovlInputError(f"{path}: not a forecast file of povl predict ({str(error).splitlines()[0]})") from None
-    made_for = _file_meta(path).get("recording_id")
+    meta = _file_meta(path)
+    made_for = meta.get("recording_id")
     if made_for is not None and int(made_for) != recording.recording_id:
         raise PovlInputError(f"{path}: forecasts of recording {made_for}, not of recording {recording.recording_id}")
-    name = name or str(Path(str(_file_meta(path).get("predictor", path.stem))).name or path.stem)
+    name = name or str(Path(str(meta.get("predictor", path.stem))).name or path.stem)
     frame = table["frame"].to_numpy()
     step = table["step"].to_numpy()
     keep = ((frame >= window.first) & (frame <= window.last) & ((frame - window.first) % every_frame == 0)
