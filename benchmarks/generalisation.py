@@ -9,7 +9,8 @@ whose evaluation exists is only summarised. Runs live in ``--out/<tag>/<run>/``.
   ``--extra`` folder, e.g. the wide benchmark), test on **all** recordings of the held-out location.
 * ``split``: the benchmark's own splits (test: its test recordings), e.g. for extra seeds.
 
-``--train-args`` passes options to ``povl train`` (an ablation: ``--prior none``, ``--no-flags``,
+``--train-noise MIN MAX`` prepares the train and val recordings with ``povl prepare --train-noise`` (their
+own prepared folders). ``--train-args`` passes options to ``povl train`` (an ablation: ``--prior none``, ``--no-flags``,
 ``--no-state-to-head``, ``--schedule constant``); ``--iterations`` is the budget of each run (the
 schedule decays over it).
 
@@ -83,7 +84,7 @@ def _run(cmd: list[str], log: Path) -> None:
 
 
 def run_one(name: str, run_dir: Path, prepared: Path, data: list[Path], splits: dict[str, list[int]],
-            iterations: int, seed: int, train_args: list[str]) -> dict:
+            iterations: int, seed: int, train_args: list[str], prepare_args: list[str]) -> dict:
     """Prepare, train and evaluate one run (each stage skipped when already done)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     log = run_dir / "log.txt"
@@ -93,7 +94,7 @@ def run_one(name: str, run_dir: Path, prepared: Path, data: list[Path], splits: 
     timings = {}
     start = time.perf_counter()
     _run([*POVL, "prepare", *[a for d in data for a in ("--data", str(d))], "--splits", str(splits_file),
-          "--out", str(prepared), "--json"], log)
+          "--out", str(prepared), *prepare_args, "--json"], log)
     timings["prepare_s"] = time.perf_counter() - start
     train_dir = run_dir / "train"
     last = train_dir / "last" / "config.json"
@@ -110,6 +111,7 @@ def run_one(name: str, run_dir: Path, prepared: Path, data: list[Path], splits: 
         _run([*POVL, "evaluate", "--data", str(prepared), "--model", f"POVL={train_dir / 'best'}",
               "--out", str(eval_dir), "--max-samples", str(EVAL_SAMPLES)], log)
     return {"run": name, "splits": splits, "iterations": iterations, "seed": seed, "train_args": train_args,
+            "prepare_args": prepare_args,
             "timings_s": timings, **summarise(eval_dir / "metrics.json", train_dir)}
 
 
@@ -161,6 +163,8 @@ def main() -> None:
     parser.add_argument("--fold", type=int, action="append", default=None, help="Only these held-out locations.")
     parser.add_argument("--train-args", default="",
                         help='Extra options for povl train, quoted and attached: --train-args="--no-flags".')
+    parser.add_argument("--train-noise", type=float, nargs=2, default=None, metavar=("MIN", "MAX"),
+                        help="Tracking-noise augmentation [m] of the train and val recordings (povl prepare).")
     args = parser.parse_args()
     tag_dir = args.out / args.tag
     if args.mode == "summary":
@@ -171,6 +175,9 @@ def main() -> None:
     extras = [recordings_of(folder) for folder in args.extra]
     data = [args.data, *args.extra]
     extra_key = "+".join(folder.name for folder in args.extra) or "alone"
+    prepare_args = [] if args.train_noise is None else ["--train-noise", *(f"{v:g}" for v in args.train_noise)]
+    if args.train_noise is not None:
+        extra_key += "-noise{:g}-{:g}".format(*args.train_noise)
     runs = []
     if args.mode == "loso":
         locations = sorted(main_table["location_id"].unique()) if args.fold is None else args.fold
@@ -181,7 +188,7 @@ def main() -> None:
         splits = fold_splits(main_table, extras, held_out)
         prepared = args.out / "prepared" / f"{'split' if held_out is None else f'site-{held_out}'}-{extra_key}"
         summary = run_one(name, tag_dir / name, prepared, data, splits, args.iterations, seed,
-                          shlex.split(args.train_args))
+                          shlex.split(args.train_args), prepare_args)
         summary["held_out_location"] = held_out
         (tag_dir / name / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         runs.append(summary)

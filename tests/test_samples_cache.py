@@ -121,6 +121,33 @@ def test_cache_is_reused_and_rebuilds_what_changed(short_dataset: Path, tmp_path
     assert all(r["key"] not in keys.values() for r in other["recordings"])
 
 
+def test_train_noise_perturbs_the_train_and_val_recordings_only(short_dataset: Path, tmp_path: Path,
+                                                           split_file: Path) -> None:
+    clean, _ = prepare(short_dataset, tmp_path / "clean", splits_file=split_file, progress=False)
+    noisy, _ = prepare(short_dataset, tmp_path / "noisy", splits_file=split_file, progress=False,
+                       train_noise_m=(0.05, 0.08))
+    c, n = ({r["recording_id"]: r for r in m["recordings"]} for m in (clean, noisy))
+    assert n[3]["key"] == c[3]["key"] and n[1]["key"] != c[1]["key"] and n[2]["key"] != c[2]["key"]
+    assert 0.05 <= n[1]["tracking_noise"]["sigma_m"] <= 0.08 and "tracking_noise" not in n[3]
+    assert n[1]["tracking_noise"] != n[2]["tracking_noise"]  # drawn per recording
+    assert noisy["train_noise_m"] == [0.05, 0.08] and clean["train_noise_m"] is None
+    (_, clean_recs), (_, noisy_recs) = open_prepared(tmp_path / "clean"), open_prepared(tmp_path / "noisy")
+    for a, b in zip(clean_recs, noisy_recs, strict=True):
+        if a.split == "test":
+            for name, values in a.arrays.items():
+                np.testing.assert_array_equal(values, b.arrays[name])
+            continue
+        shift = np.asarray(b.arrays["xy"]) - np.asarray(a.arrays["xy"])  # the same rows, moved
+        assert 0.03 < shift.std() < 0.12 and np.abs(shift).max() < 0.6
+        lateral_clean = np.asarray(a.arrays["features"])[:, 1]
+        lateral_noisy = np.asarray(b.arrays["features"])[:, 1]
+        # a simulated car that keeps its lane has a lateral velocity of (almost) exactly zero; a tracked one not
+        assert np.mean(np.abs(lateral_clean) < 1e-3) > 0.2 and np.mean(np.abs(lateral_noisy) < 1e-3) < 0.05
+    again, cached = prepare(short_dataset, tmp_path / "noisy", splits_file=split_file, progress=False,
+                            train_noise_m=(0.05, 0.08))
+    assert cached and again["recordings"] == noisy["recordings"]
+
+
 def test_prepare_cli_and_bad_input(short_dataset: Path, tmp_path: Path) -> None:
     missing = run_povl("prepare", "--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "p"))
     assert missing.returncode == 2 and "Traceback" not in missing.stderr
@@ -129,6 +156,10 @@ def test_prepare_cli_and_bad_input(short_dataset: Path, tmp_path: Path) -> None:
     proc = run_povl("prepare", "--data", str(short_dataset), "--out", str(tmp_path / "p"), "--splits", str(bad_splits))
     assert proc.returncode == 2 and "have no split" in proc.stderr
     assert not (tmp_path / "p" / "manifest.json").exists()
+    reversed_range = run_povl("prepare", "--data", str(short_dataset), "--out", str(tmp_path / "p"),
+                              "--train-noise", "0.1", "0.05")
+    assert reversed_range.returncode == 2 and "above MAX" in reversed_range.stderr
+    assert "Traceback" not in reversed_range.stderr and not (tmp_path / "p" / "manifest.json").exists()
 
 
 def test_several_dataset_folders_prepare_as_one(short_dataset: Path, tmp_path: Path, split_file: Path) -> None:

@@ -18,9 +18,10 @@ import pytest
 
 from povl.atomic import config_hash
 from povl.data import read_recording
+from povl.data.tracking_noise import TrackingNoise
 from povl.sim import ALL_SITES, SITES, InterchangeSite, TrafficSpec, generate_benchmark
 from povl.sim.benchmark import _config, default_recordings, extended_recordings
-from povl.sim.exid_writer import TrackingNoise, add_tracking_noise, write_map
+from povl.sim.exid_writer import add_tracking_noise, write_map
 from povl.sim.map_builder import build_site_map
 from povl.sim.map_interchange import build_interchange_map
 from povl.sim.network import read_network, write_network

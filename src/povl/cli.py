@@ -143,10 +143,16 @@ def _simulate_wide(out_dir: Path, n: int, seed: int, minutes: float | None, work
 @click.option("--perception-range", type=click.FloatRange(min=10, max=390), default=150.0, show_default=True,
               help="Surrounding vehicles beyond this [m] are ghosts.")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel recordings (default: cores).")
+@click.option("--train-noise", "train_noise", type=(click.FloatRange(min=0.0, max=1.0),
+                                                    click.FloatRange(min=0.0, max=1.0)), default=None,
+              metavar="MIN MAX",
+              help="Add a tracking-like position error to every train and val recording (not to test "
+                   "recordings), its sigma [m] drawn per recording from [MIN, MAX]: an augmentation, so that "
+                   "no input the model learns or is calibrated on is simulator-exact.")
 @click.option("--json", "as_json", is_flag=True, help="Print the totals as JSON.")
 def prepare(
     data_dirs: tuple[Path, ...], out_dir: Path, splits_file: Path | None, perception_range: float,
-    workers: int | None, as_json: bool,
+    workers: int | None, train_noise: tuple[float, float] | None, as_json: bool,
 ) -> None:
     """Turn recordings into cached samples: 38 features per step (the paper's 28 and 10 existence
     flags), 5 Hz, observations 2..15 steps.
@@ -160,8 +166,11 @@ def prepare(
     for data_dir in data_dirs:
         if not data_dir.is_dir():
             raise PovlInputError(f"{data_dir}: no such dataset folder (run povl simulate first)")
+    if train_noise is not None and train_noise[0] > train_noise[1]:
+        raise PovlInputError(f"--train-noise: MIN {train_noise[0]:g} is above MAX {train_noise[1]:g}")
     config = FeatureConfig(perception_range_m=perception_range)
-    manifest, cached = run_prepare(list(data_dirs), out_dir, config, splits_file, workers, progress=not as_json)
+    manifest, cached = run_prepare(list(data_dirs), out_dir, config, splits_file, workers, progress=not as_json,
+                                   train_noise_m=train_noise)
     if as_json:
         click.echo(json.dumps({"out": str(out_dir), "cached": cached, "totals": manifest["totals"],
                                "off_road_rows": sum(r.get("off_road_rows", 0) for r in manifest["recordings"])},

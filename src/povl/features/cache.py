@@ -3,6 +3,7 @@
 Layout of a prepared folder::
 
     manifest.json                 config and its hash, per recording: split, source file hashes,
+                                  the tracking noise added to it (``--train-noise``: train and val),
                                   counts and folder; normalisation statistics of the training split;
                                   the feature version
     rec_NN_<key>/features.npy     (N, 38) float32 (feature version 2: the paper's 28 + 10 flags)
@@ -25,7 +26,7 @@ import os
 import shutil
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,7 @@ from povl import __version__
 from povl.atomic import config_hash, file_sha256, temporary_directory_beside, write_json_atomic
 from povl.data import Recording, read_recording
 from povl.data.exid import sibling
+from povl.data.tracking_noise import TrackingNoise, perturb_tracks, train_noise
 from povl.errors import PovlInputError
 from povl.features.config import (
     EXISTS_COLUMNS,
@@ -140,9 +142,11 @@ def _source_name(path: Path, dataset: Path) -> str:
     return str(resolved.relative_to(root)) if resolved.is_relative_to(root) else resolved.name
 
 
-def _prepare_one(args: tuple[Path, FeatureConfig, Path]) -> dict[str, Any]:
-    tracks, config, target = args
+def _prepare_one(args: tuple[Path, FeatureConfig, Path, TrackingNoise | None]) -> dict[str, Any]:
+    tracks, config, target, noise = args
     recording = read_recording(tracks)
+    if noise is not None:
+        recording = replace(recording, tracks=perturb_tracks(recording.tracks, noise, recording.frame_rate))
     report: dict[str, int] = {}
     scenes = build_scenes(recording, config, report)
     parts: dict[str, list[np.ndarray]] = {name: [] for name in ARRAYS}
@@ -235,12 +239,18 @@ def prepare(
     splits_file: Path | None = None,
     workers: int | None = None,
     progress: bool = True,
+    train_noise_m: tuple[float, float] | None = None,
+    noise_splits: Sequence[str] = ("train", "val"),
 ) -> tuple[dict[str, Any], bool]:
     """Prepare (or reuse) the samples of every recording of ``dataset_dir`` (one folder or several,
     whose recording ids differ); return the manifest and whether nothing had to be rebuilt.
 
     Splits come from ``splits_file`` for every folder, else from each folder's own benchmark
-    splits (see :func:`assign_splits`)."""
+    splits (see :func:`assign_splits`). ``train_noise_m`` ``(min, max)`` [m]: every recording of
+    ``noise_splits`` (what training learns, selects and calibrates on) gets a tracking-like position
+    error (:func:`povl.data.tracking_noise.train_noise`, its sigma drawn from the range per
+    recording) before its features are computed, added to whatever error it already carries; test
+    recordings are read as they are."""
     datasets = [Path(dataset_dir)] if isinstance(dataset_dir, str | os.PathLike) else [Path(d) for d in dataset_dir]
     out = Path(out_dir)
     config = config or FeatureConfig()
@@ -261,22 +271,28 @@ def prepare(
     records, jobs = [], []
     for tracks, rid, dataset in found:
         hashes = {_source_name(f, dataset): file_sha256(f) for f in source_files(tracks)}
-        key = config_hash({"config": config_digest, "files": hashes})
+        noise = train_noise(rid, train_noise_m) if train_noise_m is not None and splits[rid] in noise_splits else None
+        keyed: dict[str, Any] = {"config": config_digest, "files": hashes}
+        if noise is not None:  # a noise-free recording keeps the key it always had
+            keyed["tracking_noise"] = noise.to_json()
+        key = config_hash(keyed)
         folder = f"rec_{rid:02d}_{key}"
         record = {"recording_id": rid, "split": splits[rid], "key": key, "dir": folder,
                   "tracks_file": str(tracks), "files_sha256": hashes}
+        if noise is not None:
+            record["tracking_noise"] = noise.to_json()
         old = previous.get(key) if previous else None
         reusable = old is not None and all(k in old for k in RECORD_COUNTS)
         if reusable and all((out / folder / f"{a}.npy").is_file() for a in ARRAYS):
             record.update({k: old[k] for k in RECORD_COUNTS})
         else:
-            jobs.append((tracks, config, out / folder, record))
+            jobs.append((tracks, config, out / folder, noise, record))
         records.append(record)
 
     if jobs:
         workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
         bar = tqdm(total=len(jobs), desc="prepare", unit="rec", disable=not progress)
-        args = [(tracks, config, target) for tracks, config, target, _ in jobs]
+        args = [job[:4] for job in jobs]
         if workers == 1:
             results = []
             for a in args:
@@ -289,8 +305,8 @@ def prepare(
                     results.append(result)
                     bar.update()
         bar.close()
-        for (_, _, _, record), result in zip(jobs, results, strict=True):
-            record.update(result)
+        for job, result in zip(jobs, results, strict=True):
+            job[4].update(result)
     keep = {r["dir"] for r in records}
     for stale in out.glob("rec_*"):
         if stale.is_dir() and stale.name not in keep:
@@ -300,6 +316,7 @@ def prepare(
         "feature_version": FEATURE_VERSION,
         "config_hash": config_digest,
         "config": config.to_json(),
+        "train_noise_m": None if train_noise_m is None else list(train_noise_m),
         "dataset": str(datasets[0]) if len(datasets) == 1 else [str(d) for d in datasets],
         "recordings": records,
         "normalisation": _normalisation(records),

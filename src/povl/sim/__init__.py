@@ -1,7 +1,7 @@
 """Generating highway recordings (on-ramps, weaving sections, exits) with Eclipse SUMO, written in the exiD format."""
 
+from povl.data.tracking_noise import TrackingNoise
 from povl.sim.benchmark import default_recordings, extended_recordings, generate_benchmark, summarise
-from povl.sim.exid_writer import TrackingNoise
 from povl.sim.generate import RecordingSpec, simulate_recording
 from povl.sim.random_sites import SiteRanges, draw_sites
 from povl.sim.sites import ALL_SITES, INTERCHANGE_SITES, SITES, Bottleneck, DrawnSite, InterchangeSite, Site

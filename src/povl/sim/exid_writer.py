@@ -1,12 +1,11 @@
 """Writing a simulated recording in the exiD (levelX) format: three CSVs, a lanelet2 map, a site file.
 
-Optionally (:class:`TrackingNoise`, off by default) the positions carry a tracking-like error
+Optionally (:class:`povl.data.tracking_noise.TrackingNoise`, off by default) the positions carry a tracking-like error
 before they are written, as a drone tracker's do.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import lanelet2
@@ -20,90 +19,21 @@ from lanelet2.core import BasicPoint3d
 
 from povl.atomic import atomic_path, write_text_atomic
 from povl.data.lanelet_io import local_projector
+from povl.data.tracking_noise import TrackingNoise, perturb_tracks
 from povl.road import ReferencePath
 from povl.sim.lanelet_location import LaneletColumns
 from povl.sim.site_map import SiteMap
 from povl.sim.sites import AnySite
 from povl.sim.traffic import FRAME_RATE
-from povl.trackops import gradient, track_bounds
-
-
-@dataclass(frozen=True)
-class TrackingNoise:
-    """A temporally correlated, tracking-like position error of every track.
-
-    Model: per track and per axis (``x``, ``y`` independently), the error is a sum of
-    ``components`` sinusoids ``sum_k a sin(2 pi f_k t + phi_k)`` of time ``t`` [s] with frequencies
-    ``f_k`` drawn log-uniformly from ``frequency_hz``, phases uniform and equal amplitudes
-    ``a = sigma_m * sqrt(2 / components)``: a stationary, smooth (band-limited) Gaussian-like
-    process of standard deviation ``sigma_m`` that stays correlated over seconds, the way a
-    tracker's box centre wanders. Velocities and accelerations are derived again from the noisy
-    positions (the same finite differences as the clean ones), so the written kinematics stay
-    consistent with the written positions; the heading (the box orientation) is kept, since a
-    tracker estimates it from the box, not from the jitter of its centre. With the default band
-    the error adds velocity noise of about ``1.2 * sigma_m`` per second and acceleration noise of
-    about ``2.1 * sigma_m`` per second squared (standard deviations; 0.12 m/s and 0.21 m/s^2 at
-    ``sigma_m = 0.1``).
-
-    Attributes:
-        sigma_m: standard deviation [m] of the error of each coordinate.
-        frequency_hz: ``(min, max)`` [Hz] of the error's frequencies.
-        components: sinusoids per track and axis.
-        seed: seed of the draw.
-    """
-
-    sigma_m: float = 0.05
-    frequency_hz: tuple[float, float] = (0.04, 0.4)
-    components: int = 6
-    seed: int = 0
-
-    def to_json(self) -> dict[str, object]:
-        """Plain-JSON form."""
-        return asdict(self)
-
-
-def tracking_error(track_codes: np.ndarray, frames: np.ndarray, noise: TrackingNoise) -> np.ndarray:
-    """``(N, 2)`` position error [m] of rows of tracks ``track_codes`` (0..T-1) at ``frames``.
-
-    See :class:`TrackingNoise`; the draw depends on ``noise.seed`` and the number of tracks only.
-    """
-    n_tracks = int(track_codes.max()) + 1 if len(track_codes) else 0
-    rng = np.random.default_rng(noise.seed)
-    shape = (n_tracks, 2, noise.components)
-    lo, hi = np.log(noise.frequency_hz[0]), np.log(noise.frequency_hz[1])
-    omega = 2.0 * np.pi * np.exp(rng.uniform(lo, hi, shape))
-    phase = rng.uniform(0.0, 2.0 * np.pi, shape)
-    t = frames.astype(np.float64)[:, None] / FRAME_RATE
-    total = np.zeros((len(track_codes), 2))
-    for k in range(noise.components):  # a few components; each is vectorised over all rows
-        total += np.sin(omega[track_codes, :, k] * t + phase[track_codes, :, k])
-    return noise.sigma_m * np.sqrt(2.0 / noise.components) * total
 
 
 def add_tracking_noise(tracks: pd.DataFrame, main: ReferencePath, noise: TrackingNoise) -> pd.DataFrame:
-    """``tracks`` (of :func:`povl.sim.trajectories.build_tracks`) with the position error of ``noise``.
-
-    ``x, y`` get the error; ``s, d`` follow them (main frame); ``vx, vy, ax, ay`` and the
-    along/across-heading components are derived again from the noisy positions; ``heading`` is kept.
-    """
-    out = tracks.copy()
-    codes = out["track_id"].to_numpy()
-    error = tracking_error(codes, out["frame"].to_numpy(), noise)
-    x = out["x"].to_numpy() + error[:, 0]
-    y = out["y"].to_numpy() + error[:, 1]
-    s, d = main.to_frenet(x, y)
-    first, last = track_bounds(codes)
-    dt = 1.0 / FRAME_RATE
-    vx, vy = gradient(x, first, last, dt), gradient(y, first, last, dt)
-    ax, ay = gradient(vx, first, last, dt), gradient(vy, first, last, dt)
-    heading = out["heading"].to_numpy()
-    cos_h, sin_h = np.cos(heading), np.sin(heading)
-    out = out.assign(
-        x=x, y=y, s=s, d=d, vx=vx, vy=vy, ax=ax, ay=ay,
-        v_lon=vx * cos_h + vy * sin_h, v_lat=-vx * sin_h + vy * cos_h,
-        a_lon=ax * cos_h + ay * sin_h, a_lat=-ax * sin_h + ay * cos_h,
-    )
-    return out
+    """``tracks`` (of :func:`povl.sim.trajectories.build_tracks`, tracks numbered 0..T-1) with the
+    position error of ``noise`` (:func:`povl.data.tracking_noise.perturb_tracks`); ``s, d`` follow
+    the positions (main frame)."""
+    out = perturb_tracks(tracks, noise, FRAME_RATE, tracks["track_id"].to_numpy())
+    s, d = main.to_frenet(out["x"].to_numpy(), out["y"].to_numpy())
+    return out.assign(s=s, d=d)
 
 
 def site_projector(site: AnySite) -> lanelet2.projection.UtmProjector:

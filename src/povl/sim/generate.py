@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from povl.sim.exid_writer import TrackingNoise, add_tracking_noise, write_map, write_recording
+from povl.data.tracking_noise import TrackingNoise
+from povl.sim.exid_writer import add_tracking_noise, write_map, write_recording
 from povl.sim.fcd import read_fcd, run_simulation
 from povl.sim.lanelet_location import locate_lanelets
 from povl.sim.map_builder import build_site_map

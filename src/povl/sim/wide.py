@@ -4,7 +4,7 @@ Recording ``20 + i`` (``i = 1..N``) is simulated at drawn site ``wide-<20 + i>``
 (:func:`povl.sim.random_sites.draw_sites`) with demand drawn from free flow to congestion
 (:class:`WideTraffic`), a drawn driver population (:class:`povl.sim.traffic.DriverMix`: Krauss,
 IDM, EIDM and W99 drivers with spread headways, accelerations, decelerations, gaps, speeds and
-reaction times) and tracking-like position noise (:class:`povl.sim.exid_writer.TrackingNoise`).
+reaction times) and tracking-like position noise (:class:`povl.data.tracking_noise.TrackingNoise`).
 At a site with a downstream bottleneck the demand is drawn from the congested end, so queues
 reach back into the recorded area. About 80 % of the recordings train and 20 % validate (stratified
 by demand); none tests: the default benchmark's test recordings stay the test set.
@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from povl.sim.exid_writer import TrackingNoise
+from povl.data.tracking_noise import TrackingNoise
 from povl.sim.generate import RecordingSpec
 from povl.sim.random_sites import SiteRanges, draw_sites
 from povl.sim.sites import DrawnSite
