@@ -55,6 +55,7 @@ from povl.features.scene import build_scenes
 MANIFEST = "manifest.json"
 PIPELINE_VERSION = 1  # bump when the arrays change for the same inputs and configuration
 SPLITS = ("train", "val", "test")
+NOISED_SPLITS = ("train", "val")  # the splits ``--train-noise`` perturbs; test recordings are read as they are
 RECORD_COUNTS = ("rows", "tracks", "samples", "feature_sum", "feature_sumsq", "real_count", "real_sum", "real_sumsq",
                  "off_road_rows", "roads")
 ARRAYS = ("features", "frenet", "xy", "path", "segment", "track_id", "step", "direction", "ramp", "sample_row",
@@ -240,14 +241,13 @@ def prepare(
     workers: int | None = None,
     progress: bool = True,
     train_noise_m: tuple[float, float] | None = None,
-    noise_splits: Sequence[str] = ("train", "val"),
 ) -> tuple[dict[str, Any], bool]:
     """Prepare (or reuse) the samples of every recording of ``dataset_dir`` (one folder or several,
     whose recording ids differ); return the manifest and whether nothing had to be rebuilt.
 
     Splits come from ``splits_file`` for every folder, else from each folder's own benchmark
     splits (see :func:`assign_splits`). ``train_noise_m`` ``(min, max)`` [m]: every recording of
-    ``noise_splits`` (what training learns, selects and calibrates on) gets a tracking-like position
+    :data:`NOISED_SPLITS` (what training learns, selects and calibrates on) gets a tracking-like position
     error (:func:`povl.data.tracking_noise.train_noise`, its sigma drawn from the range per
     recording) before its features are computed, added to whatever error it already carries; test
     recordings are read as they are."""
@@ -271,7 +271,7 @@ def prepare(
     records, jobs = [], []
     for tracks, rid, dataset in found:
         hashes = {_source_name(f, dataset): file_sha256(f) for f in source_files(tracks)}
-        noise = train_noise(rid, train_noise_m) if train_noise_m is not None and splits[rid] in noise_splits else None
+        noise = train_noise(rid, train_noise_m) if train_noise_m is not None and splits[rid] in NOISED_SPLITS else None
         keyed: dict[str, Any] = {"config": config_digest, "files": hashes}
         if noise is not None:  # a noise-free recording keeps the key it always had
             keyed["tracking_noise"] = noise.to_json()
@@ -286,13 +286,13 @@ def prepare(
         if reusable and all((out / folder / f"{a}.npy").is_file() for a in ARRAYS):
             record.update({k: old[k] for k in RECORD_COUNTS})
         else:
-            jobs.append((tracks, config, out / folder, noise, record))
+            jobs.append(((tracks, config, out / folder, noise), record))
         records.append(record)
 
     if jobs:
         workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
         bar = tqdm(total=len(jobs), desc="prepare", unit="rec", disable=not progress)
-        args = [job[:4] for job in jobs]
+        args = [job_args for job_args, _ in jobs]
         if workers == 1:
             results = []
             for a in args:
@@ -305,8 +305,8 @@ def prepare(
                     results.append(result)
                     bar.update()
         bar.close()
-        for job, result in zip(jobs, results, strict=True):
-            job[4].update(result)
+        for (_, record), result in zip(jobs, results, strict=True):
+            record.update(result)
     keep = {r["dir"] for r in records}
     for stale in out.glob("rec_*"):
         if stale.is_dir() and stale.name not in keep:
