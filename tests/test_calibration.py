@@ -8,6 +8,7 @@ import torch
 from povl.models import POVL, ModelConfig
 from povl.models.povl import calibrate
 from povl.train import fit_sigma_calibration
+from povl.train.validation import IDEAL_COVERAGE, fit_worst_case_calibration
 
 
 def coverage(error: np.ndarray, sigma: np.ndarray, factor: float, floor: float, scale: np.ndarray) -> tuple:
@@ -38,6 +39,26 @@ def test_over_confident_samples_are_widened_to_both_target_shares() -> None:
     after = coverage(error, sigma, factor[0], floor[0], scale)
     assert before[0] < 0.3 and floor[0] > 0.05
     assert abs(after[0] - 0.393) < 0.05 and abs(after[1] - 0.865) < 0.05
+
+
+def test_the_worst_case_fit_splits_the_difference_between_two_sets() -> None:
+    rng = np.random.default_rng(2)
+    n = 20_000
+    scale = np.array([[1.0, 0.2]])
+    sigma = np.broadcast_to(np.array([0.5, 0.1]), (n, 1, 2)).copy()
+    exact = (rng.normal(size=(n, 1, 2)) * sigma, sigma, np.zeros((n, 1)))  # stated widths right
+    wider = (rng.normal(size=(n, 1, 2)) * sigma * 1.6, sigma, np.zeros((n, 1)))  # 1.6 times wider
+    alone = fit_sigma_calibration(*exact, scale)
+    np.testing.assert_array_equal(fit_worst_case_calibration([exact], scale)[0], alone[0])
+    def worst(fit: tuple[np.ndarray, np.ndarray]) -> list[float]:
+        return [max(abs(c - t) for c, t in zip(coverage(e, s, fit[0][0], fit[1][0], scale), IDEAL_COVERAGE,
+                                                  strict=True)) for e, s, _ in (exact, wider)]
+
+    both = fit_worst_case_calibration([exact, wider], scale)
+    assert alone[0][0] < both[0][0] < fit_sigma_calibration(*wider, scale)[0][0]
+    balanced = worst(both)
+    assert abs(balanced[0] - balanced[1]) < 0.05  # neither set is given up for the other
+    assert max(balanced) < min(max(worst(alone)), max(worst(fit_sigma_calibration(*wider, scale)))) - 0.1
 
 
 def test_the_model_applies_its_calibration_and_training_starts_without_one() -> None:

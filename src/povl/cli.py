@@ -263,6 +263,36 @@ def evaluate(prepared_dir: Path, models: tuple[str, ...], out_dir: Path, max_sam
 
 
 @cli.command()
+@click.option("--model", "checkpoint", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="The trained checkpoint, e.g. checkpoints/small.")
+@click.option("--data", "prepared_dirs", type=click.Path(file_okay=False, path_type=Path), multiple=True,
+              required=True, help="Prepared folder whose val split the calibration is fitted on (repeatable: "
+                                  "the fit is the worst case over the folders).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Folder of the recalibrated checkpoint (a new one).")
+@click.option("--samples", type=click.IntRange(min=100), default=20_000, show_default=True,
+              help="A seeded subset of each folder's val samples of at most this size.")
+@click.option("--seed", type=int, default=0, show_default=True)
+def calibrate(checkpoint: Path, prepared_dirs: tuple[Path, ...], out_dir: Path, samples: int, seed: int) -> None:
+    """Refit a checkpoint's sigma calibration on the val split of your own prepared recordings."""
+    from povl.train.recalibrate import recalibrate
+
+    for folder in prepared_dirs:
+        if not (folder / "manifest.json").is_file():
+            raise PovlInputError(f"{folder}: not a prepared folder (run povl prepare first)")
+    report = recalibrate(checkpoint, list(prepared_dirs), out_dir, samples=samples, seed=seed)
+    steps = [k for k in (5, 15, 25) if k <= len(report["factor"])]  # 1, 3, 5 s
+    rows = [{"folder": name, "samples": entry["samples"],
+             **{f"{k / 5:g} s before": f"{entry['before']['within_1sigma'][k - 1]:.0%} / "
+                                       f"{entry['before']['within_2sigma'][k - 1]:.0%}" for k in steps},
+             **{f"{k / 5:g} s after": f"{entry['after']['within_1sigma'][k - 1]:.0%} / "
+                                      f"{entry['after']['within_2sigma'][k - 1]:.0%}" for k in steps}}
+            for name, entry in report["folders"].items()]
+    click.echo(f"1-sigma / 2-sigma ellipse shares on the val split (ideal 39% / 86%); wrote {out_dir}")
+    click.echo(_table(rows))
+
+
+@cli.command()
 @click.option("--data", "prepared_dir", type=click.Path(file_okay=False, path_type=Path),
               default=DEFAULT_PREPARED_DIR, show_default=True, help="Prepared samples (povl prepare).")
 @click.option("--model", "checkpoint", type=click.Path(file_okay=False, path_type=Path),

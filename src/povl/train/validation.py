@@ -126,23 +126,45 @@ def fit_sigma_calibration(error: NDArray[np.float64], sigma: NDArray[np.float64]
         error: ``(N, H, 2)`` truth minus mean [m]; sigma: ``(N, H, 2)`` [m]; rho: ``(N, H)``;
         scale: ``(H, 2)`` [m] the model's residual scale.
     """
-    horizon = error.shape[1]
+    return fit_worst_case_calibration([(error, sigma, rho)], scale)
+
+
+def fit_worst_case_calibration(sets: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]],
+                               scale: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`fit_sigma_calibration` over several sample sets: per step, the grid point whose worst
+    set comes closest to 39.3 % / 86.5 % (one set: the same fit).
+
+    Args:
+        sets: ``(error, sigma, rho)`` of each set, shaped as in :func:`fit_sigma_calibration`.
+        scale: ``(H, 2)`` [m] the model's residual scale.
+    """
+    horizon = sets[0][0].shape[1]
     factor, floor = np.ones(horizon), np.zeros(horizon)
-    c2 = FACTOR_GRID[:, None, None] ** 2
-    f2 = FLOOR_GRID[None, :, None] ** 2
     for k in range(horizon):
-        e, s, r = error[:, k], sigma[:, k], rho[:, k]
-        var_s = c2 * s[:, 0] ** 2 + f2 * scale[k, 0] ** 2  # (factors, floors, N)
-        var_d = c2 * s[:, 1] ** 2 + f2 * scale[k, 1] ** 2
-        cov = c2 * r * s[:, 0] * s[:, 1]
-        det = np.maximum(var_s * var_d - cov**2, 1e-18)
-        m2 = (var_d * e[:, 0] ** 2 - 2 * cov * e[:, 0] * e[:, 1] + var_s * e[:, 1] ** 2) / det
-        inside = [np.mean(m2 <= radius**2, axis=-1) for radius in (1.0, 2.0)]
-        loss = ((inside[0] - IDEAL_COVERAGE[0]) ** 2 + (inside[1] - IDEAL_COVERAGE[1]) ** 2
-                + FLOOR_PENALTY * FLOOR_GRID[None, :])
-        i, j = np.unravel_index(int(np.argmin(loss)), loss.shape)
+        loss = np.max([coverage_loss(e[:, k], s[:, k], r[:, k], scale[k]) for e, s, r in sets], axis=0)
+        i, j = np.unravel_index(int(np.argmin(loss + FLOOR_PENALTY * FLOOR_GRID[None, :])), loss.shape)
         factor[k], floor[k] = FACTOR_GRID[i], FLOOR_GRID[j]
     return factor, floor
+
+
+def coverage_loss(error: NDArray[np.float64], sigma: NDArray[np.float64], rho: NDArray[np.float64],
+                  scale: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(factors, floors)`` squared distance of the 1-sigma and 2-sigma ellipse shares from a
+    Gaussian's, for every point of ``FACTOR_GRID`` x ``FLOOR_GRID``, at one horizon step.
+
+    Args:
+        error: ``(N, 2)`` truth minus mean [m]; sigma: ``(N, 2)`` [m]; rho: ``(N,)``;
+        scale: ``(2,)`` [m] the model's residual scale at this step.
+    """
+    c2 = FACTOR_GRID[:, None, None] ** 2
+    f2 = FLOOR_GRID[None, :, None] ** 2
+    var_s = c2 * sigma[:, 0] ** 2 + f2 * scale[0] ** 2  # (factors, floors, N)
+    var_d = c2 * sigma[:, 1] ** 2 + f2 * scale[1] ** 2
+    cov = c2 * rho * sigma[:, 0] * sigma[:, 1]
+    det = np.maximum(var_s * var_d - cov**2, 1e-18)
+    m2 = (var_d * error[:, 0] ** 2 - 2 * cov * error[:, 0] * error[:, 1] + var_s * error[:, 1] ** 2) / det
+    inside = [np.mean(m2 <= radius**2, axis=-1) for radius in (1.0, 2.0)]
+    return (inside[0] - IDEAL_COVERAGE[0]) ** 2 + (inside[1] - IDEAL_COVERAGE[1]) ** 2
 
 
 def _cartesian_squared_error(pred: Prediction, batch: Batch, indices: NDArray[np.int64], val: ValidationSet
