@@ -10,6 +10,9 @@ floor, :func:`povl.train.validation.fit_sigma_calibration`) is then applied to t
 * ``worst_of_both``: the fit whose worse val set comes closest
   (:func:`povl.train.validation.fit_worst_case_calibration`).
 
+Besides the ellipses, each axis's share within 1 and 2 of its sigmas (along the path, lateral)
+shows where the shape differs from a Gaussian's.
+
 Coverage and NLL are in the Frenet frame, as ``povl evaluate`` computes them. Val samples are a
 seeded subset; test sets their own seeded subsets.
 
@@ -39,15 +42,20 @@ HORIZON_STEPS = [5, 10, 15, 20, 25]  # 1 ... 5 s at 5 Hz
 
 
 def scored(outputs: Outputs, factor: np.ndarray, floor: np.ndarray, scale: np.ndarray) -> dict[str, object]:
-    """NLL and ellipse coverage of ``outputs`` under the calibration ``(factor, floor)`` ``(H,)``."""
+    """NLL, ellipse coverage and per-axis coverage of ``outputs`` under the calibration ``(factor, floor)``
+    ``(H,)``; a Gaussian holds 68.3 % / 95.4 % of each axis within 1 / 2 of its sigmas."""
     error = outputs[0]
-    nll = gaussian_nll(np.zeros_like(error), calibrated_covariance(outputs, factor, floor, scale), error)
-    inside = [share[[k - 1 for k in HORIZON_STEPS]] for share in ellipse_shares(outputs, factor, floor, scale)]
+    cov = calibrated_covariance(outputs, factor, floor, scale)
+    steps = [k - 1 for k in HORIZON_STEPS]
+    inside = [share[steps] for share in ellipse_shares(outputs, factor, floor, scale)]
     worst = max(float(np.max(np.abs(share - ideal))) for share, ideal in zip(inside, IDEAL_COVERAGE, strict=True))
-    return {"nll": round(nll, 3),
+    z = np.abs(error[:, steps]) / np.sqrt(np.stack([cov[:, steps, 0, 0], cov[:, steps, 1, 1]], axis=-1))
+    per_axis = {f"{axis}_within_{k}sigma": np.round(np.mean(z[..., a] <= k, axis=0), 3).tolist()
+                for a, axis in enumerate(("along_path", "lateral")) for k in (1, 2)}
+    return {"nll": round(gaussian_nll(np.zeros_like(error), cov, error), 3),
             "within_1sigma": [round(float(v), 3) for v in inside[0]],
             "within_2sigma": [round(float(v), 3) for v in inside[1]],
-            "worst_deviation_points": round(100 * worst, 1), "within_10_points": worst <= 0.10}
+            "worst_deviation_points": round(100 * worst, 1), "within_10_points": worst <= 0.10, **per_axis}
 
 
 def main() -> None:
@@ -72,15 +80,15 @@ def main() -> None:
     model.eval()
     committed = model.sigma_calibration.double().numpy().copy(), model.sigma_floor.double().numpy().copy()
     scale = model.target_scale.double().numpy()
-    augmented = uncalibrated_outputs(model, args.augmented, "val", args.val_samples, args.seed)
-    recorded = uncalibrated_outputs(model, args.recorded, "val", args.val_samples, args.seed)
+    augmented, _ = uncalibrated_outputs(model, args.augmented, "val", args.val_samples, args.seed)
+    recorded, _ = uncalibrated_outputs(model, args.recorded, "val", args.val_samples, args.seed)
     calibrations = {
         "checkpoint": committed,
         "augmented_val": fit_sigma_calibration(*augmented, scale),
         "recorded_val": fit_sigma_calibration(*recorded, scale),
         "worst_of_both": fit_worst_case_calibration([augmented, recorded], scale),
     }
-    outputs = {name: uncalibrated_outputs(model, folder, "test", args.test_samples, args.seed)
+    outputs = {name: uncalibrated_outputs(model, folder, "test", args.test_samples, args.seed)[0]
                for name, folder in tests.items()}
     results = {name: {"factor": [round(float(factor[k - 1]), 3) for k in HORIZON_STEPS],
                       "floor": [round(float(floor[k - 1]), 3) for k in HORIZON_STEPS],

@@ -33,7 +33,7 @@ def test_recalibration_fits_the_given_val_split_and_keeps_the_weights(small_chec
         if name not in ("sigma_calibration", "sigma_floor"):
             torch.testing.assert_close(refitted.state_dict()[name], weight)
     # the shares the report states are those of the written checkpoint's own calibration
-    outputs = uncalibrated_outputs(refitted, short_prepared, "val", 3000, 1)
+    outputs, _ = uncalibrated_outputs(refitted, short_prepared, "val", 3000, 1)
     one, two = ellipse_shares(outputs, refitted.sigma_calibration.double().numpy(),
                               refitted.sigma_floor.double().numpy(), refitted.target_scale.double().numpy())
     np.testing.assert_allclose(one, entry["after"]["within_1sigma"])

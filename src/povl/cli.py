@@ -277,9 +277,6 @@ def calibrate(checkpoint: Path, prepared_dirs: tuple[Path, ...], out_dir: Path, 
     """Refit a checkpoint's sigma calibration on the val split of your own prepared recordings."""
     from povl.train.recalibrate import recalibrate
 
-    for folder in prepared_dirs:
-        if not (folder / "manifest.json").is_file():
-            raise PovlInputError(f"{folder}: not a prepared folder (run povl prepare first)")
     report = recalibrate(checkpoint, list(prepared_dirs), out_dir, samples=samples, seed=seed)
     steps = [k for k in (5, 15, 25) if k <= len(report["factor"])]  # 1, 3, 5 s
     rows = [{"folder": name, "samples": entry["samples"],

@@ -27,18 +27,19 @@ from povl.models.checkpoint import require_matching_features
 from povl.models.povl import calibrate
 from povl.models.predictor import covariance
 from povl.train.data import SplitSamples
-from povl.train.validation import IDEAL_COVERAGE, fit_worst_case_calibration
+from povl.train.validation import IDEAL_COVERAGE, fit_worst_case_calibration, uncalibrated
 
 Outputs = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 CHUNK = 4096
 
 
 def uncalibrated_outputs(model: POVL, folder: str | os.PathLike[str], split: str, samples: int, seed: int,
-                         meta: dict[str, Any] | None = None) -> Outputs:
+                         meta: dict[str, Any] | None = None) -> tuple[Outputs, list[int]]:
     """The model's Frenet error, sigma and rho without its calibration on a seeded subset of ``split``.
 
     Returns:
-        error ``(N, H, 2)`` truth minus mean [m], sigma ``(N, H, 2)`` [m], rho ``(N, H)``.
+        error ``(N, H, 2)`` truth minus mean [m], sigma ``(N, H, 2)`` [m], rho ``(N, H)``; and the
+        ids of the split's recordings.
 
     Raises:
         PovlInputError: a folder with no samples in ``split``, or features other than ``meta``'s.
@@ -46,25 +47,20 @@ def uncalibrated_outputs(model: POVL, folder: str | os.PathLike[str], split: str
     manifest, recordings = open_prepared(folder)
     if meta is not None:
         require_matching_features(meta, manifest, folder)
-    chosen = SplitSamples([r for r in recordings if r.split == split], FeatureConfig.from_json(manifest["config"]))
-    if len(chosen) == 0:
+    chosen = [r for r in recordings if r.split == split]
+    split_samples = SplitSamples(chosen, FeatureConfig.from_json(manifest["config"]))
+    if len(split_samples) == 0:
         raise PovlInputError(f"{folder}: no {split} samples to calibrate on")
-    indices = np.sort(np.random.default_rng(seed).choice(len(chosen), min(samples, len(chosen)), replace=False))
-    saved = model.sigma_calibration.clone(), model.sigma_floor.clone()
-    model.reset_calibration()
-    model.eval()
+    indices = np.sort(np.random.default_rng(seed).choice(len(split_samples), min(samples, len(split_samples)),
+                                                         replace=False))
     parts = []
-    try:
-        with torch.inference_mode():
-            for i in range(0, len(indices), CHUNK):
-                batch, _ = chosen.batch(indices[i : i + CHUNK])
-                p = model(torch.from_numpy(batch.observation), torch.from_numpy(batch.padding_mask)).double().numpy()
-                parts.append((batch.future - p[..., :2], p[..., 2:4], p[..., 4]))
-    finally:
-        model.sigma_calibration.copy_(saved[0])
-        model.sigma_floor.copy_(saved[1])
+    with uncalibrated(model):
+        for i in range(0, len(indices), CHUNK):
+            batch, _ = split_samples.batch(indices[i : i + CHUNK])
+            p = model(torch.from_numpy(batch.observation), torch.from_numpy(batch.padding_mask)).double().numpy()
+            parts.append((batch.future - p[..., :2], p[..., 2:4], p[..., 4]))
     error, sigma, rho = (np.concatenate([part[j] for part in parts]) for j in range(3))
-    return error, sigma, rho
+    return (error, sigma, rho), sorted(int(r.recording_id) for r in chosen)
 
 
 def calibrated_covariance(outputs: Outputs, factor: NDArray[np.float64], floor: NDArray[np.float64],
@@ -98,23 +94,22 @@ def recalibrate(checkpoint: str | os.PathLike[str], prepared_dirs: list[Path], o
     model, meta = load_checkpoint(checkpoint)
     scale = model.target_scale.double().numpy()
     before = model.sigma_calibration.double().numpy().copy(), model.sigma_floor.double().numpy().copy()
-    sets = {str(folder): uncalibrated_outputs(model, folder, "val", samples, seed, meta) for folder in prepared_dirs}
-    factor, floor = fit_worst_case_calibration(list(sets.values()), scale)
+    sets, fitted_on = [], []
+    for folder in prepared_dirs:
+        outputs, recording_ids = uncalibrated_outputs(model, folder, "val", samples, seed, meta)
+        sets.append(outputs)
+        fitted_on.append({"folder": str(folder), "samples": len(outputs[0]), "recordings": recording_ids})
+    factor, floor = fit_worst_case_calibration(sets, scale)
     report: dict[str, Any] = {"factor": factor.tolist(), "floor": floor.tolist(), "ideal": list(IDEAL_COVERAGE),
                               "folders": {}}
-    for name, outputs in sets.items():
+    for entry, outputs in zip(fitted_on, sets, strict=True):
         old, new = ellipse_shares(outputs, *before, scale), ellipse_shares(outputs, factor, floor, scale)
-        report["folders"][name] = {"samples": len(outputs[0]),
-                                   "before": {"within_1sigma": old[0].tolist(), "within_2sigma": old[1].tolist()},
-                                   "after": {"within_1sigma": new[0].tolist(), "within_2sigma": new[1].tolist()}}
+        report["folders"][entry["folder"]] = {
+            "samples": entry["samples"],
+            "before": {"within_1sigma": old[0].tolist(), "within_2sigma": old[1].tolist()},
+            "after": {"within_1sigma": new[0].tolist(), "within_2sigma": new[1].tolist()}}
     model.sigma_calibration.copy_(torch.from_numpy(factor))
     model.sigma_floor.copy_(torch.from_numpy(floor))
-    fitted_on = []
-    for folder in prepared_dirs:
-        manifest, _ = open_prepared(folder)
-        fitted_on.append({"folder": str(folder), "samples": report["folders"][str(folder)]["samples"],
-                          "recordings": sorted(int(r["recording_id"]) for r in manifest["recordings"]
-                                               if r["split"] == "val")})
     meta = {key: value for key, value in meta.items() if key not in ("feature_version", "model", "optimizer_layout")}
     meta["recalibration"] = {"from": str(checkpoint), "seed": seed, "fitted_on": fitted_on,
                              "sigma_calibration": factor.tolist(), "sigma_floor": floor.tolist()}

@@ -9,6 +9,8 @@ and the NLL are logged too.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,32 +74,39 @@ class Validation:
         return fit_sigma_calibration(self.error, self.sigma, self.rho, self.scale)
 
 
-def validate(model: POVL, val: ValidationSet, chunk: int = 4096) -> Validation:
-    """Run ``model`` (without its calibration) on the validation samples."""
+@contextmanager
+def uncalibrated(model: POVL) -> Iterator[POVL]:
+    """``model`` in eval and inference mode with the identity calibration; its own is restored after."""
     model.eval()
     saved = model.sigma_calibration.clone(), model.sigma_floor.clone()
     model.reset_calibration()
-    nll_sum = frenet_sum = 0.0
-    squared, errors, sigmas, rhos = [], [], [], []
-    horizon = model.config.horizon
     try:
         with torch.inference_mode():
-            for i in range(0, len(val.indices), chunk):
-                indices = val.indices[i : i + chunk]
-                batch, _ = val.samples.batch(indices)
-                params = model(torch.from_numpy(batch.observation), torch.from_numpy(batch.padding_mask))
-                future = torch.from_numpy(batch.future)
-                nll_sum += float(bivariate_nll(params, future).sum())
-                frenet_sum += float(((params[..., :2] - future) ** 2).sum())
-                p = params.double().numpy()
-                pred = Prediction(p[..., :2], covariance(p[..., 2:4], p[..., 4]))
-                errors.append(batch.future - p[..., :2])
-                sigmas.append(p[..., 2:4])
-                rhos.append(p[..., 4])
-                squared.append(_cartesian_squared_error(pred, batch, indices, val))
+            yield model
     finally:
         model.sigma_calibration.copy_(saved[0])
         model.sigma_floor.copy_(saved[1])
+
+
+def validate(model: POVL, val: ValidationSet, chunk: int = 4096) -> Validation:
+    """Run ``model`` (without its calibration) on the validation samples."""
+    nll_sum = frenet_sum = 0.0
+    squared, errors, sigmas, rhos = [], [], [], []
+    horizon = model.config.horizon
+    with uncalibrated(model):
+        for i in range(0, len(val.indices), chunk):
+            indices = val.indices[i : i + chunk]
+            batch, _ = val.samples.batch(indices)
+            params = model(torch.from_numpy(batch.observation), torch.from_numpy(batch.padding_mask))
+            future = torch.from_numpy(batch.future)
+            nll_sum += float(bivariate_nll(params, future).sum())
+            frenet_sum += float(((params[..., :2] - future) ** 2).sum())
+            p = params.double().numpy()
+            pred = Prediction(p[..., :2], covariance(p[..., 2:4], p[..., 4]))
+            errors.append(batch.future - p[..., :2])
+            sigmas.append(p[..., 2:4])
+            rhos.append(p[..., 4])
+            squared.append(_cartesian_squared_error(pred, batch, indices, val))
     se = np.concatenate(squared)
     count = se.size
     steps_1s = max(1, round(horizon / 5))
