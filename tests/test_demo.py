@@ -71,6 +71,20 @@ def test_demo_report_holds_every_table_and_figure(demo_run) -> None:
     assert reactive["world"] == "sumo" and reactive["forecasters"] == ["CV", "POVL"]
 
 
+def test_demo_trains_on_tracking_noise(demo_run) -> None:
+    out, first, _, _ = demo_run
+    assert first.returncode == 0, first.stderr[-2000:]
+    noisy = json.loads((out / "prepared-train-noise" / "manifest.json").read_text())
+    exact = json.loads((out / "prepared" / "manifest.json").read_text())
+    assert noisy["train_noise_m"] == [0.03, 0.10]
+    trained_on = json.loads((out / "train" / "best" / "config.json").read_text())["data_recordings"]
+    assert trained_on == {str(r["recording_id"]): r["key"] for r in noisy["recordings"]}
+    exact_keys = {r["recording_id"]: r["key"] for r in exact["recordings"]}
+    for record in noisy["recordings"]:  # train and val recordings carry the noise, the test recording not
+        assert (record["key"] == exact_keys[record["recording_id"]]) == (record["split"] == "test")
+        assert (record.get("tracking_noise") is not None) == (record["split"] != "test")
+
+
 def test_second_demo_run_reuses_every_stage(demo_run) -> None:
     out, _, _, second = demo_run
     assert second.returncode == 0, second.stderr[-2000:]
@@ -98,16 +112,22 @@ def test_interrupted_demo_resumes_to_the_same_results(demo_run, short_dataset: P
     assert _results(out) == _results(reference)
 
 
-def test_a_checkpoint_is_reused_only_for_the_recordings_and_preset_it_was_trained_on(demo_run,
-                                                                                     short_prepared: Path) -> None:
+def test_a_checkpoint_is_reused_only_for_the_recordings_and_preset_it_was_trained_on(
+        demo_run, short_dataset: Path, short_prepared: Path, splits: Path, tmp_path: Path) -> None:
+    from povl.defaults import DEFAULT_TRAIN_NOISE_M
     from povl.demo import _checkpoint_matches
+    from povl.features import prepare
 
     out, first, _, _ = demo_run
     assert first.returncode == 0
-    own = json.loads((out / "prepared" / "manifest.json").read_text())
-    other = json.loads((short_prepared / "manifest.json").read_text())  # same recordings, other folder
-    assert _checkpoint_matches(out / "train" / "best", own, "tiny")
-    assert _checkpoint_matches(out / "train" / "best", other, "tiny"), "keys do not depend on paths"
-    assert not _checkpoint_matches(out / "train" / "best", own, "small")
+    best = out / "train" / "best"
+    own = json.loads((out / "prepared-train-noise" / "manifest.json").read_text())
+    assert _checkpoint_matches(best, own, "tiny")
+    assert not _checkpoint_matches(best, own, "small")
+    exact = json.loads((short_prepared / "manifest.json").read_text())
+    assert not _checkpoint_matches(best, exact, "tiny"), "trained on the augmented recordings, not these"
+    elsewhere, _ = prepare(short_dataset, tmp_path / "prepared", splits_file=splits, progress=False,
+                           train_noise_m=DEFAULT_TRAIN_NOISE_M)  # the same recordings and noise, another folder
+    assert _checkpoint_matches(best, elsewhere, "tiny"), "keys do not depend on paths"
     changed = {**own, "recordings": [{**r, "key": "0" * 16} if i == 0 else r for i, r in enumerate(own["recordings"])]}
-    assert not _checkpoint_matches(out / "train" / "best", changed, "tiny")
+    assert not _checkpoint_matches(best, changed, "tiny")

@@ -11,7 +11,13 @@ from typing import Any
 import click
 
 from povl import __version__
-from povl.defaults import DEFAULT_CHECKPOINT, DEFAULT_DATA_DIR, DEFAULT_PREPARED_DIR, DEFAULT_WIDE_DATA_DIR
+from povl.defaults import (
+    DEFAULT_CHECKPOINT,
+    DEFAULT_DATA_DIR,
+    DEFAULT_PREPARED_DIR,
+    DEFAULT_TRAIN_NOISE_M,
+    DEFAULT_WIDE_DATA_DIR,
+)
 from povl.errors import PovlInputError, SimulationError
 from povl.sim.sites import ALL_SITES
 
@@ -368,10 +374,16 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, ki
 @click.option("--reactive-scenarios", type=click.IntRange(min=0), default=12, show_default=True,
               help="Scenarios of the short study in the SUMO world (0: none; generated recordings only).")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel processes (default: cores).")
+@click.option("--train-noise", "train_noise", type=(click.FloatRange(min=0.0, max=1.0),
+                                                    click.FloatRange(min=0.0, max=1.0)),
+              default=DEFAULT_TRAIN_NOISE_M, show_default=True, metavar="MIN MAX",
+              help="The tracking-noise augmentation [m] of the recordings training learns and calibrates on "
+                   "(as povl prepare --train-noise).")
+@click.option("--no-train-noise", is_flag=True, help="Train on the recordings as they are.")
 @click.option("--seed", type=int, default=0, show_default=True)
 def demo(out_dir: Path, data_dir: Path | None, splits: Path | None, preset: str, iterations: int, val_every: int,
          reuse_checkpoint: Path | None, eval_samples: int, plan_scenarios: int, reactive_scenarios: int,
-         workers: int | None, seed: int) -> None:
+         workers: int | None, train_noise: tuple[float, float], no_train_noise: bool, seed: int) -> None:
     """The whole study: simulate, prepare, train, evaluate, plan; one run folder with report.html/report.md.
 
     Rerun the same command to continue an interrupted demo: finished stages are reused.
@@ -381,7 +393,7 @@ def demo(out_dir: Path, data_dir: Path | None, splits: Path | None, preset: str,
     config = DemoConfig(out=out_dir, data=data_dir, splits=splits, preset=preset, iterations=iterations,
                         val_every=val_every, reuse_checkpoint=reuse_checkpoint, eval_samples=eval_samples,
                         plan_scenarios=plan_scenarios, reactive_scenarios=reactive_scenarios, workers=workers,
-                        seed=seed)
+                        train_noise=None if no_train_noise else train_noise, seed=seed)
     result = run_demo(config)
     click.echo((out_dir / "report.md").read_text(encoding="utf-8").split("## Figures")[0])
     click.echo(f"report: {result['report']}")

@@ -1,12 +1,14 @@
 """``povl demo``: the whole study in one command, resumable stage by stage, with a report.
 
-Stages: simulate (the default benchmark, cached) -> prepare (cached) -> train (the ``small`` preset
-on a demo budget, or a matching checkpoint reused) -> evaluate -> plan (replay world) -> plan-sumo
-(a short study among SUMO's reacting drivers) -> report. Every stage writes
-its outputs atomically and, when it is complete, a marker ``stages/<name>.json`` holding the hash of
-everything it depends on. A rerun skips a stage whose marker matches and whose outputs exist, resumes
-an interrupted training from its last checkpoint, and redoes any other interrupted stage; nothing
-half-written is ever taken for a result.
+Stages: simulate (the default benchmark, cached) -> prepare (cached; the train and val recordings a
+second time with the committed recipe's tracking-noise augmentation, which training learns and
+calibrates on) -> train (the ``small`` preset on a demo budget, or a matching checkpoint reused) ->
+evaluate (on the test recordings as they are) -> plan (replay world) -> plan-sumo (a short study
+among SUMO's reacting drivers) -> view -> report. Every stage writes its outputs atomically and,
+when it is complete, a marker ``stages/<name>.json`` holding the hash of everything it depends on.
+A rerun skips a stage whose marker matches and whose outputs exist, resumes an interrupted training
+from its last checkpoint, and redoes any other interrupted stage; nothing half-written is ever
+taken for a result.
 
 Run folder::
 
@@ -32,7 +34,7 @@ from typing import Any
 import click
 
 from povl.atomic import config_hash, write_json_atomic
-from povl.defaults import DEFAULT_DATA_DIR, DEFAULT_PREPARED_DIR
+from povl.defaults import DEFAULT_DATA_DIR, DEFAULT_PREPARED_DIR, DEFAULT_TRAIN_NOISE_M
 from povl.errors import PovlInputError
 
 DEMO_VERSION = 1  # bump when a stage's outputs change for the same configuration
@@ -48,7 +50,10 @@ class DemoConfig:
         data: an exiD-format dataset to use instead of simulating the default benchmark.
         splits: a splits file (YAML ``train/val/test: [ids]``) for ``data``.
         prepared: where the prepared samples go (default: ``povl_data/prepared`` for the default
-            benchmark, ``<out>/prepared`` for other data).
+            benchmark, ``<out>/prepared`` for other data); evaluation, planning and the view read them.
+        train_noise: ``(min, max)`` [m] of the tracking-noise augmentation of the train and val
+            recordings (``povl prepare --train-noise``), prepared beside ``prepared`` with the suffix
+            ``-train-noise``; ``None``: training reads the recordings as they are.
         preset: model and training preset.
         iterations: training steps (the demo budget).
         val_every: validation (and checkpoint) interval [steps].
@@ -66,6 +71,7 @@ class DemoConfig:
     data: Path | None = None
     splits: Path | None = None
     prepared: Path | None = None
+    train_noise: tuple[float, float] | None = DEFAULT_TRAIN_NOISE_M
     preset: str = "small"
     iterations: int = 1500
     val_every: int = 250
@@ -81,6 +87,13 @@ class DemoConfig:
         if self.prepared is not None:
             return self.prepared
         return DEFAULT_PREPARED_DIR if self.data is None else self.out / "prepared"
+
+    @property
+    def training_dir(self) -> Path:
+        """The prepared samples training reads: ``prepared_dir``, or its augmented twin."""
+        if self.train_noise is None:
+            return self.prepared_dir
+        return self.prepared_dir.with_name(self.prepared_dir.name + "-train-noise")
 
 
 def _marker(out: Path, name: str) -> Path:
@@ -133,6 +146,8 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
 
     if config.preset not in MODEL_PRESETS:
         raise PovlInputError(f"unknown preset {config.preset!r} (choose from {', '.join(MODEL_PRESETS)})")
+    if config.train_noise is not None and config.train_noise[0] > config.train_noise[1]:
+        raise PovlInputError(f"--train-noise: MIN {config.train_noise[0]:g} is above MAX {config.train_noise[1]:g}")
     out = config.out
     out.mkdir(parents=True, exist_ok=True)
     log: list[dict[str, Any]] = []
@@ -153,16 +168,23 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
         log.append({"stage": "simulate", "status": "skipped (given data)", "seconds": 0.0})
     start = time.perf_counter()
     manifest, cached = prepare(data_dir, config.prepared_dir, splits_file=config.splits, workers=config.workers)
+    training_manifest = manifest
+    if config.train_noise is not None:
+        training_manifest, noise_cached = prepare(data_dir, config.training_dir, splits_file=config.splits,
+                                                  workers=config.workers, train_noise_m=config.train_noise)
+        cached = cached and noise_cached
     log.append({"stage": "prepare", "status": "cached" if cached else "ran", "seconds": time.perf_counter() - start,
                 "samples": sum(t["samples"] for t in manifest["totals"].values())})
-    data_key = {"config_hash": manifest["config_hash"],
-                "recordings": {str(r["recording_id"]): [r["key"], r["split"]] for r in manifest["recordings"]}}
+    data_key, evaluated_key = (
+        {"config_hash": m["config_hash"], "recordings": {str(r["recording_id"]): [r["key"], r["split"]]
+                                                          for r in m["recordings"]}}
+        for m in (training_manifest, manifest))
 
     model_config = MODEL_PRESETS[config.preset]
     train_config = replace(TRAIN_PRESETS[config.preset], max_iterations=config.iterations,
                            val_every=min(config.val_every, config.iterations), seed=config.seed)
     reuse = config.reuse_checkpoint
-    if reuse is not None and not _checkpoint_matches(reuse, manifest, config.preset):
+    if reuse is not None and not _checkpoint_matches(reuse, training_manifest, config.preset):
         click.echo(f"[demo] {reuse} was not trained with preset {config.preset} on these recordings: training",
                    err=True)
         reuse = None
@@ -182,14 +204,14 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
             shutil.rmtree(train_dir)  # a run of another configuration: never resume from it
         train_dir.mkdir(parents=True, exist_ok=True)
         write_json_atomic(key_file, {"key": digest})
-        result = train(config.prepared_dir, train_dir, model_config, train_config, resume=True)
+        result = train(config.training_dir, train_dir, model_config, train_config, resume=True)
         return {"checkpoint": str(checkpoint), "iterations": result.iterations,
                 "best_val_rmse_m": round(result.best_val_rmse, 4)}
 
     _stage(out, "train", train_key, [checkpoint / "config.json"], do_train, log)
 
     evaluation = out / "evaluation"
-    eval_key = {"train": train_key, "samples": config.eval_samples, "seed": config.seed}
+    eval_key = {"train": train_key, "data": evaluated_key, "samples": config.eval_samples, "seed": config.seed}
 
     def do_evaluate() -> dict[str, Any]:
         from povl.eval import evaluate
@@ -205,7 +227,7 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
     from povl.plan.mpc import PLANNER_VERSION
 
     # the planner's settings and version are in the key: a changed planner replans
-    plan_key = {"train": train_key, "scenarios": config.plan_scenarios, "kind": "merge",
+    plan_key = {"train": train_key, "data": evaluated_key, "scenarios": config.plan_scenarios, "kind": "merge",
                 "planner": PLANNER_VERSION, "params": asdict(ClosedLoopParams())}
 
     def do_plan() -> dict[str, Any]:
