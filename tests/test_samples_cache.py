@@ -146,6 +146,25 @@ def test_train_noise_perturbs_the_train_and_val_recordings_only(short_dataset: P
     again, cached = prepare(short_dataset, tmp_path / "noisy", splits_file=split_file, progress=False,
                             train_noise_m=(0.05, 0.08))
     assert cached and again["recordings"] == noisy["recordings"]
+    assert noisy["noised_splits"] == ["train", "val"] and clean["noised_splits"] == []
+
+
+def test_noise_test_perturbs_the_test_recordings_too(short_dataset: Path, tmp_path: Path, split_file: Path) -> None:
+    noisy, _ = prepare(short_dataset, tmp_path / "noisy", splits_file=split_file, progress=False,
+                       train_noise_m=(0.05, 0.08))
+    tested, _ = prepare(short_dataset, tmp_path / "tested", splits_file=split_file, progress=False,
+                        train_noise_m=(0.05, 0.08), noise_test=True)
+    n, t = ({r["recording_id"]: r for r in m["recordings"]} for m in (noisy, tested))
+    assert t[3]["split"] == "test" and 0.05 <= t[3]["tracking_noise"]["sigma_m"] <= 0.08
+    assert t[3]["key"] != n[3]["key"] and t[1]["key"] == n[1]["key"]  # train and val draw as without it
+    assert tested["noised_splits"] == ["train", "val", "test"]
+    (_, noisy_recs), (_, tested_recs) = open_prepared(tmp_path / "noisy"), open_prepared(tmp_path / "tested")
+    exact, perturbed = next((a, b) for a, b in zip(noisy_recs, tested_recs, strict=True) if a.split == "test")
+    shift = np.asarray(perturbed.arrays["xy"]) - np.asarray(exact.arrays["xy"])
+    assert 0.03 < shift.std() < 0.12
+    alone = run_povl("prepare", "--data", str(short_dataset), "--out", str(tmp_path / "p"), "--noise-test")
+    assert alone.returncode == 2 and "needs --train-noise" in alone.stderr and "Traceback" not in alone.stderr
+    assert not (tmp_path / "p" / "manifest.json").exists()
 
 
 def test_prepare_cli_and_bad_input(short_dataset: Path, tmp_path: Path) -> None:

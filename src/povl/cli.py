@@ -155,10 +155,13 @@ def _simulate_wide(out_dir: Path, n: int, seed: int, minutes: float | None, work
               help="Add a tracking-like position error to every train and val recording (not to test "
                    "recordings), its sigma [m] drawn per recording from [MIN, MAX]: an augmentation, so that "
                    "no input the model learns or is calibrated on is simulator-exact.")
+@click.option("--noise-test", is_flag=True,
+              help="Perturb the test recordings too (their own draw from the --train-noise range): to evaluate "
+                   "a model on tracker-like tracks, not for training.")
 @click.option("--json", "as_json", is_flag=True, help="Print the totals as JSON.")
 def prepare(
     data_dirs: tuple[Path, ...], out_dir: Path, splits_file: Path | None, perception_range: float,
-    workers: int | None, train_noise: tuple[float, float] | None, as_json: bool,
+    workers: int | None, train_noise: tuple[float, float] | None, noise_test: bool, as_json: bool,
 ) -> None:
     """Turn recordings into cached samples: 38 features per step (the paper's 28 and 10 existence
     flags), 5 Hz, observations 2..15 steps.
@@ -176,7 +179,7 @@ def prepare(
         raise PovlInputError(f"--train-noise: MIN {train_noise[0]:g} is above MAX {train_noise[1]:g}")
     config = FeatureConfig(perception_range_m=perception_range)
     manifest, cached = run_prepare(list(data_dirs), out_dir, config, splits_file, workers, progress=not as_json,
-                                   train_noise_m=train_noise)
+                                   train_noise_m=train_noise, noise_test=noise_test)
     if as_json:
         click.echo(json.dumps({"out": str(out_dir), "cached": cached, "totals": manifest["totals"],
                                "off_road_rows": sum(r.get("off_road_rows", 0) for r in manifest["recordings"])},

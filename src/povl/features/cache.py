@@ -241,6 +241,7 @@ def prepare(
     workers: int | None = None,
     progress: bool = True,
     train_noise_m: tuple[float, float] | None = None,
+    noise_test: bool = False,
 ) -> tuple[dict[str, Any], bool]:
     """Prepare (or reuse) the samples of every recording of ``dataset_dir`` (one folder or several,
     whose recording ids differ); return the manifest and whether nothing had to be rebuilt.
@@ -250,7 +251,14 @@ def prepare(
     :data:`NOISED_SPLITS` (what training learns, selects and calibrates on) gets a tracking-like position
     error (:func:`povl.data.tracking_noise.train_noise`, its sigma drawn from the range per
     recording) before its features are computed, added to whatever error it already carries; test
-    recordings are read as they are."""
+    recordings are read as they are, unless ``noise_test``: then they get their own draw too, to
+    evaluate a model on tracker-like tracks (never for training: it changes what the test split is).
+
+    Raises:
+        PovlInputError: ``noise_test`` without ``train_noise_m``; unreadable or inconsistent inputs."""
+    if noise_test and train_noise_m is None:
+        raise PovlInputError("--noise-test needs --train-noise MIN MAX (the range of the test recordings' noise)")
+    noised_splits = (*NOISED_SPLITS, "test") if noise_test else NOISED_SPLITS
     datasets = [Path(dataset_dir)] if isinstance(dataset_dir, str | os.PathLike) else [Path(d) for d in dataset_dir]
     out = Path(out_dir)
     config = config or FeatureConfig()
@@ -271,7 +279,7 @@ def prepare(
     records, jobs = [], []
     for tracks, rid, dataset in found:
         hashes = {_source_name(f, dataset): file_sha256(f) for f in source_files(tracks)}
-        noise = train_noise(rid, train_noise_m) if train_noise_m is not None and splits[rid] in NOISED_SPLITS else None
+        noise = train_noise(rid, train_noise_m) if train_noise_m is not None and splits[rid] in noised_splits else None
         keyed: dict[str, Any] = {"config": config_digest, "files": hashes}
         if noise is not None:  # a noise-free recording keeps the key it always had
             keyed["tracking_noise"] = noise.to_json()
@@ -317,6 +325,7 @@ def prepare(
         "config_hash": config_digest,
         "config": config.to_json(),
         "train_noise_m": None if train_noise_m is None else list(train_noise_m),
+        "noised_splits": list(noised_splits) if train_noise_m is not None else [],
         "dataset": str(datasets[0]) if len(datasets) == 1 else [str(d) for d in datasets],
         "recordings": records,
         "normalisation": _normalisation(records),
