@@ -175,8 +175,6 @@ def prepare(
     for data_dir in data_dirs:
         if not data_dir.is_dir():
             raise PovlInputError(f"{data_dir}: no such dataset folder (run povl simulate first)")
-    if train_noise is not None and train_noise[0] > train_noise[1]:
-        raise PovlInputError(f"--train-noise: MIN {train_noise[0]:g} is above MAX {train_noise[1]:g}")
     config = FeatureConfig(perception_range_m=perception_range)
     manifest, cached = run_prepare(list(data_dirs), out_dir, config, splits_file, workers, progress=not as_json,
                                    train_noise_m=train_noise, noise_test=noise_test)

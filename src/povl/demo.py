@@ -141,13 +141,14 @@ def _checkpoint_matches(checkpoint: Path, manifest: dict[str, Any], preset: str)
 
 def run_demo(config: DemoConfig) -> dict[str, Any]:
     """Run (or resume) every stage; return the stage log and the report's path."""
+    from povl.data.tracking_noise import check_noise_range
     from povl.features import prepare
     from povl.models.config import MODEL_PRESETS, TRAIN_PRESETS
 
     if config.preset not in MODEL_PRESETS:
         raise PovlInputError(f"unknown preset {config.preset!r} (choose from {', '.join(MODEL_PRESETS)})")
-    if config.train_noise is not None and config.train_noise[0] > config.train_noise[1]:
-        raise PovlInputError(f"--train-noise: MIN {config.train_noise[0]:g} is above MAX {config.train_noise[1]:g}")
+    if config.train_noise is not None:  # before the simulation, not after it
+        check_noise_range(config.train_noise)
     out = config.out
     out.mkdir(parents=True, exist_ok=True)
     log: list[dict[str, Any]] = []

@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pandas as pd
 
+from povl.errors import PovlInputError
 from povl.trackops import gradient, track_bounds
 
 TRAIN_NOISE_SEED = 20_261_216  # the augmentation's draws: (this seed, recording id)
@@ -51,6 +52,15 @@ class TrackingNoise:
     def to_json(self) -> dict[str, object]:
         """Plain-JSON form."""
         return asdict(self)
+
+
+def check_noise_range(sigma_range_m: tuple[float, float]) -> None:
+    """Raise a one-line :class:`PovlInputError` unless ``(min, max)`` [m] is an ordered range of
+    non-negative sigmas (``--train-noise MIN MAX``)."""
+    low, high = sigma_range_m
+    if not 0.0 <= low <= high:
+        raise PovlInputError(f"--train-noise: MIN {low:g} is above MAX {high:g}" if low > high
+                             else f"--train-noise: MIN {low:g} is negative")
 
 
 def train_noise(recording_id: int, sigma_range_m: tuple[float, float]) -> TrackingNoise:

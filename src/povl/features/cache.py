@@ -38,7 +38,7 @@ from povl import __version__
 from povl.atomic import config_hash, file_sha256, temporary_directory_beside, write_json_atomic
 from povl.data import Recording, read_recording
 from povl.data.exid import sibling
-from povl.data.tracking_noise import TrackingNoise, perturb_tracks, train_noise
+from povl.data.tracking_noise import TrackingNoise, check_noise_range, perturb_tracks, train_noise
 from povl.errors import PovlInputError
 from povl.features.config import (
     EXISTS_COLUMNS,
@@ -255,9 +255,12 @@ def prepare(
     evaluate a model on tracker-like tracks (never for training: it changes what the test split is).
 
     Raises:
-        PovlInputError: ``noise_test`` without ``train_noise_m``; unreadable or inconsistent inputs."""
+        PovlInputError: ``noise_test`` without ``train_noise_m``, a reversed range; unreadable or
+            inconsistent inputs."""
     if noise_test and train_noise_m is None:
         raise PovlInputError("--noise-test needs --train-noise MIN MAX (the range of the test recordings' noise)")
+    if train_noise_m is not None:
+        check_noise_range(train_noise_m)
     noised_splits = (*NOISED_SPLITS, "test") if noise_test else NOISED_SPLITS
     datasets = [Path(dataset_dir)] if isinstance(dataset_dir, str | os.PathLike) else [Path(d) for d in dataset_dir]
     out = Path(out_dir)
