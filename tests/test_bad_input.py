@@ -255,3 +255,20 @@ def test_bad_flags(args: list[str], tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("where", ["proc", "under_a_file"])
+def test_output_location_that_cannot_be_written(dataset: Path, tmp_path: Path, where: str) -> None:
+    """An output where no file can be made (a virtual file system, a path through a regular file)
+    gets the one-line error and exit 2, from the atomic writer and from the ONNX export alike."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    base = Path("/proc") if where == "proc" else blocker
+    tracks = tracks_csv(dataset)
+    for args in (("inspect", str(tracks), "--json", str(base / "summary.json")),
+                 ("export", "checkpoints/small", "--out", str(base / "model.onnx"))):
+        proc = run_povl(*args)
+        assert proc.returncode == 2, proc.stderr
+        assert "Traceback" not in proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: ") and "cannot write here" in lines[0], proc.stderr

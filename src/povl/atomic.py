@@ -19,6 +19,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from povl.errors import OutputLocationError
+
 _UMASK_LOCK = threading.Lock()
 
 
@@ -64,8 +66,11 @@ def directory_mode() -> int:
 def temporary_file_beside(target: str | os.PathLike[str]) -> Path:
     """Create an empty hidden file beside ``target`` with the mode of an ordinary new file."""
     target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    except OSError as exc:
+        raise OutputLocationError(target, exc) from None
     try:
         os.fchmod(fd, file_mode())
     finally:
@@ -76,8 +81,11 @@ def temporary_file_beside(target: str | os.PathLike[str]) -> Path:
 def temporary_directory_beside(target: str | os.PathLike[str]) -> Path:
     """Create an empty hidden folder beside ``target`` with the mode of an ordinary new folder."""
     target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    except OSError as exc:
+        raise OutputLocationError(target, exc) from None
     os.chmod(tmp, directory_mode())
     return tmp
 

@@ -14,5 +14,13 @@ class RecordingError(PovlInputError):
     """A recording (tracks CSV, meta CSV or map) that cannot be read or fails validation."""
 
 
+class OutputLocationError(PovlInputError):
+    """An output that cannot be written where it was asked for (no such folder, no permission, a
+    read-only or virtual file system)."""
+
+    def __init__(self, target: object, cause: OSError) -> None:
+        super().__init__(f"{target}: cannot write here ({cause.strerror or cause})")
+
+
 class SimulationError(RuntimeError):
     """SUMO or netconvert failed while generating a recording."""

@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from onnxruntime.capi import onnxruntime_pybind11_state as ort_state
 from torch import Tensor, nn
 
-from povl.atomic import file_mode
+from povl.atomic import atomic_path
 from povl.errors import PovlInputError
 from povl.features.config import EXISTS_COLUMNS, FEATURE_VERSION
 from povl.features.samples import Batch
@@ -200,16 +200,8 @@ def _calibration_inputs(calibration: np.ndarray | tuple[np.ndarray, np.ndarray])
 
 def _write_atomic(proto: onnx.ModelProto, path: Path) -> None:
     """Save ``proto`` as one self-contained file, via a temporary file beside ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        onnx.save(proto, name)
-        os.chmod(name, file_mode())
-        os.replace(name, path)
-    finally:
-        if os.path.exists(name):
-            os.unlink(name)
+    with atomic_path(path) as tmp:
+        onnx.save(proto, str(tmp))
 
 
 def export_onnx(model: POVL, meta: dict[str, Any], path: Path, precision: str = "fp32",
@@ -252,8 +244,7 @@ def export_onnx(model: POVL, meta: dict[str, Any], path: Path, precision: str = 
                              f"(means differ by up to {deviation:.3g} m)")
     info: dict[str, Any] = {"precision": precision, "decoder": model.config.decoder, "fp32_max_deviation_m": deviation}
     if precision == "int8":
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(prefix=f".{path.name}.", dir=path.parent) as folder:
+        with tempfile.TemporaryDirectory(prefix="povl-int8-") as folder:
             proto = _quantize(proto, Path(folder), model.config.n_features)
         if samples is not None:
             error = _mean_deviation(proto, model, *samples)
