@@ -19,7 +19,7 @@ import pandas as pd
 
 from machine import machine
 from povl.defaults import DEFAULT_CHECKPOINT, DEFAULT_PREPARED_DIR
-from povl.plan.study import run_study
+from povl.study.runner import run_study
 
 
 def main() -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from povl.plan.occlusion import visible
+from povl.closed_loop.occlusion import visible
 
 
 def _cars(x: list[float], y: list[float], length: float = 4.5) -> tuple[np.ndarray, ...]:

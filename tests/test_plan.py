@@ -7,13 +7,14 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from povl.closed_loop.loop import ClosedLoop
+from povl.closed_loop.safety_measures import inverse_ttc
 from povl.plan import (
     FieldParams,
     MPCParams,
     MPCPlanner,
     VehicleParams,
     dynamics,
-    inverse_ttc,
     lane_field,
     linearised,
     rk4_step,
@@ -21,7 +22,6 @@ from povl.plan import (
     simulate,
     vehicle_field,
 )
-from povl.plan.closed_loop import ClosedLoop
 from povl.plan.mpc import paper_objective
 from povl.plan.safety import Others, leader_limit
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from povl.plan.collisions import FaultRule, at_fault, box_corners, boxes_overlap
+from povl.closed_loop.collisions import FaultRule, at_fault, box_corners, boxes_overlap
 from povl.plan.mpc import FAR, SafetyParams
 from povl.plan.safety import (
     GapRule,

@@ -8,14 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from povl.closed_loop.forecasters import GroundTruthForecaster, ModelForecaster, NoisyGroundTruthForecaster
+from povl.closed_loop.loop import ClosedLoop
+from povl.closed_loop.perception import Perceived, Perception, recorded_ego
+from povl.closed_loop.scenarios import RecordingScene, find_merge_scenarios, find_scenarios, load_scene
+from povl.closed_loop.world import Snapshot
 from povl.features import FeatureConfig, open_prepared
 from povl.models import KinematicPredictor
-from povl.plan.closed_loop import ClosedLoop
-from povl.plan.forecast import GroundTruthForecaster, ModelForecaster, NoisyGroundTruthForecaster
-from povl.plan.perception import Perceived, Perception, recorded_ego
-from povl.plan.scenarios import RecordingScene, find_merge_scenarios, find_scenarios, load_scene
-from povl.plan.study import DISTANCE_BINS_M, run_study
-from povl.plan.world import Snapshot
+from povl.study.runner import run_study
+from povl.study.summaries import DISTANCE_BINS_M
 from tests.conftest import run_povl
 
 

@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from povl.closed_loop.scenarios import find_scenarios, load_scene
 from povl.data import read_exid
 from povl.features import FeatureConfig, build_scenes, make_batch, open_prepared, prepare
 from povl.features.config import FEATURE_NAMES
 from povl.features.features import compute_features
 from povl.features.samples import sample_index
-from povl.plan.scenarios import find_scenarios, load_scene
 from povl.road import LANE_EXPECT_MERGING, LANE_MERGE, PATH_MAIN
 from povl.road.site import site_lanelets_from_description
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from povl.plan.study_tables import paired, wilson_interval
+from povl.study.comparisons import paired, wilson_interval
 
 
 def test_wilson_interval_matches_known_values_and_stays_open_at_zero_events() -> None:

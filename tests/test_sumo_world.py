@@ -9,14 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from povl.closed_loop.forecasters import GroundTruthForecaster, ModelForecaster
+from povl.closed_loop.loop import WORLD_POINTS, ClosedLoop, ClosedLoopParams
+from povl.closed_loop.scenarios import RecordingScene, find_merge_scenarios, load_scene
+from povl.closed_loop.sumo_world import SumoWorld, recording_spec
+from povl.closed_loop.world import ReplayWorld, Snapshot
 from povl.errors import PovlInputError
 from povl.features import FeatureConfig, open_prepared
 from povl.models import KinematicPredictor
-from povl.plan.closed_loop import WORLD_POINTS, ClosedLoop, ClosedLoopParams
-from povl.plan.forecast import GroundTruthForecaster, ModelForecaster
-from povl.plan.scenarios import RecordingScene, find_merge_scenarios, load_scene
-from povl.plan.sumo_world import SumoWorld, recording_spec
-from povl.plan.world import ReplayWorld, Snapshot
 from povl.road import MERGE_SLOT
 
 

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from povl.closed_loop.loop import ClosedLoopParams
+from povl.closed_loop.scenarios import find_merge_scenarios, load_scene
+from povl.closed_loop.sumo_world import SumoWorld, recording_spec
+from povl.closed_loop.world import ReplayWorld
 from povl.features import open_prepared, prepare
-from povl.plan.closed_loop import ClosedLoopParams
-from povl.plan.scenarios import find_merge_scenarios, load_scene
-from povl.plan.sumo_world import SumoWorld, recording_spec
-from povl.plan.world import ReplayWorld
 from povl.sim import RecordingSpec, generate_benchmark
 from povl.sim.traffic import CALIBRATED_DRIVERS, DriverMix, TrafficSpec
 

@@ -11,13 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from povl.closed_loop.forecasters import GroundTruthForecaster, ModelForecaster
+from povl.closed_loop.log_archive import write_log
+from povl.closed_loop.loop import ClosedLoop, ClosedLoopParams
+from povl.closed_loop.scenarios import find_merge_scenarios, load_scene
 from povl.data import read_recording
 from povl.features import FeatureConfig, open_prepared
 from povl.models import KinematicPredictor
-from povl.plan.closed_loop import ClosedLoop, ClosedLoopParams
-from povl.plan.forecast import GroundTruthForecaster, ModelForecaster
-from povl.plan.scenarios import find_merge_scenarios, load_scene
-from povl.plan.step_log import write_log
 from povl.view import build_view
 from tests.conftest import run_povl
 

@@ -409,9 +409,9 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, ki
          solver: str, sigma_factor: float, occlusion: bool, world: str, workers: int | None) -> None:
     """Closed-loop merging study on the test recordings with the MPC: Table II, closed-loop outcomes, paired
     differences with intervals, figures. Resumes from the per-scenario results in OUT/scenarios."""
-    from povl.plan.closed_loop import ClosedLoopParams
+    from povl.closed_loop.loop import ClosedLoopParams
     from povl.plan.mpc import MPCParams, SafetyParams
-    from povl.plan.study import run_study
+    from povl.study.runner import run_study
 
     try:
         offsets = tuple(int(v) for v in start_offsets.split(","))

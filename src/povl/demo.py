@@ -224,7 +224,7 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
     _stage(out, "evaluate", eval_key, [evaluation / "table.md", evaluation / "metrics.json"], do_evaluate, log)
 
     planning = out / "planning"
-    from povl.plan.closed_loop import ClosedLoopParams
+    from povl.closed_loop.loop import ClosedLoopParams
     from povl.plan.mpc import PLANNER_VERSION
 
     # the planner's settings and version are in the key: a changed planner replans
@@ -232,7 +232,7 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
                 "planner": PLANNER_VERSION, "params": asdict(ClosedLoopParams())}
 
     def do_plan() -> dict[str, Any]:
-        from povl.plan.study import run_study
+        from povl.study.runner import run_study
 
         metrics = run_study(config.prepared_dir, planning, checkpoint, None, config.plan_scenarios, config.workers,
                             log_steps=True)
@@ -245,7 +245,7 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
 
     def do_plan_sumo() -> dict[str, Any]:
         from povl.atomic import write_text_atomic
-        from povl.plan.study import run_study
+        from povl.study.runner import run_study
 
         try:
             metrics = run_study(config.prepared_dir, reactive, checkpoint, None, config.reactive_scenarios,

@@ -12,15 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Ellipse
 
-from povl.atomic import atomic_path
-
-
-def save_png(fig: plt.Figure, path: Path) -> None:
-    """Write ``fig`` to ``path`` atomically (creating its folder) and close it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
-    plt.close(fig)
+from povl.atomic import save_png
 
 
 def plot_rmse_vs_horizon(results: dict[str, Any], path: Path) -> None:

@@ -32,6 +32,9 @@ FEATURE_NAMES: tuple[str, ...] = (
     "left_lane_type",
     *(f"{sv}_exists" for sv in SURROUNDING_NAMES),
 )
+# positions of the ego kinematics in a feature row
+V_D, V_S = FEATURE_NAMES.index("lateral_velocity"), FEATURE_NAMES.index("longitudinal_velocity")
+A_D, A_S = FEATURE_NAMES.index("lateral_acceleration"), FEATURE_NAMES.index("longitudinal_acceleration")
 FEATURE_UNITS: tuple[str, ...] = ("m", "m/s", "m/s", "m/s^2", "m/s^2", *(["m"] * 20), "m", "type", "type",
                                   *(["flag"] * N_SURROUNDING))
 # column of the first (ds) of each surrounding slot's (ds, dd) pair, and of its existence flag

@@ -5,10 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from povl.features.config import FEATURE_NAMES
-
-V_D, V_S = FEATURE_NAMES.index("lateral_velocity"), FEATURE_NAMES.index("longitudinal_velocity")
-A_D, A_S = FEATURE_NAMES.index("lateral_acceleration"), FEATURE_NAMES.index("longitudinal_acceleration")
+from povl.features.config import A_D, A_S, V_D, V_S
 
 
 def constant_velocity(observation: NDArray[np.float32], horizon: int, dt: float) -> NDArray[np.float64]:

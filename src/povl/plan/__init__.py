@@ -1,7 +1,11 @@
-"""Motion planning: bicycle model, potential field, MPC and planning metrics."""
+"""The merge planner: bicycle model, potential field, MPC, safety rules and the merge decision.
+
+Usable on its own: :class:`MergePlanner` plans one step from a :class:`PlannerInput`; the simulated
+world around it is :mod:`povl.closed_loop`.
+"""
 
 from povl.plan.field import FieldParams, lane_field, road_field, vehicle_field
-from povl.plan.metrics import inverse_ttc, jerk
+from povl.plan.merge_planner import MergePlanner, MergePlannerParams, PlannerInput, PlannerOutput
 from povl.plan.mpc import MPCParams, MPCPlanner, PlanResult
 from povl.plan.vehicle import VehicleParams, dynamics, linearised, rk4_step, simulate
 
@@ -9,11 +13,13 @@ __all__ = [
     "FieldParams",
     "MPCParams",
     "MPCPlanner",
+    "MergePlanner",
+    "MergePlannerParams",
     "PlanResult",
+    "PlannerInput",
+    "PlannerOutput",
     "VehicleParams",
     "dynamics",
-    "inverse_ttc",
-    "jerk",
     "lane_field",
     "linearised",
     "rk4_step",

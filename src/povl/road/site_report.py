@@ -65,7 +65,7 @@ def summary_text(summary: dict[str, Any]) -> str:
 
 def plot_site(lanelet_map: Any, site: SiteLanelets | None, path: Path, title: str) -> None:
     """Draw every lanelet, coloured by its role, with the reference paths and each ramp's name."""
-    from povl.eval.figures import save_png
+    from povl.atomic import save_png
 
     fig, ax = plt.subplots(figsize=(12, 8))
     for ll in lanelet_map.laneletLayer:

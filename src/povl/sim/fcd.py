@@ -29,7 +29,7 @@ def simulation_options(
     ``remove_stuck_s`` [s]: a vehicle that has waited this long on a lane that ends on a fast road
     (SUMO's ``--time-to-teleport.highways``; the acceleration lane, a lane drop) is removed, where
     it would otherwise wait, blocking the lane beside it, for ever (a merge deadlock); nobody is
-    ever teleported. The co-simulation (:mod:`povl.plan.sumo_world`) starts SUMO with the same
+    ever teleported. The co-simulation (:mod:`povl.closed_loop.sumo_world`) starts SUMO with the same
     options, so that it re-simulates the recording exactly.
     """
     update = ["--step-method.ballistic", "true"] if ballistic else []

@@ -174,7 +174,7 @@ def _file_meta(path: Path) -> dict[str, Any]:
 
 
 def plan_layers(path: Path, recording: Recording, frame_step: int) -> list[dict[str, Any]]:
-    """The planning scenario of one per-step log (:mod:`povl.plan.step_log`), one layer per forecaster:
+    """The planning scenario of one per-step log (:mod:`povl.closed_loop.scenario_log`), one layer per forecaster:
     the EV's trace and box, its plan and the forecasts it used at each step, the step's metrics."""
     try:
         with np.load(path, allow_pickle=False) as archive:

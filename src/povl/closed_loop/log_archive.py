@@ -1,4 +1,4 @@
-"""The per-step log of a closed-loop scenario: what the world was, what was forecast and planned.
+"""The per-step log a study writes with ``--log-steps``: a float32 summary of each :class:`ScenarioTrace`.
 
 One compressed NumPy archive per scenario (``log/r<rec>_k<road>_t<track>_s<start>.npz``; read it
 with ``numpy.load(path, allow_pickle=False)``), keys ``<forecaster>/<name>``, with ``K`` closed-loop
@@ -29,16 +29,11 @@ from pathlib import Path
 import numpy as np
 
 from povl.atomic import atomic_path
-from povl.plan.closed_loop import ScenarioTrace
-from povl.plan.scenarios import RecordingScene, Scenario
+from povl.closed_loop.metrics import ScenarioTrace
+from povl.closed_loop.scenario_log import log_name
+from povl.closed_loop.scenarios import RecordingScene, Scenario
 
 LOG_VEHICLES = 12
-
-
-def log_name(scenario: Scenario) -> str:
-    """The scenario's file name in a study's ``log/`` folder."""
-    s = scenario
-    return f"r{s.recording_id}_k{s.road_key}_t{s.track_id}_s{s.start_step}.npz"
 
 
 def trace_arrays(trace: ScenarioTrace) -> dict[str, np.ndarray]:

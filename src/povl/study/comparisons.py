@@ -6,7 +6,7 @@ per scenario the difference of a metric between two forecasters, averaged over t
 with a 95 % interval from resampling scenarios (``BOOTSTRAP_DRAWS`` draws, seeded).
 
 Per-scenario metrics (one row of ``scenarios.csv``):
-- ``at_fault``: the EV's first contact was its fault (:func:`povl.plan.collisions.at_fault`);
+- ``at_fault``: the EV's first contact was its fault (:func:`povl.closed_loop.collisions.at_fault`);
 - ``min_ttc_s``: the smallest time to collision over the run (boxes at constant velocity, vehicles
   within 50 m; capped at the 5-s look-ahead, so "never on a collision course" counts as 5 s);
 - ``ttc_within_bound``: ``min_ttc_s`` >= 0.95 s (nuPlan's bound);

@@ -1,6 +1,6 @@
 """What the EV perceives: the vehicles within range, and itself, in an online scene.
 
-Every step the vehicles of the world (:mod:`povl.plan.world`) within ``perception_range`` (centre
+Every step the vehicles of the world (:mod:`povl.closed_loop.world`) within ``perception_range`` (centre
 distance) of the EV and the EV itself go into one :class:`~povl.online.OnlineScene` as a frame, exactly as a perception
 stack would hand them over; the features of every perceived vehicle are then computed from that
 scene, so their surrounding vehicles include the EV (and not the recorded vehicle it replaced). A
@@ -16,12 +16,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from povl.closed_loop.occlusion import visible
+from povl.closed_loop.scenarios import RecordingScene
+from povl.closed_loop.world import Snapshot
 from povl.features.config import FeatureConfig
 from povl.features.samples import Batch
 from povl.online import Frame, Observations, OnlineScene
-from povl.plan.occlusion import visible
-from povl.plan.scenarios import RecordingScene
-from povl.plan.world import Snapshot
 
 
 @dataclass
@@ -103,7 +103,7 @@ class Perception:
         ego_track: the replaced vehicle's track id, which the EV takes.
         ego_size: the EV's ``(length, width)`` [m].
         perception_range: centre distance [m] within which the EV perceives a vehicle.
-        occlusion: a vehicle hidden behind others (:mod:`povl.plan.occlusion`) is not perceived either.
+        occlusion: a vehicle hidden behind others (:mod:`povl.closed_loop.occlusion`) is not perceived either.
     """
 
     def __init__(self, scene: RecordingScene, config: FeatureConfig, ego_track: int, ego_size: tuple[float, float],

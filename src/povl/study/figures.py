@@ -12,12 +12,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from povl.eval.figures import save_png
-from povl.features import FeatureConfig, open_prepared
-from povl.plan.closed_loop import ClosedLoop, ClosedLoopParams, ScenarioTrace
+from povl.atomic import save_png
+from povl.closed_loop.forecasters import recorded_future
+from povl.closed_loop.loop import ClosedLoopParams, ScenarioTrace
+from povl.closed_loop.scenarios import RecordingScene, Scenario
 from povl.plan.field import lane_field, road_field, vehicle_field
-from povl.plan.forecast import recorded_future
-from povl.plan.scenarios import RecordingScene, Scenario, load_scene
 
 MARKS_STEPS = (0, 5, 10, 15, 20)  # 1-s marks at 5 Hz
 COLOURS = {"GT": "tab:green", "CV": "tab:orange", "POVL": "tab:blue"}
@@ -36,36 +35,12 @@ def pick_scenario(scenarios: Sequence[Scenario], outcomes: pd.DataFrame) -> Scen
     return scenarios[0]
 
 
-def plot_study_figures(prepared_dir: Path, checkpoint: Path | None, scenarios: Sequence[Scenario],
-                       outcomes: pd.DataFrame, out_dir: Path, params: ClosedLoopParams,
-                       cv_sigma: np.ndarray | None = None, world: str = "replay") -> None:
-    """Re-run the chosen scenario with every forecaster (recording the plans) in ``world`` and draw the
-    three figures."""
-    from povl.plan.study import make_forecasters
-    from povl.plan.world import ReplayWorld, World
-
-    manifest, recordings = open_prepared(prepared_dir)
-    config = FeatureConfig.from_json(manifest["config"])
-    scenario = pick_scenario(scenarios, outcomes)
-    records = {r["recording_id"]: r for r in manifest["recordings"]}
-    prepared = next(r for r in recordings if r.recording_id == scenario.recording_id)
-    scene = load_scene(prepared, records[scenario.recording_id], 1.0 / config.sample_rate_hz, scenario.road_key)
-    loop = ClosedLoop(params, config)
-    if world == "sumo":
-        from povl.plan.sumo_world import SumoWorld
-
-        vehicle = params.mpc.vehicle
-        the_world: World = SumoWorld.of_record(scene, records[scenario.recording_id], (vehicle.length, vehicle.width))
-    else:
-        the_world = ReplayWorld(scene)
-    try:
-        traces = {f.name: loop.run(scene, scenario, f, record=True, world=the_world)
-                  for f in make_forecasters(checkpoint, config, cv_sigma, ground_truth=world == "replay")}
-    finally:
-        the_world.close()
+def plot_study_figures(scene: RecordingScene, scenario: Scenario, traces: dict[str, ScenarioTrace], out_dir: Path,
+                       params: ClosedLoopParams) -> None:
+    """The three figures of ``scenario`` from its recorded traces (one per forecaster, drawn in order)."""
     plot_scenario(scene, scenario, traces, out_dir / "plan_scenario.png")
     plot_controls(traces, params.mpc.dt, out_dir / "plan_controls.png")
-    plot_potential_field(scene, scenario, traces, loop, out_dir / "potential_field.png")
+    plot_potential_field(scene, scenario, traces, params, out_dir / "potential_field.png")
 
 
 def _lane_lines(ax: plt.Axes, scene: RecordingScene, s_range: tuple[float, float]) -> None:
@@ -163,9 +138,9 @@ def plot_controls(traces: dict[str, ScenarioTrace], dt: float, path: Path) -> No
 
 
 def plot_potential_field(scene: RecordingScene, scenario: Scenario, traces: dict[str, ScenarioTrace],
-                         loop: ClosedLoop, path: Path) -> None:
+                         params: ClosedLoopParams, path: Path) -> None:
     """``V_r + V_l + sum V_o`` at the scenario's first step (obstacles at their current positions)."""
-    p = loop.params.mpc
+    p = params.mpc
     road = scene.road
     trace = next(iter(traces.values()))
     x0 = trace.states[0]

@@ -10,19 +10,21 @@ paths' headings differ by a few degrees where they meet).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from povl.closed_loop.perception import Perceived
+from povl.closed_loop.scenarios import RecordingScene
+from povl.closed_loop.world import NO_ROW
 from povl.errors import PovlInputError
 from povl.features.config import FeatureConfig
 from povl.features.samples import Batch
 from povl.models import KinematicPredictor, Predictor
-from povl.plan.perception import Perceived
-from povl.plan.scenarios import RecordingScene
-from povl.plan.world import NO_ROW
 
 
 @dataclass
@@ -141,3 +143,39 @@ class ModelForecaster:
                 x, y = scene.road.path(path_id).to_cartesian(s[rows], d[rows])
                 s[rows], d[rows] = scene.road.main_path.to_frenet(x, y)
         return np.stack([s, d], axis=2)
+
+
+def cv_error_scale(recordings: Sequence[Any], config: FeatureConfig, seed: int = 0) -> NDArray[np.float64] | None:
+    """``(H, 2)`` constant velocity's per-step error scale [m] on the train split (``None`` without one)."""
+    from povl.eval.evaluate import calibration_batch
+    from povl.models import KinematicPredictor
+
+    calib = calibration_batch(list(recordings), config, seed)
+    if calib is None:
+        return None
+    cv = KinematicPredictor("cv", config.horizon, 1.0 / config.sample_rate_hz)
+    cv.calibrate(calib)
+    return cv.sigma
+
+
+def make_forecasters(checkpoint: Path | None, config: FeatureConfig, cv_sigma: NDArray[np.float64] | None = None,
+                     fixed_checkpoint: Path | None = None, noise_levels: Sequence[float] = (),
+                     ground_truth: bool = True) -> list[Forecaster]:
+    """GT, GT with Gaussian noise of each of ``noise_levels`` [m] (only with ``ground_truth``: a reactive
+    world has none), CV (with the per-step error scale ``cv_sigma``, :func:`cv_error_scale`; unit
+    without), POVL given a checkpoint, and the fixed-length transformer given ``fixed_checkpoint``
+    (``FL``: CV until a vehicle has been observed for 15 steps). Vehicles observed once get CV."""
+    from povl.models import KinematicPredictor, NeuralPredictor, load_checkpoint
+
+    cv = KinematicPredictor("cv", config.horizon, 1.0 / config.sample_rate_hz, sigma=cv_sigma)
+    out: list[Forecaster] = [GroundTruthForecaster(config.horizon)] if ground_truth else []
+    out += [NoisyGroundTruthForecaster(config.horizon, level) for level in noise_levels] if ground_truth else []
+    out.append(ModelForecaster(cv, config, fallback=cv))
+    if checkpoint is not None:
+        model, _ = load_checkpoint(checkpoint)
+        out.append(ModelForecaster(NeuralPredictor(model, name="POVL"), config, fallback=cv))
+    if fixed_checkpoint is not None:
+        model, _ = load_checkpoint(fixed_checkpoint)
+        out.append(ModelForecaster(NeuralPredictor(model, name="FL"), config, min_length=config.max_observation,
+                                   fallback=cv))
+    return out

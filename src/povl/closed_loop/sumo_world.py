@@ -32,9 +32,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from povl.closed_loop.scenarios import RecordingScene, Scenario
+from povl.closed_loop.world import NO_ROW, Snapshot
 from povl.errors import PovlInputError, SimulationError
-from povl.plan.scenarios import RecordingScene, Scenario
-from povl.plan.world import NO_ROW, Snapshot
 from povl.sim.benchmark import GENERATOR_VERSION, MANIFEST
 from povl.sim.fcd import simulation_options
 from povl.sim.generate import STUCK_REMOVAL_S, RecordingSpec, site_files, site_map_of

@@ -5,7 +5,7 @@ plans, and hands the world the EV's motion over the step. Two worlds share that 
 
 - :class:`ReplayWorld`: the others replay their recording and never react (the recorded future
   exists, so the ground-truth forecaster is defined);
-- :class:`povl.plan.sumo_world.SumoWorld`: SUMO's drivers, co-simulated through libsumo, react to
+- :class:`povl.closed_loop.sumo_world.SumoWorld`: SUMO's drivers, co-simulated through libsumo, react to
   the EV (the recorded future is not theirs any more: no ground truth).
 
 Before the scenario's start a world runs ``history`` warm-up steps in which the replaced vehicle
@@ -21,8 +21,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from povl.models.baselines import V_D, V_S
-from povl.plan.scenarios import RecordingScene, Scenario
+from povl.closed_loop.scenarios import RecordingScene, Scenario
+from povl.features.config import V_D, V_S
 
 NO_ROW = -1  # a vehicle of a reactive world has no row in the recording
 

@@ -1,0 +1,237 @@
+"""The closed-loop metrics of one scenario, computed after the run from its :class:`ScenarioLog`.
+
+Per step, against the world's vehicles after the step: bounding-box clearance, contact (oriented
+boxes) and whose fault it is (:mod:`povl.closed_loop.collisions`), the largest iTTC and the smallest
+time to collision over the vehicles within ``ittc_range``, the nearest such vehicle's distance to the
+step's planned trajectory, and whether the EV's centre left the road. Per scenario: the merge and
+its step, the commit step and whether a relevant vehicle had been observed only recently then, the
+lag vehicle's time gap at the start, and what the recorded driver did in the same steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from povl.closed_loop.collisions import at_fault, box_corners, boxes_overlap
+from povl.closed_loop.params import ClosedLoopParams
+from povl.closed_loop.safety_measures import distance_to_polyline, inverse_ttc, time_to_collision
+from povl.closed_loop.scenario_log import ScenarioLog
+from povl.closed_loop.scenarios import RecordingScene, Scenario
+from povl.closed_loop.world import Snapshot
+from povl.plan.merge_planner import time_in_lane_s
+from povl.road import MERGE_SLOT, RoadModel
+
+PLAN_SANE_M = 1e6  # [m] planned positions beyond this are a diverged solve's, not a trajectory
+DENSITY_WINDOW_M = 100.0  # |s| window [m] around the EV's start in which main lane 1's density is counted
+
+
+@dataclass
+class ScenarioTrace:
+    """What happened in one scenario; per-step arrays have one entry per closed-loop step ``k``.
+
+    Attributes:
+        states: ``(K + 1, 6)`` EV states ``[s, u, d, v, psi, psi_dot]`` from the start [m, m/s, rad].
+        controls: ``(K, 2)`` applied force [N] and steering [rad].
+        solved: ``(K,)`` whether the MPC converged; failsafe: ``(K,)`` whether the fail-safe acted.
+        slack: ``(K, 3)`` largest leader, lag and road slack of the step's plan [m].
+        solve_time_s, plan_time_s: ``(K,)`` wall time of the solver and of the whole ``plan()`` call.
+        clearance: ``(K,)`` smallest bounding-box gap [m] to another vehicle after the step (inf: none).
+        ittc: ``(K,)`` largest iTTC [1/s] over vehicles within ``ittc_range`` after the step.
+        jerk: ``(K,)`` |longitudinal jerk| [m/s^3] (NaN at ``k = 0``).
+        collision: ``(K,)`` the EV's box overlaps another vehicle's after the step.
+        at_fault: ``(K,)`` that contact is the EV's fault (:func:`~povl.closed_loop.collisions.at_fault`).
+        off_road: ``(K,)`` EV centre beyond the road's right or left boundary after the step.
+        merged: EV ends in a main lane; merge_step: first step after which it is there (-1: never).
+        recorded_merged: the replaced vehicle was in a main lane within the same steps.
+        density: main lane 1's vehicles per km within ``DENSITY_WINDOW_M`` of the EV at the start.
+        plans, predictions, perceived: per step, the planned states ``(H + 1, 6)``, the perceived
+            vehicles' predictions ``(M, H, 2)`` and the vehicles themselves (kept when ``record`` is set).
+        ttc: ``(K,)`` smallest time to collision [s] after the step (inf: none within the bound).
+        plan_distance: ``(K,)`` distance [m] of the nearest nearby vehicle to the step's planned trajectory.
+        commit_step: the step at which the EV committed to the target lane (-1: never).
+        recently_observed: at that step a relevant vehicle (own-lane leader, target-lane leader or lag
+            vehicle) had been observed for less than ``recent_s``.
+        lag_gap_s: time gap [s] of main lane 1's nearest vehicle behind the EV at the start (inf: none).
+        world: the world's name (``replay``, ``sumo``).
+    """
+
+    scenario: Scenario
+    forecaster: str
+    states: NDArray[np.float64]
+    controls: NDArray[np.float64]
+    solved: NDArray[np.bool_]
+    failsafe: NDArray[np.bool_]
+    slack: NDArray[np.float64]
+    solve_time_s: NDArray[np.float64]
+    plan_time_s: NDArray[np.float64]
+    clearance: NDArray[np.float64]
+    ittc: NDArray[np.float64]
+    jerk: NDArray[np.float64]
+    collision: NDArray[np.bool_]
+    at_fault: NDArray[np.bool_]
+    off_road: NDArray[np.bool_]
+    merged: bool
+    merge_step: int
+    recorded_merged: bool
+    density: float
+    plans: list[NDArray[np.float64]] = field(default_factory=list)
+    predictions: list[NDArray[np.float64]] = field(default_factory=list)
+    perceived: list[Snapshot] = field(default_factory=list)
+    ttc: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    plan_distance: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    commit_step: int = -1
+    recently_observed: bool = False
+    lag_gap_s: float = np.inf
+    world: str = "replay"
+
+
+def ego_velocity(state: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Planning-frame velocity ``(..., 2)`` [m/s] of EV states ``(..., 6)``."""
+    u, v, psi = state[..., 1], state[..., 3], state[..., 4]
+    return np.stack([u * np.cos(psi) - v * np.sin(psi), u * np.sin(psi) + v * np.cos(psi)], axis=-1)
+
+
+def trace_of(log: ScenarioLog, scene: RecordingScene, params: ClosedLoopParams, record: bool = False
+             ) -> ScenarioTrace:
+    """The metrics of ``log`` (a run on ``scene`` with ``params``); with ``record`` the trace also keeps
+    the per-step plans, forecasts and perceived vehicles."""
+    dt, road = params.mpc.dt, scene.road
+    states = np.array(log.states)
+    slots = road.slot_of(states[:, 0], states[:, 2]).astype(int)
+    results = [r.planned.result for r in log.steps]
+    clearance, collision, fault, ittc, ttc, distance, off_road = [], [], [], [], [], [], []
+    for k, record_k in enumerate(log.steps):
+        x, after = states[k + 1], record_k.after
+        gap, hit, blame = _contact(params, after, x, time_in_lane_s(slots[: k + 2], dt))
+        clearance.append(gap)
+        collision.append(hit)
+        fault.append(blame)
+        close = after.take(np.flatnonzero(np.hypot(after.s - x[0], after.d - x[2]) <= params.ittc_range))
+        ittc.append(_ittc(close, x))
+        ttc.append(_ttc(params, close, x))
+        distance.append(_plan_distance(close, x, record_k.planned.result.states))
+        off_road.append(bool(x[2] < road.boundary_d(0, x[:1])[0] or x[2] > road.boundary_d(road.n_slots, x[:1])[0]))
+    accel = np.diff(states[:, 1]) / dt
+    jerk = np.concatenate([[np.nan], np.abs(np.diff(accel)) / dt]) if len(accel) else np.zeros(0)
+    in_main = slots[1:] > MERGE_SLOT
+    committed = [k for k, r in enumerate(log.steps) if r.planned.committed]
+    commit_step = committed[0] if committed else -1
+    recent = commit_step >= 0 and _recently_observed(params, road, log, commit_step)
+    first = log.steps[0] if log.steps else None
+    lag_gap = np.inf if first is None else _lag_gap_s(road, first.perceived, float(states[0, 0]),
+                                                      params.mpc.vehicle.length)
+    return ScenarioTrace(
+        log.scenario, log.forecaster, states, log.controls,
+        np.array([r.solved for r in results], bool), np.array([r.failsafe for r in results], bool),
+        np.array([r.slack_m for r in results]).reshape(-1, 3),
+        np.array([r.solve_time_s for r in results]), np.array([r.plan_time_s for r in results]),
+        np.array(clearance), np.array(ittc), jerk, np.array(collision, bool), np.array(fault, bool),
+        np.array(off_road, bool), bool(slots[-1] > MERGE_SLOT), int(np.argmax(in_main)) if in_main.any() else -1,
+        recorded_merge(scene, log.scenario, len(results)), density_at_start(scene, log.scenario),
+        [r.planned.result.states for r in log.steps] if record else [],
+        [r.forecast for r in log.steps] if record else [],
+        [r.perceived for r in log.steps] if record else [],
+        np.array(ttc), np.array(distance), commit_step, bool(recent), lag_gap, log.world,
+    )
+
+
+def _contact(params: ClosedLoopParams, after: Snapshot, x: NDArray[np.float64], in_lane_s: float
+             ) -> tuple[float, bool, bool]:
+    """Clearance [m], contact and the EV's fault after a step, against the others ``after`` it; the EV
+    has kept its lane for ``in_lane_s`` [s]."""
+    vehicle = params.mpc.vehicle
+    if len(after) == 0:
+        return np.inf, False, False
+    gap_s = np.abs(after.s - x[0]) - 0.5 * (after.length + vehicle.length)
+    gap_d = np.abs(after.d - x[2]) - 0.5 * (after.width + vehicle.width)
+    gap = np.hypot(np.maximum(gap_s, 0.0), np.maximum(gap_d, 0.0))  # boxes aligned with the road
+    near = after.take(np.flatnonzero(gap < 1.0))
+    if len(near) == 0:
+        return float(gap.min()), False, False
+    ego = box_corners(x[:1], x[2:3], x[4:5], np.array([vehicle.length]), np.array([vehicle.width]))[0]
+    hit = boxes_overlap(ego, box_corners(near.s, near.d, near.heading, near.length, near.width))
+    if not hit.any():
+        return float(gap.min()), False, False
+    lateral = float(ego_velocity(x)[1])
+    blame = at_fault(params.fault, float(x[0]), float(x[2]), vehicle.length, float(x[1]), lateral, in_lane_s,
+                     near.s[hit], near.d[hit])
+    return float(gap.min()), True, blame
+
+
+def _ittc(close: Snapshot, x: NDArray[np.float64]) -> float:
+    """Largest iTTC [1/s] over the nearby vehicles ``close`` (0 without any)."""
+    if len(close) == 0:
+        return 0.0
+    itt = inverse_ttc(np.array([x[0], x[2]]), ego_velocity(x), np.stack([close.s, close.d], axis=1),
+                      np.stack([close.vs, close.vd], axis=1))
+    return float(itt.max())
+
+
+def _ttc(params: ClosedLoopParams, close: Snapshot, x: NDArray[np.float64]) -> float:
+    """Smallest time to collision [s] over the nearby vehicles ``close``: both at constant velocity,
+    boxes aligned with the road (inf: no contact within ``ttc_horizon_s``)."""
+    vehicle = params.mpc.vehicle
+    if len(close) == 0:
+        return np.inf
+    v = ego_velocity(x)
+    ttc = time_to_collision(close.s - x[0], close.d - x[2], close.vs - v[0], close.vd - v[1],
+                            0.5 * (close.length + vehicle.length), 0.5 * (close.width + vehicle.width),
+                            params.ttc_horizon_s)
+    return float(ttc.min())
+
+
+def _plan_distance(close: Snapshot, x: NDArray[np.float64], plan: NDArray[np.float64]) -> float:
+    """Distance [m] from the EV's planned trajectory ``(H + 1, 6)`` to the nearest of ``close`` (inf: none)."""
+    if len(close) == 0:
+        return np.inf
+    points = np.stack([close.s, close.d], axis=1)
+    path = plan[:, [0, 2]]
+    path = path[(np.abs(path) < PLAN_SANE_M).all(axis=1)]  # a diverged solve's plan is no trajectory
+    return float(distance_to_polyline(points, path if len(path) else x[None, [0, 2]]).min())
+
+
+def _recently_observed(params: ClosedLoopParams, road: RoadModel, log: ScenarioLog, step: int) -> bool:
+    """Whether at ``step`` the own-lane leader, the target lane's leader or its lag vehicle had been
+    observed for less than ``recent_s`` [s]."""
+    record, s_ev = log.steps[step], float(log.states[step][0])
+    seen = record.perceived
+    slot = road.slot_of(seen.s, seen.d)
+    recent = record.observed_steps < round(params.recent_s / params.mpc.dt)
+    ahead, behind = seen.s > s_ev, seen.s <= s_ev
+    picks = []
+    for lane, side in ((record.planned.ev_slot, ahead), (MERGE_SLOT + 1, ahead), (MERGE_SLOT + 1, behind)):
+        rows = np.flatnonzero((slot == lane) & side)
+        if len(rows):
+            picks.append(rows[np.argmin(np.abs(seen.s[rows] - s_ev))])
+    return bool(len(picks) and recent[picks].any())
+
+
+def _lag_gap_s(road: RoadModel, seen: Snapshot, s_ev: float, ev_length: float) -> float:
+    """Time gap [s] of main lane 1's nearest perceived vehicle behind the EV at its speed (inf: none)."""
+    slot = road.slot_of(seen.s, seen.d)
+    rows = np.flatnonzero((slot == MERGE_SLOT + 1) & (seen.s <= s_ev))
+    if not len(rows):
+        return np.inf
+    lag = rows[np.argmax(seen.s[rows])]
+    gap = s_ev - seen.s[lag] - 0.5 * (ev_length + seen.length[lag])
+    return float(max(gap, 0.0) / max(float(seen.vs[lag]), 0.1))
+
+
+def recorded_merge(scene: RecordingScene, scenario: Scenario, steps: int) -> bool:
+    """Whether the recorded vehicle was in a main lane within ``steps`` steps of the start."""
+    segment = np.asarray(scene.arrays["segment"])
+    rows = np.arange(scenario.start_row + 1, min(scenario.start_row + steps + 1, len(segment)))
+    rows = rows[segment[rows] == segment[scenario.start_row]]
+    return bool((scene.road.slot_of(scene.s[rows], scene.d[rows]) > MERGE_SLOT).any())
+
+
+def density_at_start(scene: RecordingScene, scenario: Scenario) -> float:
+    """Main lane 1's vehicles per km within ``DENSITY_WINDOW_M`` of the EV at the start."""
+    rows = scene.rows_at(scenario.start_step)
+    s0 = scene.s[scenario.start_row]
+    near = rows[np.abs(scene.s[rows] - s0) <= DENSITY_WINDOW_M]
+    count = int((scene.road.slot_of(scene.s[near], scene.d[near]) == MERGE_SLOT + 1).sum())
+    return count / (2.0 * DENSITY_WINDOW_M / 1000.0)

@@ -1,0 +1,206 @@
+"""The merge planner: from what the EV perceives and forecasts to the decision and the MPC's plan.
+
+One :class:`MergePlanner` drives one EV through one merge at a time (:meth:`MergePlanner.reset` per
+scenario, then one :meth:`MergePlanner.plan` per 0.2-s step); it needs no world, only a
+:class:`PlannerInput` per step. Each step it
+
+1. decides whether the EV is committed to the target lane (main lane 1): committed once its centre
+   is there; given up while still in its own lane when the previous plan needed more lag slack than
+   ``gap.abort_lag_slack`` (the gap closed); otherwise the gap acceptance decides
+   (:func:`~povl.plan.safety.gap_accepted`, along the 5-s merge profile);
+2. picks the target slot and its centre line, the EV's lateral corridor, and during a lane change
+   (and for ``cut_in_s`` after its centre enters the target lane) the lag limit;
+3. treats the acceleration lane's end as a standing obstacle while the EV is on it and not committed;
+4. hands the ``mpc.max_obstacles`` nearest vehicles within ``obstacle_range`` to the MPC's field and
+   every perceived vehicle to the leader and lag limits, and plans.
+
+All in the main carriageway's Frenet frame (``s`` along, ``d`` to the left [m]).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from povl.plan.mpc import MPCParams, MPCPlanner, PlanResult
+from povl.plan.safety import (
+    GapRule,
+    Others,
+    corridor_of,
+    gap_accepted,
+    lag_limit,
+    leader_limit,
+    merge_profile,
+    predicted_speed,
+    target_speed,
+)
+from povl.road import MERGE_SLOT, RoadModel
+
+LANE_END_RESOLUTION_M = 0.5  # [m] sampling of the acceleration lane's width
+
+
+@dataclass(frozen=True)
+class MergePlannerParams:
+    """The merge planner's settings.
+
+    Attributes:
+        obstacle_range: centre distance [m] within which a vehicle enters the MPC's field (the
+            ``mpc.max_obstacles`` nearest of them).
+        cut_in_s: [s] after the EV's centre enters the target lane its lane change still counts (the
+            lag limit holds).
+        gap: gap acceptance and target speed; mpc: the MPC's parameters.
+    """
+
+    obstacle_range: float = 80.0
+    cut_in_s: float = 2.0
+    gap: GapRule = field(default_factory=GapRule)
+    mpc: MPCParams = field(default_factory=MPCParams)
+
+
+@dataclass(frozen=True)
+class PlannerInput:
+    """What the planner is given at one step; ``M`` perceived vehicles, nearest first.
+
+    Attributes:
+        state: ``(6,)`` EV state ``[s, u, d, v, psi, psi_dot]`` [m, m/s, rad, rad/s].
+        previous_control: ``(2,)`` the input applied over the last step: force [N], steering [rad].
+        s, d: ``(M,)`` the perceived vehicles' positions now [m].
+        length, width: ``(M,)`` their size [m].
+        positions: ``(M, H, 2)`` their forecast ``(s, d)`` [m] at horizon steps 1..H.
+        sigma: ``(M, H, 2)`` the forecast's standard deviations [m].
+    """
+
+    state: NDArray[np.float64]
+    previous_control: NDArray[np.float64]
+    s: NDArray[np.float64]
+    d: NDArray[np.float64]
+    length: NDArray[np.float64]
+    width: NDArray[np.float64]
+    positions: NDArray[np.float64]
+    sigma: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PlannerOutput:
+    """The planner's decision and plan at one step.
+
+    Attributes:
+        result: the MPC's result (its ``control`` is the input to apply now).
+        committed: the EV goes for the target lane; changing: it is changing lanes (the lag limit holds).
+        target_slot: the lane slot it keeps to or changes into; ev_slot: the slot of its centre now.
+        signal_left: its left blinker is on (changing lanes, centre still in its own lane).
+    """
+
+    result: PlanResult
+    committed: bool
+    changing: bool
+    target_slot: int
+    ev_slot: int
+    signal_left: bool
+
+
+def lane_end_s(road: RoadModel, ramp: str, ev_width: float, margin: float) -> float:
+    """``s`` [m] where the acceleration lane of ``ramp`` stops being wide enough for the EV: its last
+    point at least the EV's width plus ``margin`` on each side wide (a lane that tapers to nothing
+    ends, for the EV, where its body would start to stick out). A ramp without a lane range of that
+    name: the first joining ramp with one."""
+    ramps = [r for r in road.ramps if r.name == ramp and r.lane_range is not None]
+    if not ramps:
+        ramps = [r for r in road.ramps if r.joins and r.lane_range is not None]
+    start, end = ramps[0].lane_range  # type: ignore[misc]
+    s = np.linspace(start, end, max(int((end - start) / LANE_END_RESOLUTION_M), 2))
+    width = road.boundary_d(MERGE_SLOT + 1, s) - road.boundary_d(MERGE_SLOT, s)
+    wide = np.flatnonzero(width >= ev_width + 2.0 * margin)
+    return float(s[wide[-1]]) if len(wide) else float(end)
+
+
+class MergePlanner:
+    """The EV's merge decision and MPC, with the state they carry from step to step."""
+
+    def __init__(self, params: MergePlannerParams | None = None) -> None:
+        self.params = params or MergePlannerParams()
+        self.mpc = MPCPlanner(self.params.mpc)
+        self._road: RoadModel | None = None
+        self.lane_end = np.inf
+        self._slots: list[int] = []
+        self._committed = False
+        self._last: PlanResult | None = None
+
+    def reset(self, road: RoadModel, ramp: str) -> None:
+        """Start a new merge on ``road`` from the acceleration lane of ``ramp``."""
+        self._road = road
+        self.lane_end = lane_end_s(road, ramp, self.params.mpc.vehicle.width, self.params.gap.corridor_margin)
+        self.mpc.reset()
+        self._slots, self._committed, self._last = [], False, None
+
+    def others(self, given: PlannerInput) -> Others:
+        """The perceived vehicles as the safety rules take them."""
+        road = self._require_road()
+        return Others(given.s, given.d, given.positions, given.sigma,
+                      predicted_speed(given.s, given.positions, self.params.mpc.dt), given.length, given.width,
+                      road.slot_of(given.positions[..., 0], given.positions[..., 1]))
+
+    def time_in_lane_s(self) -> float:
+        """Seconds since the EV's centre last changed slot (inf when it has not since :meth:`reset`)."""
+        return time_in_lane_s(self._slots, self.params.mpc.dt)
+
+    def plan(self, given: PlannerInput) -> PlannerOutput:
+        """Decide and plan one step from ``given``."""
+        p, road = self.params, self._require_road()
+        mpc, vehicle, x = p.mpc, p.mpc.vehicle, given.state
+        self._slots.append(int(road.slot_of(x[:1], x[2:3])[0]))
+        others = self.others(given)
+        s_ahead = self.mpc.expected_longitudinal(x)
+        ev_slot = self._slots[-1]
+        aborted = False
+        if ev_slot > MERGE_SLOT:
+            self._committed = True
+        elif self._committed and self._last is not None and self._last.slack_m[1] > p.gap.abort_lag_slack:
+            self._committed, aborted = False, True  # the gap closed before the EV's centre left its lane
+        if not self._committed and not aborted and ev_slot <= MERGE_SLOT:
+            lane_speed = target_speed(others, x[0], float(x[1]), vehicle.length, None, MERGE_SLOT + 1, None, p.gap)
+            manoeuvre = merge_profile(float(x[0]), float(x[1]), lane_speed, p.gap.merge_accel, mpc.dt, mpc.horizon)
+            self._committed = gap_accepted(others, x[0], manoeuvre, vehicle.length, MERGE_SLOT + 1, p.gap,
+                                           mpc.safety, mpc.sigma_factor, mpc.dt)
+        committed = self._committed
+        target_slot = MERGE_SLOT + 1 if committed else MERGE_SLOT
+        s0 = np.array([x[0]])
+        target_y = float(0.5 * (road.boundary_d(target_slot, s0) + road.boundary_d(target_slot + 1, s0))[0])
+        corridor = corridor_of(float(x[2]), target_y, vehicle.width, p.gap.corridor_margin)
+        before_end = self.lane_end if (ev_slot == MERGE_SLOT and not committed) else None
+        lead = leader_limit(others, x[0], vehicle.length, corridor, mpc.safety, mpc.sigma_factor)
+        if before_end is not None:  # the lane's end is a standing obstacle
+            lead = np.minimum(lead, before_end - p.gap.end_margin - 0.5 * vehicle.length)
+        changing = committed and (ev_slot == MERGE_SLOT or self.time_in_lane_s() < p.cut_in_s)
+        lag = lag_limit(others, x[0], vehicle.length, target_slot, mpc.safety, mpc.sigma_factor) if changing else None
+        speed = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, target_slot, before_end, p.gap)
+        field_rows = np.flatnonzero(np.hypot(others.s_now - x[0], others.d_now - x[2]) <= p.obstacle_range)
+        field_rows = field_rows[: mpc.max_obstacles]
+        bounds = np.stack([road.boundary_d(0, s_ahead), road.boundary_d(road.n_slots, s_ahead)], axis=1)
+        # the EV keeps to its lane, and during a lane change to its lane and the target lane
+        low, high = (MERGE_SLOT, max(ev_slot, target_slot)) if changing else (ev_slot, ev_slot)
+        low, high = max(low, 0), min(high, road.n_slots - 1)
+        lanes = np.stack([road.boundary_d(low, s_ahead), road.boundary_d(high + 1, s_ahead)], axis=1)
+        markings = [float(road.boundary_d(i, s0)[0]) for i in range(1, road.n_slots)]
+        result = self.mpc.plan(
+            x, given.previous_control, given.positions[field_rows], markings, bounds, target_y, speed,
+            np.stack([others.length, others.width], axis=1)[field_rows], given.sigma[field_rows],
+            road.main_path.curvature_at, lead, lag, changing, lanes,
+        )
+        self._last = result
+        return PlannerOutput(result, committed, changing, target_slot, ev_slot,
+                             bool(changing and ev_slot <= MERGE_SLOT))
+
+    def _require_road(self) -> RoadModel:
+        if self._road is None:
+            raise RuntimeError("reset() the planner before planning")
+        return self._road
+
+
+def time_in_lane_s(slots: list[int] | NDArray[np.int64], dt: float) -> float:
+    """Seconds since the last change of ``slots`` (one lane slot per step, the last one now; inf when
+    they never change)."""
+    changes = np.flatnonzero(np.diff(slots) != 0)
+    return (len(slots) - 2 - int(changes[-1])) * dt if len(changes) else np.inf

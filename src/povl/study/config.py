@@ -1,0 +1,92 @@
+"""One planning study's settings, validated once; they make the key of its stored results."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from povl.closed_loop.params import ClosedLoopParams
+from povl.errors import PovlInputError
+from povl.plan.mpc import PLANNER_VERSION
+
+WORLDS = ("replay", "sumo")
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """What ``povl plan`` and the demo's planning stage run.
+
+    Attributes:
+        prepared_dir: the prepared samples (``povl prepare``) whose test recordings give the scenarios.
+        checkpoint: the POVL checkpoint planned with beside GT and CV (``None``: none).
+        fixed_checkpoint: a fixed-length (15-step) checkpoint planned with as ``FL``.
+        start_offsets: ``None``: the merge-containing scenarios; else the paper's 5-s ones from each of
+            these start steps (5 Hz) after a merging vehicle's first acceleration-lane step.
+        max_scenarios: at most this many scenarios, spread evenly over all of them (``None``: all).
+        noise_levels: GT displaced by Gaussian noise of each of these [m] (the sensitivity check).
+        world: ``replay`` or ``sumo`` (:mod:`povl.closed_loop.sumo_world`; no ground truth there).
+        log_steps: write every scenario's per-step log; figures: draw the study's figures.
+        params: the closed loop's and planner's settings.
+    """
+
+    prepared_dir: Path
+    checkpoint: Path | None = None
+    fixed_checkpoint: Path | None = None
+    start_offsets: tuple[int, ...] | None = None
+    max_scenarios: int | None = None
+    noise_levels: tuple[float, ...] = ()
+    world: str = "replay"
+    log_steps: bool = False
+    figures: bool = True
+    params: ClosedLoopParams = field(default_factory=ClosedLoopParams)
+
+    def __post_init__(self) -> None:
+        if self.world not in WORLDS:
+            raise PovlInputError(f"unknown world {self.world!r}: one of {', '.join(WORLDS)}")
+        if self.world != "replay" and self.noise_levels:
+            raise PovlInputError("the sensitivity check needs ground truth, which only the replay world has")
+        if self.max_scenarios is not None and self.max_scenarios < 1:
+            raise PovlInputError(f"max_scenarios must be at least 1, got {self.max_scenarios}")
+        if self.start_offsets is not None and any(offset < 0 for offset in self.start_offsets):
+            raise PovlInputError("start offsets must not be negative")
+
+    @property
+    def scenario_kind(self) -> str:
+        """``merge`` or ``paper``."""
+        return "merge" if self.start_offsets is None else "paper"
+
+    def check_checkpoints(self, manifest: dict[str, Any]) -> None:
+        """Load each checkpoint once here, so that a corrupt or mismatched one fails in one line, not in
+        a worker."""
+        from povl.models import load_checkpoint, require_matching_features
+
+        for folder in (self.checkpoint, self.fixed_checkpoint):
+            if folder is not None:
+                if not (Path(folder) / "config.json").is_file():
+                    raise PovlInputError(f"{folder}: not a checkpoint folder (no config.json)")
+                _, meta = load_checkpoint(folder)
+                require_matching_features(meta, manifest, folder)
+
+    def store_settings(self, manifest: dict[str, Any]) -> dict[str, Any]:
+        """The settings a stored scenario result is valid for (hashed into the store key; keys kept as
+        they were when the results were first stored, so that older study folders resume)."""
+        stored_params = asdict(self.params)
+        if not self.params.occlusion:  # results stored before the occlusion model existed stay valid
+            stored_params.pop("occlusion")
+        return {
+            "params": stored_params, "checkpoint": str(self.checkpoint), "fixed": str(self.fixed_checkpoint),
+            "noise": list(self.noise_levels),
+            "offsets": None if self.start_offsets is None else list(self.start_offsets),
+            "planner": PLANNER_VERSION, "data": [r["key"] for r in manifest["recordings"]],
+            **({"world": self.world} if self.world != "replay" else {}),  # replay results predate worlds
+        }
+
+    def to_json(self) -> dict[str, Any]:
+        """The settings as JSON (written beside the study's outputs)."""
+        out = asdict(self)
+        for name in ("prepared_dir", "checkpoint", "fixed_checkpoint"):
+            out[name] = None if out[name] is None else str(out[name])
+        out["start_offsets"] = None if self.start_offsets is None else list(self.start_offsets)
+        out["noise_levels"] = list(self.noise_levels)
+        return out

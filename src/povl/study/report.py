@@ -1,0 +1,109 @@
+"""The study's Markdown report (``table.md``) from its metrics."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from povl.study.comparisons import PAIRED_METRICS
+from povl.study.summaries import METRICS
+
+
+def _fmt(value: Any, digits: int = 3) -> str:
+    return "–" if value is None or (isinstance(value, float) and not np.isfinite(value)) else f"{value:.{digits}f}"
+
+
+def _markdown(rows: Sequence[dict[str, Any]], keys: Sequence[str], digits: int = 2) -> list[str]:
+    """A Markdown table of ``rows`` with the columns ``keys``."""
+    out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    for row in rows:
+        out.append("| " + " | ".join(_fmt(row[k], digits) if isinstance(row[k], float) else str(row[k])
+                                     for k in keys) + " |")
+    return out
+
+
+def _interval(result: dict[str, Any], digits: int = 3) -> str:
+    lo, hi = result["ci95"]
+    return "–" if not np.isfinite(result["mean"]) else \
+        f"{result['mean']:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]"
+
+
+def markdown_tables(metrics: dict[str, Any]) -> str:
+    """Table II, the closed-loop outcomes, the paired differences, the sensitivity check and the
+    merges per density stratum, as Markdown."""
+    names = metrics["forecasters"]
+    has_gain = "CV" in names and "POVL" in names
+    head = ["plan distance <"]
+    for _, label in METRICS:
+        head += [f"{label} {n}" for n in names] + (["(CV−POVL)/CV"] if has_gain else [])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in metrics["table_ii"]:
+        bound = row["plan_distance_below_m"]
+        cells = ["all" if bound == "all" else f"{bound:g} m"]
+        for key, _ in METRICS:
+            cells += [_fmt(row[f"{key}_{n}"]) for n in names]
+            if has_gain:
+                gain = row[f"{key}_improvement_%"]
+                cells.append("–" if not np.isfinite(gain) else f"{gain:+.1f} %")
+        lines.append("| " + " | ".join(cells) + " |")
+    steps_line = ", ".join(f"{n} {metrics['table_ii'][-1][f'steps_{n}']} "
+                           f"({metrics['table_ii'][-1][f'steps_with_ttc_{n}']} with a TTC)" for n in names)
+    out = [f"{metrics['scenarios']} scenarios ({metrics['scenario_kind']}). Table II: per bin of the distance "
+           "from the EV's planned trajectory to the nearest vehicle within 50 m, iTTC = 1 / mean TTC over the "
+           "steps with a time to collision (boxes at constant velocity, 5-s look-ahead), mean |longitudinal "
+           f"jerk|, mean |F_u|. Steps per forecaster: {steps_line}.", "", *lines, ""]
+    out += ["Closed-loop outcomes (nuPlan-like):", "", *_markdown(metrics["closed_loop"], [
+        "forecaster", "scenarios", "at_fault", "at_fault_%_95ci", "collisions", "ttc_within_bound_%",
+        "min_ttc_median_s", "drivable_%", "merged_%", "merge_time_median_s", "distance_mean_m", "comfortable_%",
+        "mean_jerk", "failsafe_steps",
+        "solver_failures", "plan_median_ms", "plan_p95_ms"], 1), ""]
+    for pair, rows in metrics.get("paired", {}).items():
+        first, second = pair.split("-")
+        out += [f"Paired per-scenario differences {first} − {second}, mean [bootstrap 95 % interval] "
+                "(at-fault: positive = the second has fewer; min TTC: negative = the second keeps more time; "
+                "jerk: positive = the second is smoother):", ""]
+        strata_names = list(dict.fromkeys(r["stratum"] for r in rows))
+        head = ["stratum", "scenarios", *(label for _, label in _paired_labels())]
+        out += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for name in strata_names:
+            mine = {r["metric"]: r for r in rows if r["stratum"] == name}
+            count = next(iter(mine.values()))["scenarios"]
+            out.append(f"| {name} | {count} | " + " | ".join(_interval(mine[label]) for _, label in _paired_labels())
+                       + " |")
+        out.append("")
+    if "sensitivity" in metrics:
+        check = metrics["sensitivity"]
+        out += [f"Sensitivity check (replay world): {' < '.join(check['order'])} expected; "
+                f"ranked in that order: **{'yes' if check['ranked'] else 'no'}**.", "",
+                "| forecaster | scenarios | at-fault rate [95 % CI] | mean min TTC [s] [95 % CI] |",
+                "|---|---|---|---|"]
+        for row in check["rows"]:
+            out.append(f"| {row['forecaster']} | {row['scenarios']} | {row['at_fault']:.3f} "
+                       f"[{row['at_fault_ci95'][0]:.3f}, {row['at_fault_ci95'][1]:.3f}] | {row['min_ttc_s']:.2f} "
+                       f"[{row['min_ttc_s_ci95'][0]:.2f}, {row['min_ttc_s_ci95'][1]:.2f}] |")
+        out += ["", "| step | at-fault rate difference | min TTC difference [s] |", "|---|---|---|"]
+        for step in check["steps"]:
+            out.append(f"| {step['pair']} | {_interval(step['at_fault'])} | {_interval(step['min_ttc_s'], 2)} |")
+        out.append("")
+    summary = metrics["summary"]
+    keys = ["scenarios", "steps", "merged", "recorded_merged", "collisions", "at_fault", "not_at_fault", "off_road",
+            "failsafe_steps", "slack_steps", "solver_failures", "solve_median_ms", "solve_p95_ms", "plan_median_ms",
+            "plan_p95_ms", "min_clearance_m"]
+    out += ["| forecaster | " + " | ".join(keys) + " |", "|" + "---|" * (len(keys) + 1)]
+    for row in summary:
+        out.append(f"| {row['forecaster']} | " + " | ".join(
+            _fmt(row[k], 1) if isinstance(row[k], float) else str(row[k]) for k in keys) + " |")
+    merges = metrics["merges_by_density"]
+    head = ["main lane 1 density", "scenarios", "recorded drivers merged", *(f"EV merged ({n})" for n in names)]
+    out += ["", "Merges within the scenario's steps, per density stratum of main lane 1 at the start:", "",
+            "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in merges:
+        out.append(f"| {row['stratum']} | {row['scenarios']} | {row['recorded_merged']} | "
+                   + " | ".join(str(row[f"merged_{n}"]) for n in names) + " |")
+    return "\n".join(out) + "\n"
+
+
+def _paired_labels() -> tuple[tuple[str, str], ...]:
+    return PAIRED_METRICS

@@ -1,0 +1,267 @@
+"""``povl plan``: the planning study over the test recordings (the paper's Table II protocol).
+
+Every scenario (a merging vehicle replaced by the EV at one start step) is run once per forecaster
+(GT, CV, POVL) with the same planner; scenarios run in parallel in a process pool. Outputs::
+
+    steps.csv       one row per closed-loop step: clearance, iTTC, jerk, force, slack, fail-safe,
+                    solve and plan() time, ...
+    scenarios.csv   one row per scenario and forecaster: merged (and whether the recorded driver
+                    had), collided and whose fault, left the road, fail-safe steps, main lane 1's density
+    metrics.json    the tables below as numbers, with the settings
+    table.md        Table II (iTTC, jerk, |F_u| per distance bin), the outcome summary and the merges
+                    per density stratum
+    figures/        plan_scenario.png, plan_controls.png, potential_field.png
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from povl.atomic import atomic_path, write_json_atomic, write_text_atomic
+from povl.closed_loop.forecasters import cv_error_scale, make_forecasters
+from povl.closed_loop.loop import ClosedLoop, ClosedLoopParams
+from povl.closed_loop.scenario_log import log_name
+from povl.closed_loop.scenarios import (
+    RecordingScene,
+    Scenario,
+    find_merge_scenarios,
+    find_scenarios,
+    load_scene,
+    road_keys,
+)
+from povl.closed_loop.sumo_world import SumoWorld, recording_spec
+from povl.closed_loop.world import ReplayWorld, World
+from povl.errors import PovlInputError
+from povl.features import FeatureConfig, open_prepared
+from povl.study.comparisons import outcome_table, paired_table, sensitivity_table
+from povl.study.config import StudyConfig
+from povl.study.report import markdown_tables
+from povl.study.store import ResultStore
+from povl.study.summaries import (
+    DISTANCE_BINS_M,
+    merge_table,
+    scenario_table,
+    step_table,
+    summarise_trace,
+    summary_table,
+    table_ii,
+)
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(config: StudyConfig, cv_sigma: NDArray[np.float64] | None, log_dir: str | None) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    manifest, recordings = open_prepared(config.prepared_dir)
+    features = FeatureConfig.from_json(manifest["config"])
+    _WORKER.update(
+        records={r["recording_id"]: r for r in manifest["recordings"]},
+        prepared={r.recording_id: r for r in recordings},
+        dt=1.0 / features.sample_rate_hz,
+        forecasters=make_forecasters(config.checkpoint, features, cv_sigma, config.fixed_checkpoint,
+                                     config.noise_levels, ground_truth=config.world == "replay"),
+        loop=ClosedLoop(config.params, features),
+        log_dir=Path(log_dir) if log_dir else None,
+        scenes={},
+        world=config.world,
+        worlds={},
+    )
+
+
+def _scene(recording_id: int, road_key: int) -> RecordingScene:
+    scenes: dict[tuple[int, int], RecordingScene] = _WORKER["scenes"]
+    if (recording_id, road_key) not in scenes:
+        scenes.clear()  # scenarios arrive grouped by recording and carriageway: keep one in memory
+        scenes[recording_id, road_key] = load_scene(_WORKER["prepared"][recording_id],
+                                                    _WORKER["records"][recording_id], _WORKER["dt"], road_key)
+    return scenes[recording_id, road_key]
+
+
+def _world(scene: RecordingScene, scenario: Scenario) -> World:
+    """The worker's world for ``scenario``: the replay of ``scene``, or its recording's SUMO co-simulation
+    (one at a time: libsumo runs one simulation per process)."""
+    if _WORKER["world"] == "replay":
+        return ReplayWorld(scene)
+    worlds: dict[tuple[int, int], World] = _WORKER["worlds"]
+    key = (scenario.recording_id, scenario.road_key)
+    if key not in worlds:
+        _close_worlds()
+        vehicle = _WORKER["loop"].params.mpc.vehicle
+        worlds[key] = SumoWorld.of_record(scene, _WORKER["records"][scenario.recording_id],
+                                          (vehicle.length, vehicle.width))
+    return worlds[key]
+
+
+def _close_worlds() -> None:
+    for opened in _WORKER["worlds"].values():
+        opened.close()
+    _WORKER["worlds"].clear()
+
+
+def _run_scenario(scenario: Scenario) -> list[dict[str, Any]]:
+    scene = _scene(scenario.recording_id, scenario.road_key)
+    loop: ClosedLoop = _WORKER["loop"]
+    log_dir: Path | None = _WORKER.get("log_dir")
+    world = _world(scene, scenario)
+    traces = [loop.run(scene, scenario, f, record=log_dir is not None, world=world) for f in _WORKER["forecasters"]]
+    if log_dir is not None:
+        from povl.closed_loop.log_archive import write_log
+
+        write_log(log_dir, scene, scenario, traces)
+    return [summarise_trace(trace, _WORKER["dt"], loop.params.ttc_horizon_s) for trace in traces]
+
+
+def scenarios_of(prepared_dir: Path, start_offsets: Sequence[int] | None, max_scenarios: int | None,
+                 split: str = "test") -> list[Scenario]:
+    """All scenarios of a split's recordings, or ``max_scenarios`` of them spread evenly over the list:
+    the merge-containing ones (``start_offsets`` ``None``), else the paper's 5-s ones at each offset."""
+    manifest, recordings = open_prepared(prepared_dir)
+    config = FeatureConfig.from_json(manifest["config"])
+    records = {r["recording_id"]: r for r in manifest["recordings"]}
+    out: list[Scenario] = []
+    for prepared in recordings:
+        if prepared.split == split:
+            for key in road_keys(prepared):
+                scene = load_scene(prepared, records[prepared.recording_id], 1.0 / config.sample_rate_hz, key)
+                if start_offsets is None:
+                    out += find_merge_scenarios(scene, road_key=key)
+                else:
+                    out += find_scenarios(scene, tuple(start_offsets), road_key=key)
+    if max_scenarios is not None and len(out) > max_scenarios:
+        keep = np.unique(np.linspace(0, len(out) - 1, max_scenarios).round().astype(int))
+        out = [out[i] for i in keep]
+    return out
+
+
+def run_study(
+    prepared_dir: Path,
+    out_dir: Path,
+    checkpoint: Path | None,
+    start_offsets: Sequence[int] | None = None,
+    max_scenarios: int | None = None,
+    workers: int | None = None,
+    params: ClosedLoopParams | None = None,
+    fixed_checkpoint: Path | None = None,
+    noise_levels: Sequence[float] = (),
+    figures: bool = True,
+    log_steps: bool = False,
+    world: str = "replay",
+) -> dict[str, Any]:
+    """:func:`run` with a :class:`~povl.study.config.StudyConfig` of these settings."""
+    config = StudyConfig(
+        Path(prepared_dir), None if checkpoint is None else Path(checkpoint),
+        None if fixed_checkpoint is None else Path(fixed_checkpoint),
+        None if start_offsets is None else tuple(start_offsets), max_scenarios, tuple(noise_levels), world,
+        log_steps, figures, params or ClosedLoopParams(),
+    )
+    return run(config, Path(out_dir), workers)
+
+
+def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[str, Any]:
+    """Run every scenario with every forecaster on ``workers`` processes (default: cores); write tables
+    and figures to ``out_dir`` and the settings to ``out_dir/study.json``.
+
+    In the ``sumo`` world SUMO's drivers react to the EV (:mod:`povl.closed_loop.sumo_world`); there is
+    no ground truth there, so no GT forecasters. Each scenario's results are written to
+    ``out_dir/scenarios/`` as it finishes, so an interrupted study resumes where it stopped (with the
+    same settings). With ``log_steps`` every scenario's per-step log goes to ``out_dir/log/``
+    (:mod:`povl.closed_loop.log_archive`).
+    """
+    manifest, recordings = open_prepared(config.prepared_dir)
+    config.check_checkpoints(manifest)
+    scenarios = scenarios_of(config.prepared_dir, config.start_offsets, config.max_scenarios)
+    if not scenarios:
+        raise PovlInputError(f"{config.prepared_dir}: the test recordings have no vehicle merging from an "
+                             "acceleration lane")
+    if config.world == "sumo":  # a recording the co-simulation cannot rebuild fails here, in one line
+        records = {r["recording_id"]: r for r in manifest["recordings"]}
+        for recording_id in sorted({s.recording_id for s in scenarios}):
+            recording_spec(records[recording_id])
+    cv_sigma = cv_error_scale(recordings, FeatureConfig.from_json(manifest["config"]))  # once, not per worker
+    init = (config, cv_sigma, str(out_dir / "log") if config.log_steps else None)
+    store = ResultStore(out_dir / "scenarios", config.store_settings(manifest))
+    results_by: dict[Scenario, list[dict[str, Any]] | None] = {s: store.load(s) for s in scenarios}
+    logged = (lambda s: (out_dir / "log" / log_name(s)).is_file()) if config.log_steps else (lambda s: True)
+    todo = [s for s, r in results_by.items() if r is None or not logged(s)]
+    workers = max(1, min(workers or os.cpu_count() or 1, max(len(todo), 1)))
+    progress = tqdm(total=len(scenarios), initial=len(scenarios) - len(todo), desc="plan", unit="scenario")
+    if todo and workers == 1:
+        _init_worker(*init)
+        for scenario in todo:
+            results_by[scenario] = store.save(scenario, _run_scenario(scenario))
+            progress.update()
+        _close_worlds()
+    elif todo:
+        # one BLAS/OpenMP thread per worker: the solver's linear algebra otherwise spins a second
+        # thread in every process, and two workers on two cores run at half speed
+        for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(name, "1")
+        context = multiprocessing.get_context("spawn")  # fresh processes read those variables at start
+        with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=init) as pool:
+            for scenario, chunk in zip(todo, pool.map(_run_scenario, todo, chunksize=2), strict=True):
+                results_by[scenario] = store.save(scenario, chunk)
+                progress.update()
+    progress.close()
+    results = [r for s in scenarios for r in results_by[s]]  # type: ignore[union-attr]
+    steps, outcomes = step_table(results), scenario_table(results)
+    names = list(dict.fromkeys(r["forecaster"] for r in results))
+    metrics = {
+        "scenarios": len(scenarios),
+        "world": config.world,
+        "scenario_kind": config.scenario_kind,
+        "start_offsets_steps": None if config.start_offsets is None else list(config.start_offsets),
+        "distance_bins_m": list(DISTANCE_BINS_M),
+        "forecasters": names,
+        "table_ii": table_ii(steps, names),
+        "summary": summary_table(steps, outcomes, names),
+        "closed_loop": outcome_table(outcomes, steps, names),
+        "paired": {f"CV-{other}": paired_table(outcomes, "CV", other) for other in ("POVL", "FL") if other in names},
+        "merges_by_density": merge_table(outcomes, names),
+        "params": asdict(config.params),
+    }
+    if config.noise_levels:
+        metrics["sensitivity"] = sensitivity_table(outcomes, ["GT", *(f"GT+{v:g}m" for v in config.noise_levels),
+                                                              "CV"])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out_dir / "steps.csv") as tmp:
+        steps.to_csv(tmp, index=False)
+    with atomic_path(out_dir / "scenarios.csv") as tmp:
+        outcomes.to_csv(tmp, index=False)
+    write_json_atomic(out_dir / "metrics.json", metrics)
+    write_json_atomic(out_dir / "study.json", config.to_json())
+    write_text_atomic(out_dir / "table.md", markdown_tables(metrics))
+    if config.figures:
+        from povl.study.figures import pick_scenario, plot_study_figures
+
+        scenario = pick_scenario(scenarios, outcomes)
+        scene, traces = figure_traces(config, scenario, cv_sigma)
+        plot_study_figures(scene, scenario, traces, out_dir / "figures", config.params)
+    return metrics
+
+
+def figure_traces(config: StudyConfig, scenario: Scenario, cv_sigma: NDArray[np.float64] | None
+                  ) -> tuple[RecordingScene, dict[str, Any]]:
+    """The scene of ``scenario`` and its recorded traces (plans, forecasts, perceived vehicles) with GT
+    (replay only), CV and POVL, for the figures: the scenario is run again with them, in ``config.world``."""
+    _init_worker(StudyConfig(config.prepared_dir, config.checkpoint, world=config.world, params=config.params),
+                 cv_sigma, None)
+    scene = _scene(scenario.recording_id, scenario.road_key)
+    try:
+        world = _world(scene, scenario)
+        loop: ClosedLoop = _WORKER["loop"]
+        traces = {f.name: loop.run(scene, scenario, f, record=True, world=world) for f in _WORKER["forecasters"]}
+    finally:
+        _close_worlds()
+    return scene, traces

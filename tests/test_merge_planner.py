@@ -1,0 +1,77 @@
+"""The merge planner on its own: one step planned from a hand-built input, without any world."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from povl.plan import MergePlanner, PlannerInput
+from povl.road import MERGE_SLOT
+from povl.road.frenet import ReferencePath
+from povl.road.model import Ramp, RoadModel
+
+LANE = 3.5
+HORIZON = 25
+
+
+def straight_road_with_acceleration_lane(lane_end: float = 250.0) -> RoadModel:
+    """A straight two-lane carriageway with a 3.5-m acceleration lane (slot 0) from s = 0 to ``lane_end``
+    that tapers to nothing over 50 m."""
+    main = ReferencePath(np.array([[-300.0, 0.0], [900.0, 0.0]]), s_origin=300.0)
+    grid = np.linspace(-300.0, 900.0, 1201)
+    aux_right = np.interp(grid, [-300.0, 0.0, lane_end, lane_end + 50.0, 900.0], [0.0, -LANE, -LANE, 0.0, 0.0])
+    boundaries = np.stack([aux_right, np.zeros_like(grid), np.full_like(grid, LANE), np.full_like(grid, 2 * LANE)])
+    ramp_path = ReferencePath(np.array([[-100.0, -LANE / 2], [900.0, -LANE / 2]]), s_origin=100.0)
+    ramp = Ramp("entry-1", "entry", ramp_path, (0.0, lane_end + 50.0), (-100.0, lane_end + 50.0), LANE)
+    return RoadModel(main, grid, boundaries, [ramp])
+
+
+def vehicles(s: list[float], d: list[float], speed: float) -> tuple[np.ndarray, ...]:
+    """``M`` vehicles at ``(s, d)`` driving straight at ``speed``: positions now, forecast, its sigma."""
+    s_now, d_now = np.array(s), np.array(d)
+    t = 0.2 * np.arange(1, HORIZON + 1)
+    forecast = np.stack([s_now[:, None] + speed * t, np.repeat(d_now[:, None], HORIZON, axis=1)], axis=-1)
+    return s_now, d_now, forecast, np.full_like(forecast, 0.3)
+
+
+def planner_input(state: np.ndarray, s: list[float], d: list[float], speed: float) -> PlannerInput:
+    s_now, d_now, forecast, sigma = vehicles(s, d, speed)
+    m = len(s)
+    return PlannerInput(state, np.zeros(2), s_now, d_now, np.full(m, 4.5), np.full(m, 1.8), forecast, sigma)
+
+
+def test_an_empty_target_lane_is_accepted_and_the_plan_heads_for_it() -> None:
+    road = straight_road_with_acceleration_lane()
+    planner = MergePlanner()
+    planner.reset(road, "entry-1")
+    assert 150.0 < planner.lane_end <= 300.0
+    state = np.array([50.0, 25.0, -LANE / 2, 0.0, 0.0, 0.0])
+    out = planner.plan(planner_input(state, [], [], 25.0))
+    assert out.ev_slot == MERGE_SLOT and out.committed and out.changing and out.signal_left
+    assert out.target_slot == MERGE_SLOT + 1
+    assert out.result.solved and not out.result.failsafe
+    assert out.result.states.shape == (HORIZON + 1, 6)
+    assert out.result.states[-1, 2] > out.result.states[0, 2] + 1.0, "the plan moves left, into main lane 1"
+
+
+def test_a_vehicle_beside_the_ev_in_the_target_lane_keeps_it_in_its_lane() -> None:
+    road = straight_road_with_acceleration_lane()
+    planner = MergePlanner()
+    planner.reset(road, "entry-1")
+    state = np.array([50.0, 25.0, -LANE / 2, 0.0, 0.0, 0.0])
+    out = planner.plan(planner_input(state, [52.0, 30.0], [LANE / 2, LANE / 2], 25.0))
+    assert not out.committed and not out.changing and not out.signal_left
+    assert out.target_slot == MERGE_SLOT
+    assert out.result.solved
+    assert np.abs(out.result.states[:, 2] + LANE / 2).max() < 0.6, "the plan keeps to the acceleration lane"
+
+
+def test_the_lane_end_is_a_standing_obstacle_when_the_gap_is_refused() -> None:
+    road = straight_road_with_acceleration_lane(lane_end=120.0)
+    planner = MergePlanner()
+    planner.reset(road, "entry-1")
+    state = np.array([60.0, 20.0, -LANE / 2, 0.0, 0.0, 0.0])
+    # a platoon in main lane 1 alongside: no gap
+    out = planner.plan(planner_input(state, [40.0, 55.0, 70.0, 85.0], [LANE / 2] * 4, 20.0))
+    assert not out.committed
+    front = out.result.states[:, 0] + 0.5 * planner.params.mpc.vehicle.length
+    assert front.max() <= planner.lane_end + 0.5, "the plan stops before the lane's end"
