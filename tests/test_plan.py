@@ -7,8 +7,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from povl.closed_loop.loop import ClosedLoop
 from povl.closed_loop.safety_measures import inverse_ttc
+from povl.closed_loop.scenario_runner import ClosedLoop
 from povl.plan import (
     FieldParams,
     MPCParams,

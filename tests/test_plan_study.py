@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from povl.closed_loop.forecasters import GroundTruthForecaster, ModelForecaster, NoisyGroundTruthForecaster
-from povl.closed_loop.loop import ClosedLoop
 from povl.closed_loop.perception import Perceived, Perception, recorded_ego
+from povl.closed_loop.scenario_runner import ClosedLoop
 from povl.closed_loop.scenarios import RecordingScene, find_merge_scenarios, find_scenarios, load_scene
 from povl.closed_loop.world import Snapshot
 from povl.features import FeatureConfig, open_prepared

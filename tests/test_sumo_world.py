@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from povl.closed_loop.forecasters import GroundTruthForecaster, ModelForecaster
-from povl.closed_loop.loop import WORLD_POINTS, ClosedLoop, ClosedLoopParams
+from povl.closed_loop.scenario_runner import WORLD_POINTS, ClosedLoop, ClosedLoopParams
 from povl.closed_loop.scenarios import RecordingScene, find_merge_scenarios, load_scene
 from povl.closed_loop.sumo_world import SumoWorld, recording_spec
 from povl.closed_loop.world import ReplayWorld, Snapshot

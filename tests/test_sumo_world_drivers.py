@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from povl.closed_loop.loop import ClosedLoopParams
+from povl.closed_loop.scenario_runner import ClosedLoopParams
 from povl.closed_loop.scenarios import find_merge_scenarios, load_scene
 from povl.closed_loop.sumo_world import SumoWorld, recording_spec
 from povl.closed_loop.world import ReplayWorld

@@ -13,7 +13,7 @@ import pytest
 
 from povl.closed_loop.forecasters import GroundTruthForecaster, ModelForecaster
 from povl.closed_loop.log_archive import write_log
-from povl.closed_loop.loop import ClosedLoop, ClosedLoopParams
+from povl.closed_loop.scenario_runner import ClosedLoop, ClosedLoopParams
 from povl.closed_loop.scenarios import find_merge_scenarios, load_scene
 from povl.data import read_recording
 from povl.features import FeatureConfig, open_prepared

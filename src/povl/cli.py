@@ -302,15 +302,9 @@ def evaluate(prepared_dir: Path, models: tuple[str, ...], out_dir: Path, max_sam
              fit_dir: Path | None) -> None:
     """Evaluate CV, CA, LS and trained models on the test recordings: tables (MD/CSV/JSON) and figures."""
     from povl.eval import evaluate as run_evaluate
+    from povl.eval.evaluate import parse_model_specs
 
-    checkpoints: dict[str, Path | list[Path]] = {}
-    for item in models:
-        name, sep, folders = item.partition("=")
-        parts = folders.split(",")
-        if not sep or not name or not all(parts):
-            raise PovlInputError(f"--model expects NAME=CHECKPOINT[,CHECKPOINT...], got {item!r}")
-        paths = [Path(part) for part in parts]
-        checkpoints[name] = paths[0] if len(paths) == 1 else paths
+    checkpoints = parse_model_specs(models)
     run_evaluate(prepared_dir, out_dir, checkpoints, max_samples=max_samples, seed=seed, fit_dir=fit_dir)
     click.echo((out_dir / "table.md").read_text(encoding="utf-8"))
 
@@ -409,21 +403,17 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, ki
          solver: str, sigma_factor: float, occlusion: bool, world: str, workers: int | None) -> None:
     """Closed-loop merging study on the test recordings with the MPC: Table II, closed-loop outcomes, paired
     differences with intervals, figures. Resumes from the per-scenario results in OUT/scenarios."""
-    from povl.closed_loop.loop import ClosedLoopParams
-    from povl.plan.mpc import MPCParams, SafetyParams
-    from povl.study.runner import run_study
+    from povl.study.config import SENSITIVITY_LEVELS_M, StudyConfig, parse_start_offsets, planner_settings
+    from povl.study.runner import run
 
-    try:
-        offsets = tuple(int(v) for v in start_offsets.split(","))
-    except ValueError:
-        raise PovlInputError(f"--start-offsets expects comma-separated integers, got {start_offsets!r}") from None
-    if any(v < 0 for v in offsets):
-        raise PovlInputError("--start-offsets must not be negative")
-    params = ClosedLoopParams(mpc=MPCParams(mode=mode, solver=solver, safety=SafetyParams(sigma_factor=sigma_factor)),
-                              occlusion=occlusion)
-    run_study(prepared_dir, out_dir, None if no_model else checkpoint, None if kind == "merge" else offsets,
-              max_scenarios, workers, params, fixed_checkpoint, (0.5, 1.0, 2.0) if sensitivity else (),
-              log_steps=log_steps, world=world)
+    offsets = parse_start_offsets(start_offsets)  # checked even when unused: a typo is said, not ignored
+    config = StudyConfig(
+        prepared_dir, None if no_model else checkpoint, fixed_checkpoint, None if kind == "merge" else offsets,
+        max_scenarios,
+        SENSITIVITY_LEVELS_M if sensitivity else (), world, log_steps,
+        params=planner_settings(mode, solver, sigma_factor, occlusion),
+    )
+    run(config, out_dir, workers)
     click.echo((out_dir / "table.md").read_text(encoding="utf-8"))
 
 
@@ -489,42 +479,14 @@ def sites(map_path: Path, site_file: Path | None, write_path: Path | None, png_p
     docs/site-file.md) to edit and save as maps/sites/<map name>.yaml beside the map's folder.
     A map that does not derive gets a skeleton site file listing its lanelets, and exit status 2.
     """
-    from povl.data.lanelet_io import load_lanelet_map_centred
-    from povl.road import derive_site_lanelets
-    from povl.road.site import read_site_file
-    from povl.road.site_report import (
-        plot_site,
-        site_summary,
-        summary_text,
-        write_site_file,
-        write_skeleton_site_file,
-    )
+    from povl.road.site_report import derive_site, summary_text
 
-    lanelet_map = load_lanelet_map_centred(map_path)
-    if site_file is None and write_path is None and Path(f"{map_path.stem}.yaml").exists():
-        raise PovlInputError(f"{map_path.stem}.yaml exists (an edited site file?): pass --write FILE to choose "
-                             "where the derived one goes, or --site FILE to check it")
-    write_path = write_path or Path(f"{map_path.stem}.yaml")
-    png_path = png_path or Path(f"{map_path.stem}.png")
-    if site_file is not None:
-        site = read_site_file(site_file, lanelet_map)
-    else:
-        try:
-            site = derive_site_lanelets(lanelet_map, str(map_path))
-        except PovlInputError as exc:
-            write_skeleton_site_file(lanelet_map, write_path, map_path.name, str(exc).split(";")[0])
-            plot_site(lanelet_map, None, png_path, f"{map_path.name}: lanelet ids")
-            raise PovlInputError(f"{exc} (wrote a skeleton {write_path} and {png_path})") from None
-    summary = site_summary(lanelet_map, site)
-    if site_file is None:
-        write_site_file(site, write_path, map_path.name)
-    plot_site(lanelet_map, site, png_path, map_path.name)
+    summary = derive_site(map_path, site_file, write_path, png_path)
     if as_json:
-        written = None if site_file is not None else str(write_path)
-        click.echo(json.dumps({**summary, "site_file": written, "png": str(png_path)}, indent=2))
+        click.echo(json.dumps(summary, indent=2))
         return
     click.echo(summary_text(summary))
-    click.echo(f"wrote {png_path}" + ("" if site_file is not None else f" and {write_path}"))
+    click.echo(f"wrote {summary['png']}" + ("" if summary["site_file"] is None else f" and {summary['site_file']}"))
 
 
 @cli.command()
@@ -611,16 +573,9 @@ def export(checkpoint: Path, out: Path, precision: str, prepared_dir: Path | Non
     model, meta = load_checkpoint(checkpoint)
     calibration = None
     if prepared_dir is not None:
-        import numpy as np
+        from povl.eval.evaluate import observation_samples
 
-        from povl.eval.evaluate import calibration_batch
-        from povl.features import FeatureConfig, open_prepared
-
-        manifest, recordings = open_prepared(prepared_dir)
-        batch = calibration_batch(recordings, FeatureConfig.from_json(manifest["config"]))
-        if batch is None:
-            raise PovlInputError(f"{prepared_dir}: no training samples")
-        calibration = (batch.observation[:2048], np.asarray(batch.padding_mask[:2048]))
+        calibration = observation_samples(prepared_dir)
     click.echo(json.dumps(export_onnx(model, meta, out, precision, calibration), indent=2))
 
 

@@ -224,19 +224,18 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
     _stage(out, "evaluate", eval_key, [evaluation / "table.md", evaluation / "metrics.json"], do_evaluate, log)
 
     planning = out / "planning"
-    from povl.closed_loop.loop import ClosedLoopParams
     from povl.plan.mpc import PLANNER_VERSION
+    from povl.study.config import StudyConfig
 
+    study = StudyConfig(config.prepared_dir, checkpoint, max_scenarios=config.plan_scenarios, log_steps=True)
     # the planner's settings and version are in the key: a changed planner replans
     plan_key = {"train": train_key, "data": evaluated_key, "scenarios": config.plan_scenarios, "kind": "merge",
-                "planner": PLANNER_VERSION, "params": asdict(ClosedLoopParams())}
+                "planner": PLANNER_VERSION, "params": asdict(study.params)}
 
     def do_plan() -> dict[str, Any]:
-        from povl.study.runner import run_study
+        from povl.study.runner import run
 
-        metrics = run_study(config.prepared_dir, planning, checkpoint, None, config.plan_scenarios, config.workers,
-                            log_steps=True)
-        return {"scenarios": metrics["scenarios"]}
+        return {"scenarios": run(study, planning, config.workers)["scenarios"]}
 
     _stage(out, "plan", plan_key, [planning / "table.md", planning / "metrics.json"], do_plan, log)
 
@@ -245,11 +244,11 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
 
     def do_plan_sumo() -> dict[str, Any]:
         from povl.atomic import write_text_atomic
-        from povl.study.runner import run_study
+        from povl.study.runner import run
 
         try:
-            metrics = run_study(config.prepared_dir, reactive, checkpoint, None, config.reactive_scenarios,
-                                config.workers, log_steps=True, world="sumo")
+            metrics = run(replace(study, max_scenarios=config.reactive_scenarios, world="sumo"), reactive,
+                          config.workers)
         except PovlInputError as error:  # data the co-simulation cannot rebuild (real recordings): said so
             write_text_atomic(reactive / "table.md", f"The SUMO world could not run on this data: {error}\n")
             return {"scenarios": 0, "skipped": str(error)}

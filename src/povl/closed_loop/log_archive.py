@@ -16,7 +16,8 @@ steps, ``H`` horizon steps and the ``LOG_VEHICLES`` perceived vehicles nearest t
 | ``ttc_s``, ``plan_distance_m``, ``clearance_m`` | ``(K,)`` float64 | the step's metrics (``ScenarioTrace``) |
 | ``collision``, ``at_fault``, ``failsafe`` | ``(K,)`` bool | contact after the step, the EV's fault, fail-safe |
 
-Archive-level keys: ``scenario`` (int64 ``[recording_id, road_key, track_id, start_step]``),
+Archive-level keys: ``ev_size`` (float64 ``[length, width]`` [m] of the EV),
+``scenario`` (int64 ``[recording_id, road_key, track_id, start_step]``),
 ``forecasters`` (unicode names), ``dt`` (float, the step [s]), ``world`` (unicode: ``replay`` or
 ``sumo``; in the SUMO world track ids of vehicles that were not in the recording at the start are
 new ones, above the recording's).
@@ -29,9 +30,10 @@ from pathlib import Path
 import numpy as np
 
 from povl.atomic import atomic_path
-from povl.closed_loop.metrics import ScenarioTrace
 from povl.closed_loop.scenario_log import log_name
 from povl.closed_loop.scenarios import RecordingScene, Scenario
+from povl.closed_loop.scoring import ScenarioTrace
+from povl.plan.vehicle import VehicleParams
 
 LOG_VEHICLES = 12
 
@@ -59,10 +61,15 @@ def trace_arrays(trace: ScenarioTrace) -> dict[str, np.ndarray]:
     }
 
 
-def write_log(folder: Path, scene: RecordingScene, scenario: Scenario, traces: list[ScenarioTrace]) -> Path:
-    """Write one scenario's log (every forecaster's trace) atomically; returns its path."""
+def write_log(folder: Path, scene: RecordingScene, scenario: Scenario, traces: list[ScenarioTrace],
+              ev_size: tuple[float, float] | None = None) -> Path:
+    """Write one scenario's log (every forecaster's trace) atomically; returns its path. ``ev_size``: the
+    EV's length and width [m] (default: the planner's vehicle's)."""
     folder.mkdir(parents=True, exist_ok=True)
+    if ev_size is None:
+        ev_size = (VehicleParams().length, VehicleParams().width)
     arrays: dict[str, np.ndarray] = {
+        "ev_size": np.array(ev_size, np.float64),
         "scenario": np.array([scenario.recording_id, scenario.road_key, scenario.track_id, scenario.start_step]),
         "forecasters": np.array([t.forecaster for t in traces]),
         "dt": np.array(scene.dt),

@@ -2,7 +2,7 @@
 
 :class:`ScenarioLog` holds one :class:`StepRecord` per step in memory, in float64 and with every
 perceived vehicle and every vehicle of the world after the step; the closed-loop metrics
-(:mod:`povl.closed_loop.metrics`) and the study's figures are computed from it after the run.
+(:mod:`povl.closed_loop.scoring`) and the study's figures are computed from it after the run.
 
 The archive a study writes with ``--log-steps`` is a float32 summary of it
 (:mod:`povl.closed_loop.log_archive`).

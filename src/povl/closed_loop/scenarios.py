@@ -16,8 +16,8 @@ from numpy.typing import NDArray
 
 from povl.data import Recording
 from povl.features.cache import PreparedRecording, read_source
-from povl.features.scene import SiteRoads, site_roads
 from povl.road import MERGE_SLOT, RoadModel
+from povl.road.site_roads import SiteRoads, site_roads
 from povl.trackops import gradient, track_bounds
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,7 @@ from povl.errors import PovlInputError
 from povl.eval.metrics import ade_fde, gaussian_nll, rmse_at_step, rmse_cumulative, squared_mahalanobis
 from povl.features import Batch, FeatureConfig, PreparedRecording, make_batch, open_prepared, road_of
 from povl.features.cache import read_source
+from povl.features.split_samples import SplitSamples
 from povl.models import (
     EnsemblePredictor,
     KinematicPredictor,
@@ -32,7 +34,6 @@ from povl.models import (
     require_matching_features,
 )
 from povl.models.baselines import V_S
-from povl.train.data import SplitSamples
 
 CALIBRATION_SAMPLES = 20_000
 BOOTSTRAP_DRAWS = 1000
@@ -79,6 +80,30 @@ def sample_sites(record: dict[str, Any], site: str, direction: NDArray[np.int64]
         road = roads.get(str(key), {"name": f"road-{key}", "ramps": []})
         labels.append(f"{site}/{road['name']}/{road['ramps'][r] if 0 <= r < len(road['ramps']) else 'main'}")
     return np.asarray(labels, dtype=object)[inverse.ravel()]
+
+
+def parse_model_specs(specs: Sequence[str]) -> dict[str, Path | list[Path]]:
+    """``NAME=CHECKPOINT[,CHECKPOINT...]`` items (``povl evaluate --model``) as name -> checkpoint, or
+    name -> the checkpoints of one deep ensemble."""
+    checkpoints: dict[str, Path | list[Path]] = {}
+    for item in specs:
+        name, sep, folders = item.partition("=")
+        parts = folders.split(",")
+        if not sep or not name or not all(parts):
+            raise PovlInputError(f"--model expects NAME=CHECKPOINT[,CHECKPOINT...], got {item!r}")
+        paths = [Path(part) for part in parts]
+        checkpoints[name] = paths[0] if len(paths) == 1 else paths
+    return checkpoints
+
+
+def observation_samples(prepared_dir: Path, count: int = 2048) -> tuple[np.ndarray, np.ndarray]:
+    """Up to ``count`` seeded training observations ``(N, T, F)`` of a prepared folder with their
+    padding masks ``(N, T)`` (what the int8 export measures its error on)."""
+    manifest, recordings = open_prepared(prepared_dir)
+    batch = calibration_batch(recordings, FeatureConfig.from_json(manifest["config"]))
+    if batch is None:
+        raise PovlInputError(f"{prepared_dir}: no training samples")
+    return batch.observation[:count], np.asarray(batch.padding_mask[:count])
 
 
 def calibration_batch(recordings: list[PreparedRecording], config: FeatureConfig, seed: int = 0) -> Batch | None:

@@ -15,8 +15,9 @@ from povl.features.config import (
 )
 from povl.features.features import compute_features
 from povl.features.samples import Batch, make_batch, observation_batch, observation_window, sample_index
-from povl.features.scene import Scene, SiteRoads, build_scenes, road_of, roads_of_site
+from povl.features.scene import Scene, build_scenes
 from povl.features.surrounding import surrounding_rows
+from povl.road.site_roads import SiteRoads, road_of, roads_of_site
 
 __all__ = [
     "EXISTS_COLUMNS",

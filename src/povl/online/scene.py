@@ -25,9 +25,10 @@ from povl.errors import PovlInputError
 from povl.features.config import N_FEATURES, FeatureConfig
 from povl.features.features import compute_features
 from povl.features.samples import Batch
-from povl.features.scene import ROLE_EXIT, ROLE_LANE, ROLE_MAIN, ROLE_SLIP, Scene, SiteRoads, site_roads
+from povl.features.scene import Scene
 from povl.online.frame import Frame
 from povl.road import MERGE_SLOT, NO_RAMP, PATH_MAIN, RoadModel
+from povl.road.site_roads import ROLE_EXIT, ROLE_LANE, ROLE_MAIN, ROLE_SLIP, SiteRoads, site_roads
 
 NEVER = np.iinfo(np.int64).min // 2  # the step of something that has not happened
 

@@ -125,3 +125,39 @@ def write_skeleton_site_file(lanelet_map: Any, path: Path, map_name: str, reason
     body = {"schema_version": 2, "name": Path(map_name).stem,
             "carriageways": [{"name": "carriageway-0", "main_lanes": [[]], "ramps": []}]}
     write_text_atomic(path, header + yaml.safe_dump(body, sort_keys=False, default_flow_style=None))
+
+
+def derive_site(map_path: Path, site_file: Path | None = None, write_path: Path | None = None,
+                png_path: Path | None = None) -> dict[str, Any]:
+    """``povl sites``: derive the lane roles of the lanelet2 map ``map_path`` (or check ``site_file``
+    against it), draw them to ``png_path`` and write the derived site file to ``write_path`` (defaults:
+    ``<map name>.png`` and ``<map name>.yaml`` in the current folder, never over an existing site
+    file). A map that does not derive gets a skeleton site file and picture, and the error.
+
+    Returns the summary (:func:`site_summary`) with the paths written (``site_file``, ``png``).
+    """
+    from povl.data.lanelet_io import load_lanelet_map_centred
+    from povl.errors import PovlInputError
+    from povl.road.derive import derive_site_lanelets
+    from povl.road.site import read_site_file
+
+    lanelet_map = load_lanelet_map_centred(map_path)
+    if site_file is None and write_path is None and Path(f"{map_path.stem}.yaml").exists():
+        raise PovlInputError(f"{map_path.stem}.yaml exists (an edited site file?): pass --write FILE to choose "
+                             "where the derived one goes, or --site FILE to check it")
+    write_path = write_path or Path(f"{map_path.stem}.yaml")
+    png_path = png_path or Path(f"{map_path.stem}.png")
+    if site_file is not None:
+        site = read_site_file(site_file, lanelet_map)
+    else:
+        try:
+            site = derive_site_lanelets(lanelet_map, str(map_path))
+        except PovlInputError as exc:
+            write_skeleton_site_file(lanelet_map, write_path, map_path.name, str(exc).split(";")[0])
+            plot_site(lanelet_map, None, png_path, f"{map_path.name}: lanelet ids")
+            raise PovlInputError(f"{exc} (wrote a skeleton {write_path} and {png_path})") from None
+    summary = site_summary(lanelet_map, site)
+    if site_file is None:
+        write_site_file(site, write_path, map_path.name)
+    plot_site(lanelet_map, site, png_path, map_path.name)
+    return {**summary, "site_file": None if site_file is not None else str(write_path), "png": str(png_path)}

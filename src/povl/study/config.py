@@ -8,9 +8,10 @@ from typing import Any
 
 from povl.closed_loop.params import ClosedLoopParams
 from povl.errors import PovlInputError
-from povl.plan.mpc import PLANNER_VERSION
+from povl.plan.mpc import PLANNER_VERSION, MPCParams, SafetyParams
 
 WORLDS = ("replay", "sumo")
+SENSITIVITY_LEVELS_M = (0.5, 1.0, 2.0)  # GT displaced by these [m] in the study's sensitivity check
 
 
 @dataclass(frozen=True)
@@ -90,3 +91,21 @@ class StudyConfig:
         out["start_offsets"] = None if self.start_offsets is None else list(self.start_offsets)
         out["noise_levels"] = list(self.noise_levels)
         return out
+
+
+def parse_start_offsets(text: str) -> tuple[int, ...]:
+    """Start offsets (5-Hz steps) from comma-separated integers, e.g. ``"0,5,10"``."""
+    try:
+        offsets = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise PovlInputError(f"--start-offsets expects comma-separated integers, got {text!r}") from None
+    if any(v < 0 for v in offsets):
+        raise PovlInputError("--start-offsets must not be negative")
+    return offsets
+
+
+def planner_settings(mode: str = "safe", solver: str = "ipopt", sigma_factor: float = 1.0,
+                     occlusion: bool = False) -> ClosedLoopParams:
+    """The closed loop's settings for ``povl plan``'s options (the rest at their defaults)."""
+    return ClosedLoopParams(mpc=MPCParams(mode=mode, solver=solver, safety=SafetyParams(sigma_factor=sigma_factor)),
+                            occlusion=occlusion)

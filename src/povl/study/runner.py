@@ -29,8 +29,8 @@ from tqdm import tqdm
 
 from povl.atomic import atomic_path, write_json_atomic, write_text_atomic
 from povl.closed_loop.forecasters import cv_error_scale, make_forecasters
-from povl.closed_loop.loop import ClosedLoop, ClosedLoopParams
 from povl.closed_loop.scenario_log import log_name
+from povl.closed_loop.scenario_runner import ClosedLoop, ClosedLoopParams
 from povl.closed_loop.scenarios import (
     RecordingScene,
     Scenario,
@@ -45,7 +45,7 @@ from povl.errors import PovlInputError
 from povl.features import FeatureConfig, open_prepared
 from povl.study.comparisons import outcome_table, paired_table, sensitivity_table
 from povl.study.config import StudyConfig
-from povl.study.report import markdown_tables
+from povl.study.markdown import markdown_tables
 from povl.study.store import ResultStore
 from povl.study.summaries import (
     DISTANCE_BINS_M,
@@ -119,7 +119,8 @@ def _run_scenario(scenario: Scenario) -> list[dict[str, Any]]:
     if log_dir is not None:
         from povl.closed_loop.log_archive import write_log
 
-        write_log(log_dir, scene, scenario, traces)
+        vehicle = loop.params.mpc.vehicle
+        write_log(log_dir, scene, scenario, traces, (vehicle.length, vehicle.width))
     return [summarise_trace(trace, _WORKER["dt"], loop.params.ttc_horizon_s) for trace in traces]
 
 
@@ -243,7 +244,7 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
     write_json_atomic(out_dir / "study.json", config.to_json())
     write_text_atomic(out_dir / "table.md", markdown_tables(metrics))
     if config.figures:
-        from povl.study.figures import pick_scenario, plot_study_figures
+        from povl.study.scenario_figures import pick_scenario, plot_study_figures
 
         scenario = pick_scenario(scenarios, outcomes)
         scene, traces = figure_traces(config, scenario, cv_sigma)

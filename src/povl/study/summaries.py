@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from povl.closed_loop.metrics import ScenarioTrace
+from povl.closed_loop.scoring import ScenarioTrace
 from povl.study.comparisons import COMFORT_ACCEL, COMFORT_JERK, TTC_BOUND_S, lag_stratum
 
 DISTANCE_BINS_M = (3.0, 5.0, 7.0, 10.0, 20.0, 30.0, 50.0)

@@ -1,6 +1,6 @@
 """Training POVL: loop, checkpoints, resume, distributed data-parallel training."""
 
-from povl.train.data import SplitSamples
+from povl.features.split_samples import SplitSamples
 from povl.train.loop import TrainResult, train
 from povl.train.validation import Validation, ValidationSet, fit_sigma_calibration, validate
 

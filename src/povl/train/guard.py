@@ -20,12 +20,12 @@ from numpy.typing import NDArray
 
 from povl.errors import PovlInputError
 from povl.features import Batch, FeatureConfig, open_prepared
+from povl.features.split_samples import SplitSamples
 from povl.models import POVL, bivariate_nll, load_checkpoint, save_checkpoint
 from povl.models.checkpoint import require_matching_features
 from povl.models.guard import LEFT_TYPE, LINEAR_COLUMNS, N_LANE_TYPES, RIGHT_TYPE, widen
 from povl.models.povl import evidence
 from povl.models.predictor import LinearResidualPredictor
-from povl.train.data import SplitSamples
 
 GUARD_SAMPLES = 20_000
 SUPPORT_PERCENTILE = 99.0  # d^2 beyond this share of the training samples is outside the support

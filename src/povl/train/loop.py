@@ -32,9 +32,9 @@ from tqdm import tqdm
 from povl.errors import PovlInputError
 from povl.features import FeatureConfig, open_prepared
 from povl.features.cache import check_source
+from povl.features.split_samples import SplitSamples
 from povl.models import POVL, ModelConfig, TrainConfig, bivariate_nll, load_checkpoint, save_checkpoint
 from povl.models.checkpoint import GUARD_PREFIX, load_optimizer, require_matching_features
-from povl.train.data import SplitSamples
 from povl.train.guard import fit_guard
 from povl.train.validation import ValidationSet, validate
 

@@ -22,11 +22,11 @@ from numpy.typing import NDArray
 from povl.errors import PovlInputError
 from povl.eval.metrics import squared_mahalanobis
 from povl.features import FeatureConfig, open_prepared
+from povl.features.split_samples import SplitSamples
 from povl.models import POVL, load_checkpoint, save_checkpoint
 from povl.models.checkpoint import require_matching_features
 from povl.models.povl import calibrate
 from povl.models.predictor import covariance
-from povl.train.data import SplitSamples
 from povl.train.validation import IDEAL_COVERAGE, fit_worst_case_calibration, uncalibrated
 
 Outputs = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]

@@ -20,10 +20,10 @@ from numpy.typing import NDArray
 
 from povl.data import read_recording
 from povl.features import Batch, road_of
+from povl.features.split_samples import SplitSamples
 from povl.models import POVL, bivariate_nll
 from povl.models.predictor import Prediction, covariance
 from povl.road import RoadModel
-from povl.train.data import SplitSamples
 
 # a bivariate Gaussian holds 1 - exp(-k^2 / 2) of its mass inside its k-sigma ellipse
 IDEAL_COVERAGE = (1.0 - math.exp(-0.5), 1.0 - math.exp(-2.0))  # 39.3 %, 86.5 %

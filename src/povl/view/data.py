@@ -19,10 +19,9 @@ from numpy.typing import NDArray
 
 from povl.data import HighdRoad, Recording
 from povl.errors import PovlInputError
-from povl.features.scene import ROLE_EXIT, ROLE_LANE, ROLE_MAIN, ROLE_SLIP, roads_of_site
 from povl.online.forecast import source_frame
-from povl.plan.vehicle import VehicleParams
 from povl.road.polyline import line_points
+from povl.road.site_roads import ROLE_EXIT, ROLE_LANE, ROLE_MAIN, ROLE_SLIP, roads_of_site
 
 ROLE_NAMES = {ROLE_MAIN: "main", ROLE_SLIP: "slip road", ROLE_LANE: "auxiliary lane", ROLE_EXIT: "off-ramp"}
 PATH_STEP_M = 2.0  # spacing of the reference paths' drawn points [m]
@@ -198,6 +197,7 @@ def plan_layers(path: Path, recording: Recording, frame_step: int) -> list[dict[
         return np.stack([x, y], axis=1).reshape(sd.shape)
 
     layers = []
+    ev_size = [float(v) for v in log["ev_size"]] if "ev_size" in log else _default_ev_size()
     for name in [str(n) for n in log["forecasters"]]:
         states = log[f"{name}/ev_states"]
         steps = len(log[f"{name}/controls"])
@@ -206,7 +206,7 @@ def plan_layers(path: Path, recording: Recording, frame_step: int) -> list[dict[
         forecast = log[f"{name}/forecast"]
         layers.append({
             "name": name, "world": str(log["world"]) if "world" in log else "replay",
-            "track_id": track_id, "ev_size": [VehicleParams().length, VehicleParams().width],
+            "track_id": track_id, "ev_size": ev_size,
             "frames": packed((start_step + np.arange(steps + 1)) * frame_step, "int32"),
             "ev": packed(to_xy(states[:, [0, 2]]), "float32"),
             "ev_heading": packed(heading, "float32"),
@@ -219,3 +219,10 @@ def plan_layers(path: Path, recording: Recording, frame_step: int) -> list[dict[
             "at_fault": [bool(v) for v in log[f"{name}/at_fault"]],
         })
     return layers
+
+
+def _default_ev_size() -> list[float]:
+    """The EV's length and width [m] for logs written before they were logged: the planner's vehicle's."""
+    from povl.plan.vehicle import VehicleParams
+
+    return [VehicleParams().length, VehicleParams().width]

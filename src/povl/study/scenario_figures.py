@@ -14,7 +14,7 @@ import pandas as pd
 
 from povl.atomic import save_png
 from povl.closed_loop.forecasters import recorded_future
-from povl.closed_loop.loop import ClosedLoopParams, ScenarioTrace
+from povl.closed_loop.scenario_runner import ClosedLoopParams, ScenarioTrace
 from povl.closed_loop.scenarios import RecordingScene, Scenario
 from povl.plan.field import lane_field, road_field, vehicle_field
 

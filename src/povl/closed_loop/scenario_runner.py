@@ -21,11 +21,11 @@ from numpy.typing import NDArray
 
 from povl.closed_loop.ego_motion import EgoMotion
 from povl.closed_loop.forecasters import Forecaster
-from povl.closed_loop.metrics import ScenarioTrace, trace_of
 from povl.closed_loop.params import ClosedLoopParams
 from povl.closed_loop.perception import Perception, ego_kinematics, kinematics_of
 from povl.closed_loop.scenario_log import ScenarioLog, StepRecord
 from povl.closed_loop.scenarios import RecordingScene, Scenario
+from povl.closed_loop.scoring import ScenarioTrace, trace_of
 from povl.closed_loop.world import BLINKER_LEFT, ReplayWorld, World
 from povl.features.config import FeatureConfig
 from povl.plan.merge_planner import MergePlanner, PlannerInput
@@ -58,7 +58,7 @@ class ClosedLoop:
 
     def run(self, scene: RecordingScene, scenario: Scenario, forecaster: Forecaster,
             record: bool = False, world: World | None = None) -> ScenarioTrace:
-        """:meth:`run_log` and its metrics (:func:`~povl.closed_loop.metrics.trace_of`); with ``record``
+        """:meth:`run_log` and its metrics (:func:`~povl.closed_loop.scoring.trace_of`); with ``record``
         the trace keeps the per-step plans, forecasts and perceived vehicles."""
         return trace_of(self.run_log(scene, scenario, forecaster, world), scene, self.params, record)
 

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from povl.features import Batch, FeatureConfig, PreparedRecording, make_batch
+from povl.features.cache import PreparedRecording
+from povl.features.config import FeatureConfig
+from povl.features.samples import Batch, make_batch
 
 
 class SplitSamples:
