@@ -103,13 +103,18 @@ class ClosedLoop:
                 break
         return log
 
+    def warm_up_steps(self, scene: RecordingScene, scenario: Scenario) -> int:
+        """Steps before the scenario's start in which the EV's perception observes (as many as a
+        prediction uses, or since the replaced vehicle appeared)."""
+        return min(self.features.max_observation - 1, int(scene.segment_position[scenario.start_row]))
+
     def _warm_perception(self, scene: RecordingScene, scenario: Scenario, world: World) -> Perception:
-        """The EV's perception, fed the replaced vehicle's view of the world in the steps before the
-        start (as many as a prediction uses, or since it appeared); leaves ``world`` at the start."""
+        """The EV's perception, fed the replaced vehicle's view of the world in the :meth:`warm_up_steps`
+        before the start; leaves ``world`` at the start."""
         vehicle = self.params.mpc.vehicle
         perception = Perception(scene, self.features, scenario.track_id, (vehicle.length, vehicle.width),
                                 self.params.perception_range, self.params.occlusion)
-        history = min(self.features.max_observation - 1, int(scene.segment_position[scenario.start_row]))
+        history = self.warm_up_steps(scene, scenario)
         world.reset(scenario, history)
         for back in range(history, 0, -1):
             perception.observe(scenario.start_step - back, world.others(), kinematics_of(world.replaced()))

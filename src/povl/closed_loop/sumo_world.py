@@ -2,11 +2,12 @@
 
 The recording's own simulation is run again (the generator's network, routes, seed and options:
 :func:`povl.sim.generate.site_files`, :func:`povl.sim.fcd.simulation_options`), which reproduces
-the recording to within its smoothing (about 2 cm), up to each scenario's warm-up start, for each
-forecaster anew, so that every forecaster meets the recording's traffic. (SUMO's ``saveState`` /
-``loadState`` would save that time, but a loaded state does not continue as the simulation did,
-nor twice alike: the vehicle counts differed between loads of one state, random-number generators
-saved with it.) The merging vehicle drives itself through
+the recording to within its smoothing (about 2 cm), up to each scenario's warm-up start, once per
+scenario: every forecaster's run is forked from that state (:mod:`povl.closed_loop.forked_runs`),
+so that every forecaster meets the recording's traffic, and the next scenario goes straight on
+from it. (SUMO's ``saveState`` / ``loadState`` would do that without a fork, but a loaded state
+does not continue as the simulation did, nor twice alike: the vehicle counts differed between
+loads of one state, random-number generators saved with it.) The merging vehicle drives itself through
 the warm-up; from the start it is the EV: its speed and lane-change modes are off, it is moved
 with ``moveToXY`` to the planner's state at each of SUMO's 0.04-s steps, its size is the EV's, and
 its left blinker is on while it changes lanes, so that SUMO's cooperative lane changing sees it.
@@ -95,6 +96,7 @@ class SumoWorld:
 
     name = "sumo"
     reactive = True
+    forkable = True
 
     @classmethod
     def of_record(cls, scene: RecordingScene, record: dict[str, Any], ev_size: tuple[float, float]) -> SumoWorld:

@@ -79,6 +79,7 @@ class World(Protocol):
 
     name: str
     reactive: bool
+    forkable: bool  # bringing it to a warm-up start is expensive: runs fork from there (:mod:`.forked_runs`)
 
     def reset(self, scenario: Scenario, history: int) -> None:
         """Go to ``history`` steps before the scenario's start (the replaced vehicle drives until the start)."""
@@ -123,6 +124,7 @@ class ReplayWorld:
 
     name = "replay"
     reactive = False
+    forkable = False
 
     def __init__(self, scene: RecordingScene) -> None:
         self.scene = scene

@@ -29,6 +29,7 @@ from tqdm import tqdm
 
 from povl.atomic import atomic_path, write_json_atomic, write_text_atomic
 from povl.closed_loop.forecasters import cv_error_scale, make_forecasters
+from povl.closed_loop.forked_runs import run_forecasters
 from povl.closed_loop.scenario_log import log_name
 from povl.closed_loop.scenario_runner import ClosedLoop, ClosedLoopParams
 from povl.closed_loop.scenarios import (
@@ -115,7 +116,7 @@ def _run_scenario(scenario: Scenario) -> list[dict[str, Any]]:
     loop: ClosedLoop = _WORKER["loop"]
     log_dir: Path | None = _WORKER.get("log_dir")
     world = _world(scene, scenario)
-    traces = [loop.run(scene, scenario, f, record=log_dir is not None, world=world) for f in _WORKER["forecasters"]]
+    traces = run_forecasters(loop, scene, scenario, _WORKER["forecasters"], world, record=log_dir is not None)
     if log_dir is not None:
         from povl.closed_loop.log_archive import write_log
 
