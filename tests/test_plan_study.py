@@ -201,6 +201,12 @@ def test_merge_scenarios_contain_the_merge_and_the_study_resumes(short_prepared:
     assert again["closed_loop"][0]["distance_mean_m"] == -1.0
     table = (out / "table.md").read_text()
     assert "Paired per-scenario differences CV − POVL" in table and "Sensitivity check" in table
+    from povl.study.markdown import split_row
+
+    paired = table.split("Paired per-scenario differences CV − POVL")[1].split("\n\n")[1].splitlines()
+    widths = {len(split_row(line)) for line in paired}
+    assert widths == {5}, f"every row of the paired table has its 5 cells (a '|' in a header stays in it): {paired}"
+    assert "mean |jerk| [m/s³]" in split_row(paired[0])
 
 
 def test_povl_plan_rejects_bad_flags(short_prepared: Path, tmp_path: Path) -> None:

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from povl.atomic import write_text_atomic
+from povl.study.markdown import split_row
 
 FIGURES = (
     ("evaluation/rmse_vs_horizon.png", "Prediction RMSE against horizon (test split)"),
@@ -87,7 +88,7 @@ def markdown_to_html(markdown: str, out: Path) -> str:
 
     for line in markdown.splitlines():
         if line.startswith("|"):
-            table.append([c.strip() for c in line.strip().strip("|").split("|")])
+            table.append(split_row(line))
             continue
         flush()
         image = re.fullmatch(r"!\[(.*)\]\((.*)\)", line.strip())

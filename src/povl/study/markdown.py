@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -11,16 +12,25 @@ from povl.study.comparisons import PAIRED_METRICS
 from povl.study.summaries import METRICS
 
 
+def table_row(cells: Sequence[str]) -> str:
+    """One Markdown table row; a ``|`` inside a cell (``mean |jerk|``) is escaped, so it stays one cell."""
+    return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
+
+
+def split_row(line: str) -> list[str]:
+    """The cells of a Markdown table row written by :func:`table_row` (escaped pipes restored)."""
+    return [c.strip().replace("\\|", "|") for c in re.split(r"(?<!\\)\|", line.strip().strip("|"))]
+
+
 def _fmt(value: Any, digits: int = 3) -> str:
     return "–" if value is None or (isinstance(value, float) and not np.isfinite(value)) else f"{value:.{digits}f}"
 
 
 def _markdown(rows: Sequence[dict[str, Any]], keys: Sequence[str], digits: int = 2) -> list[str]:
     """A Markdown table of ``rows`` with the columns ``keys``."""
-    out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    out = [table_row(keys), "|" + "---|" * len(keys)]
     for row in rows:
-        out.append("| " + " | ".join(_fmt(row[k], digits) if isinstance(row[k], float) else str(row[k])
-                                     for k in keys) + " |")
+        out.append(table_row([_fmt(row[k], digits) if isinstance(row[k], float) else str(row[k]) for k in keys]))
     return out
 
 
@@ -38,7 +48,7 @@ def markdown_tables(metrics: dict[str, Any]) -> str:
     head = ["plan distance <"]
     for _, label in METRICS:
         head += [f"{label} {n}" for n in names] + (["(CV−POVL)/CV"] if has_gain else [])
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines = [table_row(head), "|" + "---|" * len(head)]
     for row in metrics["table_ii"]:
         bound = row["plan_distance_below_m"]
         cells = ["all" if bound == "all" else f"{bound:g} m"]
@@ -47,7 +57,7 @@ def markdown_tables(metrics: dict[str, Any]) -> str:
             if has_gain:
                 gain = row[f"{key}_improvement_%"]
                 cells.append("–" if not np.isfinite(gain) else f"{gain:+.1f} %")
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append(table_row(cells))
     steps_line = ", ".join(f"{n} {metrics['table_ii'][-1][f'steps_{n}']} "
                            f"({metrics['table_ii'][-1][f'steps_with_ttc_{n}']} with a TTC)" for n in names)
     out = [f"{metrics['scenarios']} scenarios ({metrics['scenario_kind']}). Table II: per bin of the distance "
@@ -66,12 +76,11 @@ def markdown_tables(metrics: dict[str, Any]) -> str:
                 "jerk: positive = the second is smoother):", ""]
         strata_names = list(dict.fromkeys(r["stratum"] for r in rows))
         head = ["stratum", "scenarios", *(label for _, label in _paired_labels())]
-        out += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        out += [table_row(head), "|" + "---|" * len(head)]
         for name in strata_names:
             mine = {r["metric"]: r for r in rows if r["stratum"] == name}
             count = next(iter(mine.values()))["scenarios"]
-            out.append(f"| {name} | {count} | " + " | ".join(_interval(mine[label]) for _, label in _paired_labels())
-                       + " |")
+            out.append(table_row([name, str(count), *(_interval(mine[label]) for _, label in _paired_labels())]))
         out.append("")
     if "sensitivity" in metrics:
         check = metrics["sensitivity"]
@@ -91,17 +100,17 @@ def markdown_tables(metrics: dict[str, Any]) -> str:
     keys = ["scenarios", "steps", "merged", "recorded_merged", "collisions", "at_fault", "not_at_fault", "off_road",
             "failsafe_steps", "slack_steps", "solver_failures", "solve_median_ms", "solve_p95_ms", "plan_median_ms",
             "plan_p95_ms", "min_clearance_m"]
-    out += ["| forecaster | " + " | ".join(keys) + " |", "|" + "---|" * (len(keys) + 1)]
+    out += [table_row(["forecaster", *keys]), "|" + "---|" * (len(keys) + 1)]
     for row in summary:
-        out.append(f"| {row['forecaster']} | " + " | ".join(
-            _fmt(row[k], 1) if isinstance(row[k], float) else str(row[k]) for k in keys) + " |")
+        out.append(table_row([row["forecaster"], *(_fmt(row[k], 1) if isinstance(row[k], float) else str(row[k])
+                                                   for k in keys)]))
     merges = metrics["merges_by_density"]
     head = ["main lane 1 density", "scenarios", "recorded drivers merged", *(f"EV merged ({n})" for n in names)]
     out += ["", "Merges within the scenario's steps, per density stratum of main lane 1 at the start:", "",
-            "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+            table_row(head), "|" + "---|" * len(head)]
     for row in merges:
-        out.append(f"| {row['stratum']} | {row['scenarios']} | {row['recorded_merged']} | "
-                   + " | ".join(str(row[f"merged_{n}"]) for n in names) + " |")
+        out.append(table_row([row["stratum"], str(row["scenarios"]), str(row["recorded_merged"]),
+                              *(str(row[f"merged_{n}"]) for n in names)]))
     return "\n".join(out) + "\n"
 
 
