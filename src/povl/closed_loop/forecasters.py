@@ -69,7 +69,7 @@ class GroundTruthForecaster:
 def recorded_future(scene: RecordingScene, rows: NDArray[np.int64], horizon: int) -> NDArray[np.float64]:
     """``(M, horizon, 2)`` recorded main-frame positions [m] after ``rows``; past the end of a track its
     last recorded velocity continues."""
-    segment = np.asarray(scene.arrays["segment"])
+    segment = scene.segment
     n = len(segment)
     ahead = rows[:, None] + np.arange(1, horizon + 1)[None, :]
     inside = (ahead < n) & (segment[np.minimum(ahead, n - 1)] == segment[rows][:, None])

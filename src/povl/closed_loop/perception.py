@@ -114,7 +114,7 @@ class Perception:
         self.ego_track = ego_track
         self.ego_size = ego_size
         self.perception_range = perception_range
-        self._road_key = int(np.asarray(scene.arrays["direction"])[0]) if len(scene.s) else 0
+        self._road_key = scene.road_key
 
     def observe(self, step: int, others: Snapshot, ego: EgoKinematics) -> Perceived:
         """Perceive ``others`` (the world's vehicles at ``step``, the EV excluded) from the EV at ``ego``."""

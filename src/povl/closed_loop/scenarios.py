@@ -8,7 +8,7 @@ one start step; the EV takes that vehicle's place from the start step on.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -29,7 +29,12 @@ class RecordingScene:
         recording_id: the recording's id.
         road: its road model (exiD: one carriageway).
         dt: sample step [s].
-        arrays: the prepared per-row arrays (memory-mapped), see :mod:`povl.features.cache`.
+        arrays: the prepared per-row arrays (memory-mapped), see :mod:`povl.features.cache`; the ones the
+            closed loop uses are typed fields below.
+        road_key: the carriageway's key (exiD carriageway index, highD driving direction).
+        track_id, step: ``(N,)`` each row's track and 5-Hz step; segment: ``(N,)`` its segment (a track's
+            run of consecutive steps); path: ``(N,)`` its reference path id; ramp: ``(N,)`` its ramp (-1: none).
+        features: ``(N, 38)`` the prepared features (memory-mapped).
         s, d: ``(N,)`` main-frame position [m]; vs, vd: ``(N,)`` main-frame velocity [m/s].
         length, width: ``(N,)`` vehicle size [m].
         segment_position: ``(N,)`` steps since the start of the row's segment (0 at the first row).
@@ -57,6 +62,13 @@ class RecordingScene:
     roads: SiteRoads
     kinematics: NDArray[np.float64]
     lanelet: NDArray[np.int64]
+    road_key: int = 0
+    track_id: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    step: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    segment: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    path: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    ramp: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    features: NDArray[np.float32] = field(default_factory=lambda: np.zeros((0, 38), np.float32))
 
     def rows_at(self, step: int) -> NDArray[np.int64]:
         """Rows of every vehicle present at ``step``."""
@@ -125,7 +137,9 @@ def load_scene(prepared: PreparedRecording, record: dict[str, Any], dt: float, r
     step_offsets = np.searchsorted(step[by_step], np.arange(first, last + 2))
     kinematics, lanelet = _recorded_kinematics(recording, track_id, step * round(recording.frame_rate * dt))
     return RecordingScene(int(prepared.recording_id), road, dt, a, s, d, vs, vd, length, width,
-                          segment_position, by_step, step_offsets, first, roads, kinematics, lanelet)
+                          segment_position, by_step, step_offsets, first, roads, kinematics, lanelet, road_key,
+                          track_id.astype(np.int64), step, segment, np.asarray(a["path"]).astype(np.int64),
+                          np.asarray(a["ramp"]).astype(np.int64), a["features"])
 
 
 KINEMATICS = ("x", "y", "heading", "vx", "vy", "ax", "ay")
@@ -154,10 +168,10 @@ def find_scenarios(scene: RecordingScene, start_offsets: tuple[int, ...] = (0, 5
     out: list[Scenario] = []
     if len(scene.s) == 0:
         return out
-    ramp_of_row = np.asarray(scene.arrays["ramp"]).astype(np.int64)
+    ramp_of_row = scene.ramp
     for index, ramp in enumerate(scene.road.ramps):
         if ramp.joins and ramp.lane_range is not None:
-            joined = np.asarray(scene.arrays["path"]) == index + 1  # came from this ramp's slip road
+            joined = scene.path == index + 1  # came from this ramp's slip road
             on_ramp = (ramp_of_row == index) & joined
             out += _ramp_scenarios(scene, ramp.lane_range, on_ramp, start_offsets, min_lane_left, road_key, ramp.name)
     return out
@@ -170,7 +184,7 @@ def _merging_vehicles(scene: RecordingScene, lane_range: tuple[float, float], on
     start_s, end_s = lane_range
     slot = scene.road.slot_of(scene.s, scene.d)
     on_lane = on_ramp & (slot == MERGE_SLOT) & (scene.s >= start_s) & (scene.s <= end_s - min_lane_left)
-    segment = np.asarray(scene.arrays["segment"]).astype(np.int64)
+    segment = scene.segment
     rows_of = np.flatnonzero(on_lane)
     firsts = rows_of[np.concatenate([[True], segment[rows_of][1:] != segment[rows_of][:-1]])] if len(rows_of) else []
     main_rows = np.flatnonzero(slot >= 1)
@@ -187,9 +201,9 @@ def _ramp_scenarios(scene: RecordingScene, lane_range: tuple[float, float], on_r
                     start_offsets: tuple[int, ...], min_lane_left: float, road_key: int, ramp: str
                     ) -> list[Scenario]:
     on_lane, merging = _merging_vehicles(scene, lane_range, on_ramp, min_lane_left)
-    segment = np.asarray(scene.arrays["segment"]).astype(np.int64)
-    track_id = np.asarray(scene.arrays["track_id"])
-    step = np.asarray(scene.arrays["step"]).astype(np.int64)
+    segment = scene.segment
+    track_id = scene.track_id
+    step = scene.step
     out: list[Scenario] = []
     for first, merge_row in merging:
         for offset in start_offsets:
@@ -211,13 +225,13 @@ def find_merge_scenarios(scene: RecordingScene, before_s: float = 4.0, after_s: 
     out: list[Scenario] = []
     if len(scene.s) == 0:
         return out
-    ramp_of_row = np.asarray(scene.arrays["ramp"]).astype(np.int64)
-    track_id = np.asarray(scene.arrays["track_id"])
-    step = np.asarray(scene.arrays["step"]).astype(np.int64)
+    ramp_of_row = scene.ramp
+    track_id = scene.track_id
+    step = scene.step
     before, after, most = (round(v / scene.dt) for v in (before_s, after_s, max_s))
     for index, ramp in enumerate(scene.road.ramps):
         if ramp.joins and ramp.lane_range is not None:
-            on_ramp = (ramp_of_row == index) & (np.asarray(scene.arrays["path"]) == index + 1)
+            on_ramp = (ramp_of_row == index) & (scene.path == index + 1)
             _, merging = _merging_vehicles(scene, ramp.lane_range, on_ramp, 0.0)
             for first, merge_row in merging:
                 row = max(first, merge_row - before)

@@ -222,7 +222,7 @@ def _lag_gap_s(road: RoadModel, seen: Snapshot, s_ev: float, ev_length: float) -
 
 def recorded_merge(scene: RecordingScene, scenario: Scenario, steps: int) -> bool:
     """Whether the recorded vehicle was in a main lane within ``steps`` steps of the start."""
-    segment = np.asarray(scene.arrays["segment"])
+    segment = scene.segment
     rows = np.arange(scenario.start_row + 1, min(scenario.start_row + steps + 1, len(segment)))
     rows = rows[segment[rows] == segment[scenario.start_row]]
     return bool((scene.road.slot_of(scene.s[rows], scene.d[rows]) > MERGE_SLOT).any())

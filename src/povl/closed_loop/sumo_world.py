@@ -129,7 +129,7 @@ class SumoWorld:
         self._clean = False  # the running simulation is the recording's (nothing moved by the EV yet)
         self._started = False
         self._ids: dict[str, int] = {}
-        self._next_id = int(np.asarray(scene.arrays["track_id"]).max(initial=-1)) + 1
+        self._next_id = int(scene.track_id.max(initial=-1)) + 1
         self._ev = ""
         self._driving = False
         self.step = 0

@@ -69,7 +69,7 @@ class Snapshot:
     def of_rows(cls, scene: RecordingScene, rows: NDArray[np.int64]) -> Snapshot:
         """The recorded vehicles at ``rows`` of ``scene``."""
         rows = np.asarray(rows, np.int64)
-        return cls(np.asarray(scene.arrays["track_id"])[rows].astype(np.int64), scene.s[rows], scene.d[rows],
+        return cls(scene.track_id[rows], scene.s[rows], scene.d[rows],
                    scene.vs[rows], scene.vd[rows], scene.length[rows], scene.width[rows], scene.kinematics[rows],
                    scene.lanelet[rows], rows)
 
@@ -114,7 +114,7 @@ BLINKER_LEFT = 2  # SUMO's signal bit of the left blinker
 
 def initial_state(scene: RecordingScene, row: int) -> NDArray[np.float64]:
     """EV state at a recorded row: position, speed along its path, heading relative to the road."""
-    features = scene.arrays["features"][row]
+    features = scene.features[row]
     v_s, v_d = float(features[V_S]), float(features[V_D])
     return np.array([scene.s[row], v_s, scene.d[row], 0.0, np.arctan2(v_d, max(v_s, 0.1)), 0.0])
 
@@ -128,7 +128,7 @@ class ReplayWorld:
 
     def __init__(self, scene: RecordingScene) -> None:
         self.scene = scene
-        self._track_id = np.asarray(scene.arrays["track_id"])
+        self._track_id = scene.track_id
         self._scenario: Scenario | None = None
         self.step = 0
 

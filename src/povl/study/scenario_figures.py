@@ -55,7 +55,7 @@ def _lane_lines(ax: plt.Axes, scene: RecordingScene, s_range: tuple[float, float
 def _recorded_rows(scene: RecordingScene, track_id: np.ndarray, step: int) -> np.ndarray:
     """Rows of ``scene`` of the vehicles ``track_id`` ``(M,)`` at ``step`` (-1 where not recorded then)."""
     rows = scene.rows_at(step)
-    ids = np.asarray(scene.arrays["track_id"])[rows]
+    ids = scene.track_id[rows]
     order = np.argsort(ids, kind="stable")
     found = np.minimum(np.searchsorted(ids[order], track_id), max(len(rows) - 1, 0))
     hit = (ids[order][found] == track_id) if len(rows) else np.zeros(len(track_id), bool)
@@ -144,7 +144,7 @@ def plot_potential_field(scene: RecordingScene, scenario: Scenario, traces: dict
     road = scene.road
     trace = next(iter(traces.values()))
     x0 = trace.states[0]
-    track_id = np.asarray(scene.arrays["track_id"])
+    track_id = scene.track_id
     rows = scene.rows_at(scenario.start_step)
     rows = rows[track_id[rows] != scenario.track_id]
     s = np.linspace(x0[0] - 60.0, x0[0] + 90.0, 400)
