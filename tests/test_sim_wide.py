@@ -339,3 +339,15 @@ def test_lateral_smoothing_holds_standing_vehicles_and_follows_bends() -> None:
     travelled = np.concatenate([np.cumsum(rng.uniform(0.0, 1.6, 300)), np.cumsum(rng.uniform(0.0, 0.4, 200))])
     bend = -0.4 * travelled
     np.testing.assert_allclose(local_linear_distance_smooth(bend, travelled, first, last, 10.0), bend, atol=1e-6)
+
+
+def test_online_features_equal_prepare_at_drawn_sites(wide_dataset: tuple[Path, dict]) -> None:
+    """The online scene places vehicles as prepare does at drawn on-ramp sites too (free flow and a jam)."""
+    from povl.data import read_recording
+    from povl.road import PATH_MAIN
+    from tests.test_online import _assert_same
+
+    out, manifest = wide_dataset
+    for record in manifest["recordings"]:
+        offline = _assert_same(read_recording(out / "data" / f"{record['recording_id']:02d}_tracks.csv"))
+        assert (offline["path"] != PATH_MAIN).mean() > 0.01, "slip-road vehicles are covered"

@@ -11,13 +11,14 @@ from numpy.typing import NDArray
 from povl.data import Recording
 from povl.errors import PovlInputError
 from povl.features.config import FeatureConfig
+from povl.features.placement import joining_mark, lane_slots, on_main_lane, path_ids, row_ramps, starts_observation
 from povl.road import (
     MERGE_SLOT,
     NO_RAMP,
     PATH_MAIN,
     RoadModel,
 )
-from povl.road.site_roads import ROLE_EXIT, ROLE_LANE, ROLE_MAIN, ROLE_SLIP, site_roads
+from povl.road.site_roads import ROLE_MAIN, site_roads
 from povl.trackops import cumulative_max, track_bounds
 
 
@@ -120,14 +121,6 @@ def _segments(track_id: NDArray[np.int64], step: NDArray[np.int64], split: NDArr
     return np.cumsum(new_segment) - 1
 
 
-def _nearest_ramp(road: RoadModel, s: NDArray[np.float64], candidates: list[int]) -> NDArray[np.int64]:
-    """Of ``candidates`` (ramp indices), the one whose stretch beside the carriageway is nearest to ``s`` [m]."""
-    lo = np.array([road.ramps[r].beside_range[0] for r in candidates])
-    hi = np.array([road.ramps[r].beside_range[1] for r in candidates])
-    gap = np.maximum(np.maximum(lo[None, :] - s[:, None], s[:, None] - hi[None, :]), 0.0)
-    return np.asarray(candidates, np.int64)[np.argmin(gap, axis=1)]
-
-
 def _latest(mark: NDArray[np.bool_], first: NDArray[np.int64]) -> NDArray[np.int64]:
     """Index of the latest row at or before each row, within its segment, where ``mark`` holds (-1: none)."""
     index = np.where(mark, np.arange(len(mark)), -1).astype(np.float64)
@@ -145,33 +138,17 @@ def _next(mark: NDArray[np.bool_], segment: NDArray[np.int64]) -> NDArray[np.int
 
 def _path_ids(road: RoadModel, segment: NDArray[np.int64], slot_main: NDArray[np.int64],
               lanelet_ramp: NDArray[np.int64], lanelet_role: NDArray[np.int64]) -> NDArray[np.int64]:
-    """The reference path (id, see :attr:`RoadModel.paths`) each row follows.
-
-    A vehicle on a joining ramp's slip road, or first seen on its auxiliary lane, follows that
-    ramp's path until it next reaches a main lane; a vehicle on a leaving ramp's lanelets (its
-    auxiliary lane unless it joined there, its off-ramp always) right of the main lanes follows
-    the ramp's leave path; every other row follows the main path.
-    """
-    out = np.full(len(segment), PATH_MAIN, np.int64)
+    """The reference path (id, see :attr:`RoadModel.paths`) each row follows
+    (:func:`povl.features.placement.path_ids`, on the latest marks of each row's segment so far)."""
     first, _ = track_bounds(segment)
     is_first = np.arange(len(segment)) == first
     right = slot_main <= MERGE_SLOT
-    last_main = _latest((slot_main >= 1) & (slot_main < road.n_slots), first)
-    joined_at = np.full(len(segment), -1, np.int64)
+    last_main = _latest(on_main_lane(road, slot_main), first)
+    latest_marks = np.full((len(segment), len(road.ramps)), -1, np.int64)
     for r, ramp in enumerate(road.ramps):
         if ramp.joins:
-            first_on_lane = is_first & right & (lanelet_role == ROLE_LANE)
-            mark = (lanelet_ramp == r) & ((lanelet_role == ROLE_SLIP) | first_on_lane)
-            latest = _latest(mark, first)
-            joining = (latest > last_main) & (latest > joined_at)
-            out[joining] = r + 1
-            joined_at = np.where(joining, latest, joined_at)
-    for r, ramp in enumerate(road.ramps):
-        if ramp.leaves:
-            on_ramp = (lanelet_ramp == r) & right
-            leaving = on_ramp & ((lanelet_role == ROLE_EXIT) | ((lanelet_role == ROLE_LANE) & (out == PATH_MAIN)))
-            out[leaving] = road.leave_path_id(r)
-    return out
+            latest_marks[:, r] = _latest(joining_mark(r, lanelet_ramp, lanelet_role, is_first, right), first)
+    return path_ids(road, latest_marks, last_main, -1, slot_main, lanelet_ramp, lanelet_role)
 
 
 def _frames(path: NDArray[np.int64], segment: NDArray[np.int64], horizon: int) -> NDArray[np.int64]:
@@ -210,9 +187,7 @@ def _scene(rows: pd.DataFrame, lanelet_ramp: NDArray[np.int64], lanelet_role: ND
         frame = _frames(path_id, segment, horizon)
         # a row whose own ramp path differs from the frame the futures of earlier rows need (two ramp
         # paths within one horizon) starts a new observation
-        same = segment[1:] == segment[:-1]
-        cut = np.concatenate([[False], same & (frame[1:] != frame[:-1]) & (path_id[1:] != PATH_MAIN)
-                              & (frame[:-1] != PATH_MAIN)])
+        cut = np.concatenate([[False], starts_observation(segment[1:] == segment[:-1], path_id[1:], frame[:-1])])
         if cut.any():
             segment = _segments(track_id, step, cut)
         path[:] = path_id
@@ -220,11 +195,8 @@ def _scene(rows: pd.DataFrame, lanelet_ramp: NDArray[np.int64], lanelet_role: ND
             need = frame == index
             if need.any():
                 s_slip[need], d_slip[need] = ramp_path.to_frenet(x[need], y[need])
-        nearest = _nearest_ramp(road, s_main, list(range(len(road.ramps))))
-        ramp = np.where(lanelet_ramp >= 0, lanelet_ramp, nearest)
-    lowest = np.where(road.slot_exists(np.zeros_like(slot_main), s_main), 0, 1)
-    slot = np.clip(slot_main, lowest, road.n_slots - 1)
-    slot[path != PATH_MAIN] = MERGE_SLOT
+        ramp = row_ramps(road, lanelet_ramp, s_main)
+    slot = lane_slots(road, slot_main, s_main, path)
     return Scene(
         road=road, direction=key, track_id=track_id, segment=segment, step=step, x=x, y=y,
         heading=rows["heading"].to_numpy(), vx=rows["vx"].to_numpy(), vy=rows["vy"].to_numpy(),

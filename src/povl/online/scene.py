@@ -3,7 +3,7 @@
 The incremental form of ``povl prepare``: frames are taken at the sample rate exactly as
 :func:`povl.features.scene.build_scenes` takes them (source frames divisible by the frame step),
 each vehicle is placed on its road, lane slot and reference path from what it has done so far
-(the causal rules of :func:`povl.features.scene._path_ids` and of the observation cuts), and the
+(the rules of :mod:`povl.features.placement`, folded over its past), and the
 features of every vehicle are computed from the current frame with :func:`compute_features`. A
 vehicle keeps its last ``max_observation`` feature rows; an observation restarts after a gap, when
 the vehicle moves to another road, and where ``prepare`` cuts one (a second ramp path within one
@@ -24,11 +24,12 @@ from povl.data import Recording
 from povl.errors import PovlInputError
 from povl.features.config import N_FEATURES, FeatureConfig
 from povl.features.features import compute_features
+from povl.features.placement import joining_mark, lane_slots, on_main_lane, path_ids, row_ramps, starts_observation
 from povl.features.samples import Batch
 from povl.features.scene import Scene
 from povl.online.frame import Frame
 from povl.road import MERGE_SLOT, NO_RAMP, PATH_MAIN, RoadModel
-from povl.road.site_roads import ROLE_EXIT, ROLE_LANE, ROLE_MAIN, ROLE_SLIP, SiteRoads, site_roads
+from povl.road.site_roads import ROLE_MAIN, SiteRoads, site_roads
 
 NEVER = np.iinfo(np.int64).min // 2  # the step of something that has not happened
 
@@ -164,27 +165,6 @@ class OnlineScene:
         return self.roads.lookup(self.roads.locate(lanelet, frame.x, frame.y))
 
 
-def _path_ids(road: RoadModel, marks: NDArray[np.int64], last_main: NDArray[np.int64],
-              slot_main: NDArray[np.int64], lanelet_ramp: NDArray[np.int64], role: NDArray[np.int64]
-              ) -> NDArray[np.int64]:
-    """The reference path of each vehicle now: the rules of ``prepare`` on the run's latest
-    main-lane step and slip-road marks (both including the current step) and its current lanelet."""
-    out = np.full(len(slot_main), PATH_MAIN, np.int64)
-    joined_at = np.full(len(slot_main), NEVER, np.int64)
-    for r, ramp in enumerate(road.ramps):
-        if ramp.joins:
-            joining = (marks[:, r] > last_main) & (marks[:, r] > joined_at)
-            out[joining] = r + 1
-            joined_at = np.where(joining, marks[:, r], joined_at)
-    right = slot_main <= MERGE_SLOT
-    for r, ramp in enumerate(road.ramps):
-        if ramp.leaves:
-            on_ramp = (lanelet_ramp == r) & right
-            leaving = on_ramp & ((role == ROLE_EXIT) | ((role == ROLE_LANE) & (out == PATH_MAIN)))
-            out[leaving] = road.leave_path_id(r)
-    return out
-
-
 def _advance(previous: _RoadState, rows: Frame, lanelet_ramp: NDArray[np.int64], role: NDArray[np.int64],
              road: RoadModel, key: int, step: int, config: FeatureConfig) -> tuple[_RoadState, dict]:
     """One road's vehicles at ``step`` (``rows`` sorted by track id): the new state and their features."""
@@ -208,24 +188,23 @@ def _advance(previous: _RoadState, rows: Frame, lanelet_ramp: NDArray[np.int64],
     segment_start = np.where(continuing, carried(previous.segment_start, 0), step)
     is_first = segment_start == step
     last_main = carried(previous.last_main, NEVER)
-    last_main = np.where((slot_main >= 1) & (slot_main < road.n_slots), step, last_main)
+    last_main = np.where(on_main_lane(road, slot_main), step, last_main)
     marks = carried(previous.marks, NEVER)
     right = slot_main <= MERGE_SLOT
     for r, ramp in enumerate(road.ramps):
         if ramp.joins:
-            mark = (lanelet_ramp == r) & ((role == ROLE_SLIP) | (is_first & right & (role == ROLE_LANE)))
-            marks[:, r] = np.where(mark, step, marks[:, r])
+            marks[:, r] = np.where(joining_mark(r, lanelet_ramp, role, is_first, right), step, marks[:, r])
     last_ramp_path = carried(previous.last_ramp_path, PATH_MAIN)
     last_ramp_step = carried(previous.last_ramp_step, NEVER)
     path = np.full(n, PATH_MAIN, np.int64)
     cut = np.zeros(n, bool)
     if road.ramps:
-        path = _path_ids(road, marks, last_main, slot_main, lanelet_ramp, role)
+        path = path_ids(road, marks, last_main, NEVER, slot_main, lanelet_ramp, role)
         # the frame that the futures of the previous step needed: the run's latest ramp path if it
         # was at most a horizon before (its own, if it was on one), else the one it uses next: this one
         recent = continuing & ((step - 1) - last_ramp_step <= config.horizon)
         previous_frame = np.where(recent, last_ramp_path, path)
-        cut = continuing & (path != PATH_MAIN) & (previous_frame != PATH_MAIN) & (previous_frame != path)
+        cut = starts_observation(continuing, path, previous_frame)
         on_ramp = path != PATH_MAIN
         last_ramp_path = np.where(on_ramp, path, last_ramp_path)
         last_ramp_step = np.where(on_ramp, step, last_ramp_step)
@@ -235,14 +214,13 @@ def _advance(previous: _RoadState, rows: Frame, lanelet_ramp: NDArray[np.int64],
         need = path == index
         if need.any():
             s_slip[need], d_slip[need] = ramp_path.to_frenet(rows.x[need], rows.y[need])
-    lowest = np.where(road.slot_exists(np.zeros_like(slot_main), s_main), 0, 1)
-    slot = np.clip(slot_main, lowest, road.n_slots - 1)
-    slot[path != PATH_MAIN] = MERGE_SLOT
+    slot = lane_slots(road, slot_main, s_main, path)
+    ramp = row_ramps(road, lanelet_ramp, s_main) if road.ramps else np.full(n, NO_RAMP, np.int64)
     scene = Scene(
         road=road, direction=key, track_id=rows.track_id, segment=np.arange(n), step=np.full(n, step, np.int64),
         x=rows.x, y=rows.y, heading=rows.heading, vx=rows.vx, vy=rows.vy, ax=rows.ax, ay=rows.ay,
         length=rows.length, width=rows.width, s_main=s_main, d_main=d_main, slot=slot, path=path.astype(np.int8),
-        s_slip=s_slip, d_slip=d_slip, ramp=np.where(lanelet_ramp >= 0, lanelet_ramp, NO_RAMP).astype(np.int8),
+        s_slip=s_slip, d_slip=d_slip, ramp=ramp.astype(np.int8),
     )
     features = compute_features(scene, config)
 
