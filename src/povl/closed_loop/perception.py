@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from povl.closed_loop.occlusion import visible
 from povl.closed_loop.scenarios import RecordingScene
 from povl.closed_loop.world import Snapshot
+from povl.data.vehicle_states import VehicleStates
 from povl.features.config import FeatureConfig
 from povl.features.samples import Batch
 from povl.online import Frame, Observations, OnlineScene
@@ -127,13 +128,11 @@ class Perception:
             k = near.kinematics
             near = near.take(np.flatnonzero(visible((ego.x, ego.y), k[:, 0], k[:, 1], k[:, 2], near.length,
                                                     near.width)))
-        ego_row = np.array([[ego.x, ego.y, ego.heading, ego.vx, ego.vy, ego.ax, ego.ay]])
-        kin = np.concatenate([near.kinematics, ego_row])
-        frame = Frame(
-            step, np.r_[near.track_id, self.ego_track], *kin.T,
-            length=np.r_[near.length, self.ego_size[0]], width=np.r_[near.width, self.ego_size[1]],
-            lanelet_id=np.r_[near.lanelet, -1], direction=np.full(len(near) + 1, self._road_key, np.int64),
-        )
+        ego_row = VehicleStates(np.array([self.ego_track], np.int64),
+                                np.array([[ego.x, ego.y, ego.heading, ego.vx, ego.vy, ego.ax, ego.ay]]),
+                                np.array([self.ego_size[0]]), np.array([self.ego_size[1]]), np.array([-1], np.int64))
+        frame = Frame.of_states(step, VehicleStates.concat([near.states, ego_row]),
+                                direction=np.full(len(near) + 1, self._road_key, np.int64))
         observations = self.online.update(frame)
         assert observations is not None  # the scene runs at the sample rate: every step is a sample step
         order = np.argsort(observations.track_id, kind="stable")

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from povl.data import Recording
+from povl.data.vehicle_states import KINEMATICS
 from povl.features.cache import PreparedRecording, read_source
 from povl.road import MERGE_SLOT, RoadModel
 from povl.road.site_roads import SiteRoads, site_roads
@@ -140,9 +141,6 @@ def load_scene(prepared: PreparedRecording, record: dict[str, Any], dt: float, r
                           segment_position, by_step, step_offsets, first, roads, kinematics, lanelet, road_key,
                           track_id.astype(np.int64), step, segment, np.asarray(a["path"]).astype(np.int64),
                           np.asarray(a["ramp"]).astype(np.int64), a["features"])
-
-
-KINEMATICS = ("x", "y", "heading", "vx", "vy", "ax", "ay")
 
 
 def _recorded_kinematics(recording: Recording, track_id: NDArray[np.int64], frame: NDArray[np.int64]

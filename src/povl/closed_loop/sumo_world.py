@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 
 from povl.closed_loop.scenarios import RecordingScene, Scenario
 from povl.closed_loop.world import NO_ROW, Snapshot
+from povl.data.vehicle_states import VehicleStates
 from povl.errors import PovlInputError, SimulationError
 from povl.sim.benchmark import GENERATOR_VERSION, MANIFEST
 from povl.sim.fcd import simulation_options
@@ -298,9 +299,10 @@ class SumoWorld:
         kinematics = np.stack([x, y, heading, vx, vy, accel * np.cos(heading), accel * np.sin(heading)], axis=1)
         lanelet = locate_lanelets(x, y, s_site, d_site, size[:, 1], self._site_map).lanelet_id.astype(np.int64) \
             if n else np.zeros(0, np.int64)
-        return Snapshot(np.array([self._track_of(name) for name in vehicles], np.int64), s, d, vs, vd,
-                        size[:, 0].astype(np.float64), size[:, 1].astype(np.float64), kinematics.reshape(n, 7),
-                        lanelet, np.full(n, NO_ROW, np.int64))
+        states = VehicleStates(np.array([self._track_of(name) for name in vehicles], np.int64),
+                               kinematics.reshape(n, 7), size[:, 0].astype(np.float64),
+                               size[:, 1].astype(np.float64), lanelet)
+        return Snapshot(states, s, d, vs, vd, np.full(n, NO_ROW, np.int64))
 
     def _track_of(self, vehicle: str) -> int:
         if vehicle not in self._ids:

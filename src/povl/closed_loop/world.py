@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from povl.closed_loop.scenarios import RecordingScene, Scenario
+from povl.data.vehicle_states import VehicleStates
 from povl.features.config import V_D, V_S
 
 NO_ROW = -1  # a vehicle of a reactive world has no row in the recording
@@ -32,32 +33,51 @@ class Snapshot:
     """The vehicles of a world at one step (the EV and the vehicle it replaces excluded), ``M`` of them.
 
     Attributes:
-        track_id: ``(M,)`` ids, stable while a vehicle stays in the world.
+        states: their ids, kinematics in the recording's frame, sizes and lanelets
+            (:class:`~povl.data.vehicle_states.VehicleStates`).
         s, d: ``(M,)`` main-frame position [m]; vs, vd: ``(M,)`` main-frame velocity [m/s].
-        length, width: ``(M,)`` size [m].
-        kinematics: ``(M, 7)`` ``x, y`` [m], ``heading`` [rad], ``vx, vy`` [m/s], ``ax, ay`` [m/s^2] in
-            the recording's frame.
-        lanelet: ``(M,)`` lanelet id (-1: unknown).
         rows: ``(M,)`` row in the recording scene (:data:`NO_ROW` in a reactive world).
     """
 
-    track_id: NDArray[np.int64]
+    states: VehicleStates
     s: NDArray[np.float64]
     d: NDArray[np.float64]
     vs: NDArray[np.float64]
     vd: NDArray[np.float64]
-    length: NDArray[np.float64]
-    width: NDArray[np.float64]
-    kinematics: NDArray[np.float64]
-    lanelet: NDArray[np.int64]
     rows: NDArray[np.int64]
 
     def __len__(self) -> int:
-        return len(self.track_id)
+        return len(self.states)
 
     def take(self, index: NDArray[np.int64]) -> Snapshot:
         """The vehicles at positions ``index`` ``(K,)``, in that order."""
-        return Snapshot(*(getattr(self, name)[index] for name in self.__dataclass_fields__))
+        return Snapshot(self.states.take(index), self.s[index], self.d[index], self.vs[index], self.vd[index],
+                        self.rows[index])
+
+    @property
+    def track_id(self) -> NDArray[np.int64]:
+        """``(M,)`` ids, stable while a vehicle stays in the world."""
+        return self.states.track_id
+
+    @property
+    def length(self) -> NDArray[np.float64]:
+        """``(M,)`` length [m]."""
+        return self.states.length
+
+    @property
+    def width(self) -> NDArray[np.float64]:
+        """``(M,)`` width [m]."""
+        return self.states.width
+
+    @property
+    def kinematics(self) -> NDArray[np.float64]:
+        """``(M, 7)`` ``x, y`` [m], ``heading`` [rad], ``vx, vy`` [m/s], ``ax, ay`` [m/s^2], recording's frame."""
+        return self.states.kinematics
+
+    @property
+    def lanelet(self) -> NDArray[np.int64]:
+        """``(M,)`` lanelet id (-1: unknown)."""
+        return self.states.lanelet_id
 
     @property
     def heading(self) -> NDArray[np.float64]:
@@ -69,9 +89,9 @@ class Snapshot:
     def of_rows(cls, scene: RecordingScene, rows: NDArray[np.int64]) -> Snapshot:
         """The recorded vehicles at ``rows`` of ``scene``."""
         rows = np.asarray(rows, np.int64)
-        return cls(scene.track_id[rows], scene.s[rows], scene.d[rows],
-                   scene.vs[rows], scene.vd[rows], scene.length[rows], scene.width[rows], scene.kinematics[rows],
-                   scene.lanelet[rows], rows)
+        states = VehicleStates(scene.track_id[rows], scene.kinematics[rows], scene.length[rows], scene.width[rows],
+                               scene.lanelet[rows])
+        return cls(states, scene.s[rows], scene.d[rows], scene.vs[rows], scene.vd[rows], rows)
 
 
 class World(Protocol):

@@ -9,9 +9,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from povl.data import Recording
+from povl.data.vehicle_states import KINEMATICS, VehicleStates
 from povl.errors import PovlInputError
 
-FLOAT_FIELDS = ("x", "y", "heading", "vx", "vy", "ax", "ay", "length", "width")
+FLOAT_FIELDS = (*KINEMATICS, "length", "width")
 
 
 @dataclass
@@ -70,6 +71,21 @@ class Frame:
 
     def __len__(self) -> int:
         return len(self.track_id)
+
+    @classmethod
+    def of_states(cls, frame: int, states: VehicleStates, direction: NDArray[np.int64] | None = None,
+                  vehicle_class: NDArray[np.str_] | None = None) -> Frame:
+        """The frame ``frame`` of the vehicles ``states`` (validated as any frame)."""
+        columns = {name: states.kinematics[:, i] for i, name in enumerate(KINEMATICS)}
+        return cls(frame, states.track_id, **columns, length=states.length, width=states.width,
+                   lanelet_id=states.lanelet_id, direction=direction, vehicle_class=vehicle_class)
+
+    @property
+    def states(self) -> VehicleStates:
+        """The frame's vehicles as :class:`VehicleStates` (lanelets -1 where unknown)."""
+        kinematics = np.stack([getattr(self, name) for name in KINEMATICS], axis=1).reshape(len(self), len(KINEMATICS))
+        lanelet = self.lanelet_id if self.lanelet_id is not None else np.full(len(self), -1, np.int64)
+        return VehicleStates(self.track_id, kinematics, self.length, self.width, lanelet)
 
     def take(self, rows: NDArray[np.int64]) -> Frame:
         """The vehicles ``rows`` of this frame."""
