@@ -10,7 +10,9 @@ Every scenario (a merging vehicle replaced by the EV at one start step) is run o
     metrics.json    the tables below as numbers, with the settings
     table.md        Table II (iTTC, jerk, |F_u| per distance bin), the outcome summary and the merges
                     per density stratum
-    figures/        plan_scenario.png, plan_controls.png, potential_field.png
+    study.json      the settings (:class:`~povl.study.config.StudyConfig`)
+    figures/        plan_scenario.png, plan_controls.png, potential_field.png, and the log they were
+                    drawn from (r<rec>_k<road>_t<track>_s<start>.npz, :mod:`povl.closed_loop.log_archive`)
 """
 
 from __future__ import annotations
@@ -250,13 +252,19 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
         scenario = pick_scenario(scenarios, outcomes)
         scene, traces = figure_traces(config, scenario, cv_sigma)
         plot_study_figures(scene, scenario, traces, out_dir / "figures", config.params)
+        from povl.closed_loop.log_archive import write_log
+
+        vehicle = config.params.mpc.vehicle  # the log the figures were drawn from, --log-steps or not
+        write_log(out_dir / "figures", scene, scenario, list(traces.values()), (vehicle.length, vehicle.width))
     return metrics
 
 
 def figure_traces(config: StudyConfig, scenario: Scenario, cv_sigma: NDArray[np.float64] | None
                   ) -> tuple[RecordingScene, dict[str, Any]]:
     """The scene of ``scenario`` and its recorded traces (plans, forecasts, perceived vehicles) with GT
-    (replay only), CV and POVL, for the figures: the scenario is run again with them, in ``config.world``."""
+    (replay only), CV and POVL, for the figures: the scenario is run again with them, in ``config.world``
+    (runs are deterministic, so these are the study's own; keeping every scenario's full-precision log
+    until the figure's scenario is known would cost megabytes per scenario)."""
     _init_worker(StudyConfig(config.prepared_dir, config.checkpoint, world=config.world, params=config.params),
                  cv_sigma, None)
     scene = _scene(scenario.recording_id, scenario.road_key)
