@@ -62,6 +62,22 @@ def _without_timing(value: object) -> object:
     return value
 
 
+def _table_without_timing(markdown: str) -> bytes:
+    """``table.md`` with the cells of timing columns (headers ending in ``ms``) dropped; an escaped
+    ``\\|`` inside a cell reads as ``|`` (tables written before the escaping compare equal)."""
+    out, timing = [], []
+    for line in markdown.splitlines():
+        if not line.startswith("|"):
+            out.append(line)
+            timing = []
+            continue
+        cells = [c.strip().replace("\\|", "|") for c in re.split(r"(?<!\\)\|", line.strip().strip("|"))]
+        if not timing:  # a header row
+            timing = [bool(re.search(r"ms$", c)) for c in cells]
+        out.append("|".join(c for c, drop in zip(cells, timing, strict=False) if not drop))
+    return "\n".join(out).encode()
+
+
 def run_stages(work: Path, data_cache: Path, model: str, fixed_model: str) -> None:
     """Prepare the three benchmarks and run the two studies under ``work`` (skipping finished stages)."""
     wide = data_cache / "wide4"
@@ -97,9 +113,7 @@ def fingerprint(work: Path) -> dict[str, str]:
         prints[f"{name}/steps.csv"] = _sha(steps.to_csv(index=False).encode())
         metrics = _without_timing(json.loads((study / "metrics.json").read_text(encoding="utf-8")))
         prints[f"{name}/metrics.json"] = _sha(json.dumps(metrics, sort_keys=True).encode())
-        table = [line for line in (study / "table.md").read_text(encoding="utf-8").splitlines()
-                 if not re.search(r"\bms\b|solve time|plan time|wall", line)]
-        prints[f"{name}/table.md"] = _sha("\n".join(table).encode())
+        prints[f"{name}/table.md"] = _sha(_table_without_timing((study / "table.md").read_text(encoding="utf-8")))
         for log in sorted((study / "log").glob("*.npz")):
             with np.load(log, allow_pickle=False) as archive:
                 for key in sorted(archive.files):

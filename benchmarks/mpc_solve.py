@@ -23,7 +23,7 @@ import json  # noqa: E402
 import numpy as np  # noqa: E402
 
 from machine import machine  # noqa: E402
-from povl.closed_loop.loop import ClosedLoop, ClosedLoopParams  # noqa: E402
+from povl.closed_loop.scenario_runner import ClosedLoop, ClosedLoopParams  # noqa: E402
 from povl.plan.mpc import MPCParams  # noqa: E402
 
 DT, H, STEPS = 0.2, 25, 50

@@ -179,25 +179,32 @@ def test_snapshot_of_rows_is_the_scene(scene: RecordingScene) -> None:
 
 def test_forked_runs_from_the_shared_warm_up_equal_fresh_runs(scene: RecordingScene, world: SumoWorld) -> None:
     """Each forecaster's run forked from the state at the warm-up start is the run a fresh re-simulation
-    gives, to the bit; the parent's simulation stays the recording's for the next scenario."""
+    gives, to the bit, new vehicles' track ids included; the parent's simulation stays the recording's."""
     from povl.closed_loop.forked_runs import run_forecasters
 
     config = FeatureConfig()
     loop = ClosedLoop(ClosedLoopParams(), config)
     first, second = find_merge_scenarios(scene)[:2]
     forecasters = [_cv(config), _cv(config)]
+    counter = world.carried()
     fresh = []
     for scenario in (first, second):
         for forecaster in forecasters:
             world._clean = False  # as after any EV run: the next reset re-simulates from time 0
-            fresh.append(loop.run(scene, scenario, forecaster, world=world))
+            fresh.append(loop.run(scene, scenario, forecaster, record=True, world=world))
     world._clean = False
-    forked = [*run_forecasters(loop, scene, first, forecasters, world),
-              *run_forecasters(loop, scene, second, forecasters, world)]
+    after_fresh = world.carried()
+    world.carry(counter)
+    forked = [*run_forecasters(loop, scene, first, forecasters, world, record=True),
+              *run_forecasters(loop, scene, second, forecasters, world, record=True)]
     assert world._clean, "the parent never moved the EV"
+    assert world.carried() == after_fresh, "the new-id counter goes on as in one process"
     assert len(forked) == len(fresh) == 4
     for a, b in zip(fresh, forked, strict=True):
         assert a.world == b.world == "sumo"
         for name in ("states", "controls", "clearance", "ittc", "ttc", "plan_distance", "collision", "at_fault"):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
         assert (a.merged, a.merge_step, a.commit_step) == (b.merged, b.merge_step, b.commit_step)
+        for seen_a, seen_b in zip(a.perceived, b.perceived, strict=True):
+            np.testing.assert_array_equal(seen_a.track_id, seen_b.track_id)
+            np.testing.assert_array_equal(seen_a.kinematics, seen_b.kinematics)

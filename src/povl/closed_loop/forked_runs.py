@@ -4,7 +4,9 @@ A world that is expensive to bring to a scenario's warm-up start (the SUMO co-si
 recording's simulation from time 0 to get there, 1.5-6 s) says so with ``forkable``: it is brought
 there once, and every forecaster's run happens in a forked copy of this process, which starts from
 exactly that state and hands its trace back through a pipe; the parent's simulation stays the
-recording's, so the next scenario of the recording goes straight on from it. Everything else (the
+recording's, so the next scenario of the recording goes straight on from it. What a run leaves in
+the world beyond the simulation (``World.carried``: the SUMO world's next new track id) is handed
+back, so the runs give what they gave one after the other in one process. Everything else (the
 replay world, a platform without ``fork``) runs the forecasters one after the other.
 
 The pipe carries a pickle from a child of this process to this process only (never anything a user
@@ -48,7 +50,7 @@ def _forked_run(loop: ClosedLoop, scene: RecordingScene, scenario: Scenario, for
             outcome, status = error, 1
         try:
             with os.fdopen(write_end, "wb") as pipe:
-                pickle.dump(outcome, pipe, protocol=pickle.HIGHEST_PROTOCOL)
+                pickle.dump((outcome, world.carried()), pipe, protocol=pickle.HIGHEST_PROTOCOL)
         finally:
             os._exit(status)
     os.close(write_end)
@@ -58,7 +60,8 @@ def _forked_run(loop: ClosedLoop, scene: RecordingScene, scenario: Scenario, for
     if not payload:
         raise RuntimeError(f"the run of {forecaster.name} on scenario {scenario} ended without a result "
                            f"(status {wait_status})")
-    outcome = pickle.loads(payload)
+    outcome, carried = pickle.loads(payload)  # written by this process's own child, above
+    world.carry(carried)  # what a run in this process would have left behind (SUMO: the next new track id)
     if isinstance(outcome, BaseException):
         raise outcome
     return outcome

@@ -234,6 +234,12 @@ class SumoWorld:
             self._started = False
         self._work.cleanup()
 
+    def carried(self) -> dict[str, Any]:
+        return {"next_id": self._next_id}  # new vehicles' ids keep counting up from run to run
+
+    def carry(self, carried: dict[str, Any]) -> None:
+        self._next_id = int(carried["next_id"])
+
     # -- SUMO <-> the recording's frame ---------------------------------------------------------------
     def _take_over(self) -> None:
         """The replaced vehicle becomes the EV: SUMO no longer drives it, and it has the EV's size."""

@@ -16,7 +16,7 @@ observed the others, and the EV itself, for as long as a prediction uses.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -128,6 +128,14 @@ class World(Protocol):
         """Release what the world holds."""
         ...
 
+    def carried(self) -> dict[str, Any]:
+        """What a run leaves in the world for the next one, beyond the simulation (plain values)."""
+        ...
+
+    def carry(self, carried: dict[str, Any]) -> None:
+        """Take over what :meth:`carried` returned in a forked copy of this world."""
+        ...
+
 
 BLINKER_LEFT = 2  # SUMO's signal bit of the left blinker
 
@@ -171,6 +179,12 @@ class ReplayWorld:
         self.step += 1
 
     def close(self) -> None:
+        pass
+
+    def carried(self) -> dict[str, Any]:
+        return {}
+
+    def carry(self, carried: dict[str, Any]) -> None:
         pass
 
     def _current(self) -> Scenario:
