@@ -1,6 +1,6 @@
 """``python -m povl`` runs the command line."""
 
-from povl.cli import main
+from povl.cli import run
 
 if __name__ == "__main__":  # not when a spawned worker process imports this module
-    main()
+    run()

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import atexit
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -600,5 +602,25 @@ def main(argv: Sequence[str] | None = None) -> None:
         sys.exit(130)
 
 
+def run() -> None:
+    """The ``povl`` executable (and ``python -m povl``): :func:`main`, then the process ends with its
+    exit status once Python's own exit handlers have run, without the native libraries' teardown:
+    pyarrow's CSV thread pool can abort an exiting process ("terminate called without an active
+    exception", apache/arrow#34314), which would turn a clean one-line error into a crash now and then."""
+    code: int = 0
+    try:
+        main()
+    except SystemExit as exc:
+        if isinstance(exc.code, int):
+            code = exc.code
+        elif exc.code is not None:
+            print(exc.code, file=sys.stderr)
+            code = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    atexit._run_exitfuncs()  # temporary folders' finalizers, logging, multiprocessing
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    main()
+    run()

@@ -14,11 +14,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from povl.data import Recording
-from povl.data.vehicle_states import KINEMATICS
-from povl.features.cache import PreparedRecording, read_source
+from povl.data.road_description import road_of_description
+from povl.features.cache import REPLAY_ARRAYS, PreparedRecording, check_source, read_source, recorded_kinematics
 from povl.road import MERGE_SLOT, RoadModel
-from povl.road.site_roads import SiteRoads, site_roads
+from povl.road.site_roads import SiteRoads, roads_of_site, site_roads
 from povl.trackops import gradient, track_bounds
 
 
@@ -111,14 +110,31 @@ def road_keys(prepared: PreparedRecording) -> list[int]:
 
 
 def load_scene(prepared: PreparedRecording, record: dict[str, Any], dt: float, road_key: int = 0) -> RecordingScene:
-    """A :class:`RecordingScene` of one carriageway of a prepared recording (its source is read for the
-    road and sizes); its rows are that carriageway's, numbered from 0."""
+    """A :class:`RecordingScene` of one carriageway of a prepared recording; its rows are that
+    carriageway's, numbered from 0. The road is rebuilt from the prepared folder's description and the
+    kinematics and sizes come from its replay arrays; a folder prepared before it had them has its
+    source recording read instead. Either way the source files must be the ones it was prepared from."""
     direction = np.asarray(prepared.arrays["direction"])
     mine = np.flatnonzero(direction == road_key)
     lo, hi = (int(mine[0]), int(mine[-1]) + 1) if len(mine) else (0, 0)
     a = {name: values[lo:hi] for name, values in prepared.arrays.items() if len(values) == len(direction)}
-    recording = read_source(record)
-    roads = site_roads(recording)
+    track_id = np.asarray(a["track_id"])
+    step = np.asarray(a["step"]).astype(np.int64)
+    if prepared.road is not None and all(name in a for name in REPLAY_ARRAYS):
+        check_source(record)
+        roads = roads_of_site(road_of_description(prepared.road))
+        kinematics = np.asarray(a["kinematics"], np.float64)
+        lanelet = np.asarray(a["lanelet"], np.int64)
+        size = np.asarray(a["size"], np.float64)
+        length, width = size[:, 0].copy(), size[:, 1].copy()
+    else:
+        recording = read_source(record)
+        roads = site_roads(recording)
+        frame = step * round(recording.frame_rate * dt)
+        kinematics, lanelet = recorded_kinematics(recording, track_id, frame)
+        meta = recording.track_meta.set_index("track_id")
+        length = meta["length"].reindex(track_id).to_numpy(np.float64)
+        width = meta["width"].reindex(track_id).to_numpy(np.float64)
     road = roads.roads[road_key]
     frenet = np.asarray(a["frenet"])
     s, d = frenet[:, 0].copy(), frenet[:, 1].copy()
@@ -127,31 +143,14 @@ def load_scene(prepared: PreparedRecording, record: dict[str, Any], dt: float, r
     first_row, last_row = track_bounds(segment)
     segment_position = np.arange(n) - first_row
     vs, vd = gradient(s, first_row, last_row, dt), gradient(d, first_row, last_row, dt)
-    meta = recording.track_meta.set_index("track_id")
-    track_id = np.asarray(a["track_id"])
-    length = meta["length"].reindex(track_id).to_numpy(np.float64)
-    width = meta["width"].reindex(track_id).to_numpy(np.float64)
-    step = np.asarray(a["step"]).astype(np.int64)
     by_step = np.argsort(step, kind="stable")
     first = int(step.min()) if n else 0
     last = int(step.max()) if n else -1
     step_offsets = np.searchsorted(step[by_step], np.arange(first, last + 2))
-    kinematics, lanelet = _recorded_kinematics(recording, track_id, step * round(recording.frame_rate * dt))
     return RecordingScene(int(prepared.recording_id), road, dt, a, s, d, vs, vd, length, width,
                           segment_position, by_step, step_offsets, first, roads, kinematics, lanelet, road_key,
                           track_id.astype(np.int64), step, segment, np.asarray(a["path"]).astype(np.int64),
                           np.asarray(a["ramp"]).astype(np.int64), a["features"])
-
-
-def _recorded_kinematics(recording: Recording, track_id: NDArray[np.int64], frame: NDArray[np.int64]
-                         ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """The recording's ``KINEMATICS`` columns ``(N, 7)`` and lanelet ``(N,)`` at each ``(track_id, frame)``."""
-    tracks = recording.tracks
-    key = tracks["track_id"].to_numpy() * (1 << 32) + tracks["frame"].to_numpy()
-    order = np.argsort(key, kind="stable")
-    wanted = np.asarray(track_id, np.int64) * (1 << 32) + np.asarray(frame, np.int64)
-    pos = order[np.minimum(np.searchsorted(key[order], wanted), len(order) - 1)] if len(order) else wanted * 0
-    return tracks[list(KINEMATICS)].to_numpy(np.float64)[pos], tracks["lanelet_id"].to_numpy(np.int64)[pos]
 
 
 def find_scenarios(scene: RecordingScene, start_offsets: tuple[int, ...] = (0, 5, 10),

@@ -57,7 +57,8 @@ def find_map(tracks_path: Path, location_id: int) -> Path:
     return matches[0]
 
 
-def _read_site(map_path: Path) -> dict | None:
+def read_site(map_path: Path) -> dict | None:
+    """The site description (YAML) kept beside a map as `../sites/<map name>.yaml`, or ``None``."""
     site_file = map_path.parent.parent / "sites" / f"{map_path.stem}.yaml"
     if not site_file.is_file():
         return None
@@ -177,7 +178,7 @@ def read_exid(tracks_path: str | Path, map_path: str | Path | None = None) -> Re
             "direction": np.zeros(len(meta), np.int64),
         }
     )
-    road = ExidRoad(lanelet_map, map_file, origin, _read_site(map_file))
+    road = ExidRoad(lanelet_map, map_file, origin, read_site(map_file))
     return Recording(
         recording_id=int(rec["recordingId"].iloc[0]),
         location_id=location_id,

@@ -14,6 +14,11 @@ Layout of a prepared folder::
                  ramp.npy         (N,) int8: ramp of the row within its carriageway (-1: none); the
                                   manifest names them
                  sample_row.npy   (S,) int64, sample_len.npy (S,) int8
+                 kinematics.npy   (N, 7) float64: the source's x, y [m], heading [rad], vx, vy [m/s],
+                                  ax, ay [m/s^2] at the row (before any --train-noise)
+                 lanelet.npy      (N,) int64 (-1: unknown); size.npy (N, 2) float64: length, width [m]
+                 road.json        the recording's road (data.road_description), to rebuild it
+                                  without reading the recording
 
 ``key`` hashes the feature configuration with the source files' SHA-256, so a second run with the
 same inputs only re-hashes them, and a changed input or configuration rebuilds exactly what changed.
@@ -38,7 +43,9 @@ from povl import __version__
 from povl.atomic import config_hash, file_sha256, temporary_directory_beside, write_json_atomic
 from povl.data import Recording, read_recording
 from povl.data.exid import sibling
+from povl.data.road_description import road_description
 from povl.data.tracking_noise import TrackingNoise, check_noise_range, perturb_tracks, train_noise
+from povl.data.vehicle_states import KINEMATICS
 from povl.errors import PovlInputError
 from povl.features.config import (
     EXISTS_COLUMNS,
@@ -60,6 +67,11 @@ RECORD_COUNTS = ("rows", "tracks", "samples", "feature_sum", "feature_sumsq", "r
                  "off_road_rows", "roads")
 ARRAYS = ("features", "frenet", "xy", "path", "segment", "track_id", "step", "direction", "ramp", "sample_row",
           "sample_len")
+# what the closed loop replays besides the features: the recorded kinematics (as the source files have
+# them, before any --train-noise), lanelets and sizes of every row; folders prepared before they
+# existed lack them (the closed loop then reads the source recording) and are completed by povl prepare
+REPLAY_ARRAYS = ("kinematics", "lanelet", "size")
+ROAD_FILE = "road.json"
 
 
 def find_recordings(dataset_dir: Path) -> list[Path]:
@@ -145,7 +157,7 @@ def _source_name(path: Path, dataset: Path) -> str:
 
 def _prepare_one(args: tuple[Path, FeatureConfig, Path, TrackingNoise | None]) -> dict[str, Any]:
     tracks, config, target, noise = args
-    recording = read_recording(tracks)
+    recording = source = read_recording(tracks)
     if noise is not None:
         recording = replace(recording, tracks=perturb_tracks(recording.tracks, noise, recording.frame_rate))
     report: dict[str, int] = {}
@@ -168,10 +180,12 @@ def _prepare_one(args: tuple[Path, FeatureConfig, Path, TrackingNoise | None]) -
         row_offset += len(scene)
         segment_offset += int(scene.segment[-1]) + 1
     arrays = {name: np.concatenate(chunks) for name, chunks in parts.items()}
+    arrays |= replay_arrays(source, arrays["track_id"], arrays["step"], config)
     tmp = temporary_directory_beside(target)
     try:
         for name, values in arrays.items():
             np.save(tmp / f"{name}.npy", values)
+        (tmp / ROAD_FILE).write_text(json.dumps(road_description(source.road)), encoding="utf-8")
         if target.exists():
             shutil.rmtree(target)
         os.replace(tmp, target)
@@ -193,6 +207,28 @@ def _prepare_one(args: tuple[Path, FeatureConfig, Path, TrackingNoise | None]) -
         "roads": {str(scene.direction): {"name": scene.road.name, "ramps": [r.name for r in scene.road.ramps]}
                   for scene in scenes},
     }
+
+
+def replay_arrays(recording: Recording, track_id: np.ndarray, step: np.ndarray, config: FeatureConfig
+                  ) -> dict[str, np.ndarray]:
+    """The :data:`REPLAY_ARRAYS` of rows ``(track_id, step)`` ``(N,)`` of ``recording``."""
+    frame = np.asarray(step, np.int64) * config.frame_step(recording.frame_rate)
+    kinematics, lanelet = recorded_kinematics(recording, np.asarray(track_id, np.int64), frame)
+    meta = recording.track_meta.set_index("track_id")
+    size = np.stack([meta["length"].reindex(track_id).to_numpy(np.float64),
+                     meta["width"].reindex(track_id).to_numpy(np.float64)], axis=1).reshape(-1, 2)
+    return {"kinematics": kinematics, "lanelet": lanelet, "size": size}
+
+
+def recorded_kinematics(recording: Recording, track_id: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The recording's :data:`~povl.data.vehicle_states.KINEMATICS` columns ``(N, 7)`` and lanelet ``(N,)``
+    at each ``(track_id, frame)``."""
+    tracks = recording.tracks
+    key = tracks["track_id"].to_numpy() * (1 << 32) + tracks["frame"].to_numpy()
+    order = np.argsort(key, kind="stable")
+    wanted = np.asarray(track_id, np.int64) * (1 << 32) + np.asarray(frame, np.int64)
+    pos = order[np.minimum(np.searchsorted(key[order], wanted), len(order) - 1)] if len(order) else wanted * 0
+    return tracks[list(KINEMATICS)].to_numpy(np.float64)[pos], tracks["lanelet_id"].to_numpy(np.int64)[pos]
 
 
 def _real_vehicle_mask(features: np.ndarray) -> np.ndarray:
@@ -294,7 +330,8 @@ def prepare(
             record["tracking_noise"] = noise.to_json()
         old = previous.get(key) if previous else None
         reusable = old is not None and all(k in old for k in RECORD_COUNTS)
-        if reusable and all((out / folder / f"{a}.npy").is_file() for a in ARRAYS):
+        if reusable and all((out / folder / f"{a}.npy").is_file() for a in (*ARRAYS, *REPLAY_ARRAYS)) \
+                and (out / folder / ROAD_FILE).is_file():
             record.update({k: old[k] for k in RECORD_COUNTS})
         else:
             jobs.append(((tracks, config, out / folder, noise), record))
@@ -354,11 +391,13 @@ def _load_manifest(out: Path) -> dict[str, dict[str, Any]] | None:
 
 @dataclass
 class PreparedRecording:
-    """Memory-mapped arrays of one prepared recording (names as in :data:`ARRAYS`)."""
+    """Memory-mapped arrays of one prepared recording (names as in :data:`ARRAYS`, and
+    :data:`REPLAY_ARRAYS` where the folder has them) and its road's description (``None``: none)."""
 
     recording_id: int
     split: str
     arrays: dict[str, np.ndarray]
+    road: dict[str, Any] | None = None
 
 
 def open_prepared(out_dir: str | os.PathLike[str]) -> tuple[dict[str, Any], list[PreparedRecording]]:
@@ -380,9 +419,14 @@ def open_prepared(out_dir: str | os.PathLike[str]) -> tuple[dict[str, Any], list
         folder = out / record["dir"]
         try:
             arrays = {name: np.load(folder / f"{name}.npy", mmap_mode="r", allow_pickle=False) for name in ARRAYS}
+            road = None
+            if all((folder / f"{name}.npy").is_file() for name in REPLAY_ARRAYS) and (folder / ROAD_FILE).is_file():
+                arrays |= {name: np.load(folder / f"{name}.npy", mmap_mode="r", allow_pickle=False)
+                           for name in REPLAY_ARRAYS}
+                road = json.loads((folder / ROAD_FILE).read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
             raise PovlInputError(f"{folder}: unreadable prepared arrays ({exc})") from None
         if arrays["features"].shape[1:] != (N_FEATURES,):
             raise PovlInputError(f"{folder}: features are not (N, {N_FEATURES})")
-        recordings.append(PreparedRecording(record["recording_id"], record["split"], arrays))
+        recordings.append(PreparedRecording(record["recording_id"], record["split"], arrays, road))
     return manifest, recordings
