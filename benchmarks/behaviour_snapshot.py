@@ -63,8 +63,9 @@ def _without_timing(value: object) -> object:
 
 
 def _table_without_timing(markdown: str) -> bytes:
-    """``table.md`` with the cells of timing columns (headers ending in ``ms``) dropped; an escaped
-    ``\\|`` inside a cell reads as ``|`` (tables written before the escaping compare equal)."""
+    """``table.md`` with the cells of timing columns (headers ending in ``ms``) dropped, compared word by
+    word: a ``|`` inside a header cell, escaped or not, does not count (tables written before the
+    escaping compare equal)."""
     out, timing = [], []
     for line in markdown.splitlines():
         if not line.startswith("|"):
@@ -74,7 +75,8 @@ def _table_without_timing(markdown: str) -> bytes:
         cells = [c.strip().replace("\\|", "|") for c in re.split(r"(?<!\\)\|", line.strip().strip("|"))]
         if not timing:  # a header row
             timing = [bool(re.search(r"ms$", c)) for c in cells]
-        out.append("|".join(c for c, drop in zip(cells, timing, strict=False) if not drop))
+        kept = " ".join(c for c, drop in zip(cells, timing, strict=False) if not drop)
+        out.append(" ".join(kept.replace("|", " ").replace("\\", "").split()))  # cell borders do not count
     return "\n".join(out).encode()
 
 
