@@ -2,10 +2,10 @@
 
 from pathlib import Path
 
+from povl.data.checks import read_csv
 from povl.data.exid import read_exid
 from povl.data.highd import read_highd
 from povl.data.recording import TRACK_COLUMNS, TRACK_META_COLUMNS, ExidRoad, HighdRoad, Recording
-from povl.data.validation import read_csv
 from povl.errors import RecordingError
 
 

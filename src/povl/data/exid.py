@@ -16,9 +16,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from povl.data.lanelet_io import load_lanelet_map
-from povl.data.recording import ExidRoad, Recording
-from povl.data.validation import (
+from povl.data.checks import (
     fail,
     first_of_multi,
     meta_in_tracks,
@@ -30,6 +28,8 @@ from povl.data.validation import (
     tracks_in_meta,
     unique_track_frames,
 )
+from povl.data.lanelet_io import load_lanelet_map
+from povl.data.recording import ExidRoad, Recording
 from povl.errors import RecordingError
 
 TRACK_FLOATS = (

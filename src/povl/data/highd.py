@@ -8,7 +8,7 @@ towards +x: the lower carriageway by flipping y, the upper one by turning it hal
 keeping left and right. Boxes become centres.
 
 highD ships no map, so positions are checked against what the files do say about the road: a
-box's corner ``y`` may be at most 1 km (:data:`~povl.data.validation.POSITION_MARGIN_M`) outside the
+box's corner ``y`` may be at most 1 km (:data:`~povl.data.checks.POSITION_MARGIN_M`) outside the
 span of both carriageways' lane markings, and its corner ``x`` at most 1 km outside the recorded
 section, which starts at the image's left edge (``x = 0``) and is taken to be
 :data:`SECTION_LENGTH_M` long (highD's images show about 420 m of road).
@@ -21,9 +21,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from povl.data.exid import sibling
-from povl.data.recording import HighdRoad, Recording
-from povl.data.validation import (
+from povl.data.checks import (
     fail,
     meta_in_tracks,
     near_extent,
@@ -34,6 +32,8 @@ from povl.data.validation import (
     tracks_in_meta,
     unique_track_frames,
 )
+from povl.data.exid import sibling
+from povl.data.recording import HighdRoad, Recording
 
 TRACK_FLOATS = ("x", "y", "width", "height", "xVelocity", "yVelocity", "xAcceleration", "yAcceleration")
 TRACK_INTS = ("frame", "id", "laneId")
