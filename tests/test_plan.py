@@ -225,3 +225,22 @@ def test_inverse_ttc() -> None:
     assert inverse_ttc([0.0, 0.0], [20.0, 0.0], [30.0, 0.0], [25.0, 0.0]) == 0.0
     # closing at 5 m/s from 30 m: 1/6 per second
     assert inverse_ttc([0.0, 0.0], [25.0, 0.0], [30.0, 0.0], [20.0, 0.0]) == pytest.approx(5.0 / 30.0)
+
+
+@pytest.mark.parametrize("mode", ["safe", "paper"])
+@pytest.mark.parametrize("speed", [0.0, 2.0, 10.0])
+def test_the_planner_leaves_the_fail_safe_on_a_free_road(mode: str, speed: float) -> None:
+    """After a fail-safe the applied braking (beyond the paper mode's force bound, and more than one
+    rate step from a feasible input) is no trap: the next plan on a free road solves."""
+    planner = MPCPlanner(MPCParams(mode=mode))
+    x = np.array([0.0, speed, 1.75, 0.0, 0.0, 0.0])
+    free = np.full((0, 25, 2), 0.0)
+    broken = planner.plan(x, np.zeros(2), np.full((1, 25, 2), np.nan), [3.5], (0.0, 7.0), 1.75, 20.0)
+    assert broken.failsafe and broken.control[0] < -10_000.0, "the fail-safe brakes at 8 m/s^2"
+    result = planner.plan(x, broken.control, free, [3.5], (0.0, 7.0), 1.75, 20.0)
+    assert result.solved and not result.failsafe, "the plan after the fail-safe solves"
+    lower = planner.params.lower_force * 1000.0
+    assert lower - 1.0 <= result.control[0] <= planner.params.force_bounds[1] * 1000.0 + 1.0
+    again = planner.plan(x, result.control, free, [3.5], (0.0, 7.0), 1.75, 20.0)
+    assert again.solved and abs(again.control[0] - result.control[0]) <= planner.params.force_rate * 200.0 + 1.0, \
+        "from then on the rate bound holds again"

@@ -17,6 +17,11 @@ Modes:
   the field's reach grows with the forecast's standard deviations. A plan that needs more than
   ``failsafe_slack`` on a leader constraint, or a solve that fails, is replaced by the fail-safe:
   brake at ``failsafe_decel`` and hold the lane.
+
+In both modes the plan after a fail-safe starts from the applied input clipped to the mode's bounds,
+and its first step's rate is not bound: the fail-safe's braking lies beyond the paper mode's force
+bound and several rate steps from zero force, so without that the problem stayed infeasible
+(paper mode at any speed, safe mode below about 4 m/s) and the fail-safe fired again and again.
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ from povl.plan.field import FieldParams, lane_field, obstacle_scales, road_field
 from povl.plan.vehicle import VehicleParams, linearised, rk4_step
 
 FAR = 1.0e4  # position of an absent obstacle or constraint [m]
-PLANNER_VERSION = 4  # raised when the planner's behaviour changes, so that cached plans are redone
+PLANNER_VERSION = 5  # raised when the planner's behaviour changes, so that cached plans are redone
 MODES = ("safe", "paper")
 SOLVERS = ("ipopt", "sqp")
 
@@ -211,6 +216,7 @@ class MPCPlanner:
         self._u = opti.variable(2, n)  # force [kN], steering [rad]
         self._x0 = opti.parameter(6)
         self._u_prev = opti.parameter(2)
+        self._first_rate = opti.parameter(2)  # |first input - previous input| bound [kN, rad]
         self._a = opti.parameter(6, 6 * n)
         self._b = opti.parameter(6, 2 * n)
         self._c = opti.parameter(6, n)
@@ -233,8 +239,12 @@ class MPCPlanner:
             du = uk - prev
             opti.subject_to(opti.bounded(p.lower_force, uk[0], p.force_bounds[1]))
             opti.subject_to(opti.bounded(-p.steer_bound, uk[1], p.steer_bound))
-            opti.subject_to(opti.bounded(-p.force_rate * p.dt, du[0], p.force_rate * p.dt))
-            opti.subject_to(opti.bounded(-p.steer_rate * p.dt, du[1], p.steer_rate * p.dt))
+            if k == 0:  # the first step's rate bound is lifted right after a fail-safe (see plan())
+                opti.subject_to(opti.bounded(-self._first_rate[0], du[0], self._first_rate[0]))
+                opti.subject_to(opti.bounded(-self._first_rate[1], du[1], self._first_rate[1]))
+            else:
+                opti.subject_to(opti.bounded(-p.force_rate * p.dt, du[0], p.force_rate * p.dt))
+                opti.subject_to(opti.bounded(-p.steer_rate * p.dt, du[1], p.steer_rate * p.dt))
             cost += p.q_force * uk[0] ** 2 + p.q_steer * uk[1] ** 2 + p.q_dforce * du[0] ** 2 + p.q_dsteer * du[1] ** 2
             xk = self._x[:, k + 1]
             px, speed, py = xk[0], xk[1], xk[2]
@@ -268,10 +278,12 @@ class MPCPlanner:
         self._warm_u: NDArray[np.float64] | None = None
         self.failures = 0
         self.failsafes = 0
+        self._after_failsafe = False
 
     def reset(self) -> None:
         """Forget the previous solution (a new scenario starts); the counts stay."""
         self._warm_x = self._warm_u = None
+        self._after_failsafe = False
 
     def linearisation_points(self, state: NDArray[np.float64], previous_input: NDArray[np.float64]
                              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -339,11 +351,20 @@ class MPCPlanner:
         if not all(np.isfinite(np.asarray(a, np.float64)).all() for a in given if np.size(a)):
             self.failures += 1  # nothing to plan with: brake
             return self._failsafe(state, u_prev_si, curvature, False, np.full(3, np.nan), np.nan, 0.0, started)
+        first_rate = [p.force_rate * p.dt, p.steer_rate * p.dt]
+        if self._after_failsafe:
+            # the fail-safe brakes beyond this mode's force bound and jumps the rates: the plan starts
+            # from that input clipped to the bounds, with the first step's rate free, or it could never
+            # reach a feasible input again (paper mode) or not before the speed bound bites (safe mode)
+            u_prev_si = np.array([np.clip(u_prev_si[0], p.lower_force * 1000.0, p.force_bounds[1] * 1000.0),
+                                  np.clip(u_prev_si[1], -p.steer_bound, p.steer_bound)])
+            first_rate = [p.force_bounds[1] - p.lower_force, 2.0 * p.steer_bound]
         xs_lin, us_lin = self.linearisation_points(state, u_prev_si)
         kappas = np.zeros(n) if curvature is None else np.asarray(curvature(xs_lin[:, 0]), np.float64)
         a, b, c = self._lin.along(xs_lin, us_lin, kappas)
         opti.set_value(self._x0, state)
         opti.set_value(self._u_prev, [u_prev_si[0] / 1000.0, u_prev_si[1]])
+        opti.set_value(self._first_rate, first_rate)
         opti.set_value(self._a, np.concatenate(list(a), axis=1))
         opti.set_value(self._b, np.concatenate(list(b), axis=1))
         opti.set_value(self._c, c.T)
@@ -386,6 +407,7 @@ class MPCPlanner:
         if p.safe and slack[0] > p.safety.failsafe_slack:
             return self._failsafe(state, u_prev_si, curvature, True, slack, cost, elapsed, started)
         self._warm_x, self._warm_u = xs, us
+        self._after_failsafe = False
         inputs = np.stack([us[0] * 1000.0, us[1]], axis=1)
         return PlanResult(inputs[0].copy(), xs.T.copy(), inputs, True, False, np.maximum(slack, 0.0), cost, elapsed,
                           time.perf_counter() - started)
@@ -439,6 +461,7 @@ class MPCPlanner:
         p = self.params
         self.failsafes += 1
         self.reset()
+        self._after_failsafe = True
         kappa = 0.0 if curvature is None else float(np.asarray(curvature(np.array([state[0]])))[0])
         control = self.failsafe_control(state, kappa)
         states = [state]
