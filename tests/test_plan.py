@@ -244,3 +244,22 @@ def test_the_planner_leaves_the_fail_safe_on_a_free_road(mode: str, speed: float
     again = planner.plan(x, result.control, free, [3.5], (0.0, 7.0), 1.75, 20.0)
     assert again.solved and abs(again.control[0] - result.control[0]) <= planner.params.force_rate * 200.0 + 1.0, \
         "from then on the rate bound holds again"
+
+
+def test_a_leader_conflict_beyond_the_stopping_time_does_not_fire_the_fail_safe() -> None:
+    """An infeasible leader limit 4 s ahead, where the EV at 20 m/s stops within 2.5 s at 8 m/s^2, is
+    planned for (the plan brakes), not met with fail-safe braking now; the same conflict within the
+    stopping time still fires it."""
+    planner = MPCPlanner(MPCParams())
+    x = np.array([0.0, 20.0, 1.75, 0.0, 0.0, 0.0])
+    free = np.full((0, 25, 2), 0.0)
+    far_conflict = np.full(25, 1e4)
+    far_conflict[19:] = 10.0  # from step 20 (4 s) on: s + h u <= 10 m, impossible from 20 m/s
+    result = planner.plan(x, np.zeros(2), free, [3.5], (0.0, 7.0), 1.75, 20.0, leader_limit=far_conflict)
+    assert result.solved and not result.failsafe
+    assert result.slack_m[0] > planner.params.safety.failsafe_slack, "the far conflict is reported"
+    assert result.control[0] < 0.0, "the plan brakes for it"
+    planner.reset()
+    near_conflict = np.full(25, 10.0)  # from the first step on
+    result = planner.plan(x, np.zeros(2), free, [3.5], (0.0, 7.0), 1.75, 20.0, leader_limit=near_conflict)
+    assert result.failsafe

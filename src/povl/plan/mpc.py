@@ -15,8 +15,9 @@ Modes:
   (ahead of the target lane's lag vehicle during a lane change), both road edges with the EV's half
   width, ``u_k >= 0``; slacks ``e >= 0`` cost ``w (e + e^2)``; the brake may reach the physical limit;
   the field's reach grows with the forecast's standard deviations. A plan that needs more than
-  ``failsafe_slack`` on a leader constraint, or a solve that fails, is replaced by the fail-safe:
-  brake at ``failsafe_decel`` and hold the lane.
+  ``failsafe_slack`` on a leader constraint within the EV's stopping time at ``failsafe_decel``
+  (a conflict further ahead can still be braked for later), or a solve that fails, is replaced by
+  the fail-safe: brake at ``failsafe_decel`` and hold the lane.
 
 In both modes the plan after a fail-safe starts from the applied input clipped to the mode's bounds,
 and its first step's rate is not bound: the fail-safe's braking lies beyond the paper mode's force
@@ -38,7 +39,7 @@ from povl.plan.field import FieldParams, lane_field, obstacle_scales, road_field
 from povl.plan.vehicle import VehicleParams, linearised, rk4_step
 
 FAR = 1.0e4  # position of an absent obstacle or constraint [m]
-PLANNER_VERSION = 5  # raised when the planner's behaviour changes, so that cached plans are redone
+PLANNER_VERSION = 6  # raised when the planner's behaviour changes, so that cached plans are redone
 MODES = ("safe", "paper")
 SOLVERS = ("ipopt", "sqp")
 
@@ -56,7 +57,8 @@ class SafetyParams:
         lag_time_gap: [s]: during a lane change, the gap ahead of the lag vehicle is at least
             ``d_0 + lag_time_gap * v_lag``.
         slack_weight: w, the cost of a slack [per m and per m^2].
-        failsafe_slack: [m] leader slack beyond which the plan is replaced by the fail-safe.
+        failsafe_slack: [m] leader slack, within the stopping time at ``failsafe_decel``, beyond which the plan
+            is replaced by the fail-safe.
         failsafe_decel: [m/s^2] the fail-safe's braking, about a car's physical limit on dry asphalt.
         brake_force: [kN] the lower force bound in this mode (8 m/s^2 for the 1500-kg car).
         sigma_factor: kappa: obstacle fields and constraint margins grow by ``kappa sigma`` per step.
@@ -394,17 +396,19 @@ class MPCPlanner:
         try:
             solution = opti.solve()
             xs, us = np.asarray(solution.value(self._x)), np.asarray(solution.value(self._u)).reshape(2, n)
-            slack = np.asarray(solution.value(self._slack)).reshape(3, n).max(axis=1) if p.safe else np.zeros(3)
+            slack_k = np.asarray(solution.value(self._slack)).reshape(3, n) if p.safe else np.zeros((3, n))
+            slack = slack_k.max(axis=1)
             cost = float(solution.value(self._cost))
             solved = bool(opti.stats().get("success", False)) and bool(np.isfinite(us).all())
         except RuntimeError:
             xs = us = None
             slack, cost, solved = np.full(3, np.nan), np.nan, False
+            slack_k = np.full((3, n), np.nan)
         elapsed = time.perf_counter() - start
         if not solved or xs is None or us is None:
             self.failures += 1
             return self._failsafe(state, u_prev_si, curvature, False, slack, cost, elapsed, started)
-        if p.safe and slack[0] > p.safety.failsafe_slack:
+        if p.safe and slack_k[0, : self.stopping_steps(state)].max() > p.safety.failsafe_slack:
             return self._failsafe(state, u_prev_si, curvature, True, slack, cost, elapsed, started)
         self._warm_x, self._warm_u = xs, us
         self._after_failsafe = False
@@ -444,6 +448,13 @@ class MPCPlanner:
             shifted = np.concatenate([self._warm_x[0, 2:], self._warm_x[0, -1:]])
             return shifted + (state[0] - self._warm_x[0, 1])
         return state[0] + max(float(state[1]), 0.0) * p.dt * np.arange(1, p.horizon + 1)
+
+    def stopping_steps(self, state: NDArray[np.float64]) -> int:
+        """Horizon steps within which the EV at ``state`` stops braking at ``failsafe_decel`` (at least 1):
+        a leader conflict beyond them can still be braked for later, so it does not fire the fail-safe."""
+        p = self.params
+        seconds = max(float(state[1]), 0.0) / p.safety.failsafe_decel
+        return int(min(p.horizon, max(1, np.ceil(seconds / p.dt - 1e-9))))
 
     def failsafe_control(self, state: NDArray[np.float64], kappa: float) -> NDArray[np.float64]:
         """``(2,)`` the fail-safe input [N, rad]: brake at ``failsafe_decel`` and steer along the lane
