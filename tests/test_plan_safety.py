@@ -104,3 +104,13 @@ def test_fault_rule() -> None:
     # truck that runs into its rear is not
     assert at_fault(rule, 0.0, 0.0, car, 10.0, 0.5, 100.0, np.array([-2.0]), np.array([1.5]))
     assert not at_fault(rule, 0.0, 0.0, car, 10.0, -0.5, 100.0, np.array([-10.0]), np.array([-0.2]))
+
+
+def test_a_standing_ev_is_not_at_fault_when_a_replayed_car_drives_through_it() -> None:
+    """A replayed car that drives into a standing EV ends with its centre ahead of the EV's: still not
+    the EV's fault (the step-level rule would otherwise read it as the EV hitting what is ahead)."""
+    rule = FaultRule()
+    car = CAR[0]
+    assert not at_fault(rule, 0.0, 0.0, car, 0.0, 0.0, 100.0, np.array([1.0]), np.array([0.0]))
+    assert not at_fault(rule, 0.0, 0.0, car, 0.3, 0.0, 0.5, np.array([2.0]), np.array([0.3]))
+    assert at_fault(rule, 0.0, 0.0, car, 1.0, 0.0, 100.0, np.array([2.0]), np.array([0.0])), "moving into it is"

@@ -9,9 +9,11 @@ a rectangle overlap; it is left for drivable-area checks on real lanelet maps.
 
 The fault rule follows nuPlan's at-fault collisions:
 
-* the EV hits a vehicle whose centre is ahead of its own: the EV's fault;
-* a vehicle whose centre is behind the EV's hits it: not the EV's fault when the EV is stationary or
-  has kept its lane for the last ``cut_in_s`` seconds; the EV's fault when it entered that lane
+* a stationary EV is never at fault (in replay a recorded car drives on into it, and may end with
+  its centre ahead of the EV's);
+* a moving EV hits a vehicle whose centre is ahead of its own: the EV's fault;
+* a vehicle whose centre is behind the EV's hits it: not the EV's fault when the EV has kept its
+  lane for the last ``cut_in_s`` seconds; the EV's fault when it entered that lane
   within ``cut_in_s`` (it cut in), or when that vehicle's centre is beside the EV (not behind its
   rear bumper) and the EV moves sideways towards it (a side swipe).
 """
@@ -63,11 +65,10 @@ class FaultRule:
 def at_fault(rule: FaultRule, ev_s: float, ev_d: float, ev_length: float, ev_speed: float, ev_lateral_speed: float,
              since_lane_change_s: float, other_s: NDArray[np.float64], other_d: NDArray[np.float64]) -> bool:
     """Whether a contact with the vehicles at ``(other_s, other_d)`` (the overlapping ones) is the EV's fault."""
-    ahead = other_s > ev_s
-    if ahead.any():
-        return True
-    if ev_speed < rule.stationary_speed:
+    if ev_speed < rule.stationary_speed:  # a replayed car may drive into, even through, a standing EV
         return False
+    if (other_s > ev_s).any():
+        return True
     beside = other_s >= ev_s - 0.5 * ev_length
     towards = beside & (np.sign(other_d - ev_d) * ev_lateral_speed > rule.sideways_speed)
     return bool(since_lane_change_s < rule.cut_in_s or towards.any())
