@@ -227,3 +227,32 @@ def test_feature_config_of_the_prepared_folder_matches_the_planning_rate(short_p
     manifest, _ = open_prepared(short_prepared)
     config = FeatureConfig.from_json(manifest["config"])
     assert 1.0 / config.sample_rate_hz == pytest.approx(ClosedLoop().params.mpc.dt)
+
+
+@pytest.mark.parametrize("record", [False, True])
+def test_a_trace_crosses_the_fork_pipe_unchanged_without_pickle(test_scene: RecordingScene, record: bool) -> None:
+    from dataclasses import fields
+
+    from povl.closed_loop.trace_transport import error_bytes, read_trace, trace_bytes
+
+    scenario = find_merge_scenarios(test_scene)[0]
+    trace = ClosedLoop().run(test_scene, scenario, GroundTruthForecaster(25), record=record)
+    back, carried = read_trace(trace_bytes(trace, {"next_id": 7}))
+    assert carried == {"next_id": 7}
+    for f in fields(trace):
+        a, b = getattr(trace, f.name), getattr(back, f.name)
+        if f.name == "perceived":
+            assert len(a) == len(b) == (len(trace.controls) if record else 0)
+            for x, y in zip(a, b, strict=True):
+                np.testing.assert_array_equal(x.kinematics, y.kinematics)
+                np.testing.assert_array_equal(x.track_id, y.track_id)
+                np.testing.assert_array_equal(x.s, y.s)
+        elif isinstance(a, list | np.ndarray):
+            assert len(a) == len(b), f.name
+            for x, y in zip(np.asarray(a, dtype=object) if isinstance(a, list) else [a], b if isinstance(a, list)
+                            else [b], strict=True):
+                np.testing.assert_array_equal(x, y, err_msg=f.name)
+        else:
+            assert a == b, f.name
+    error, none = read_trace(error_bytes(ValueError("bad")))
+    assert error == {"type": "ValueError", "message": "bad"} and none == {}

@@ -9,22 +9,23 @@ the world beyond the simulation (``World.carried``: the SUMO world's next new tr
 back, so the runs give what they gave one after the other in one process. Everything else (the
 replay world, a platform without ``fork``) runs the forecasters one after the other.
 
-The pipe carries a pickle from a child of this process to this process only (never anything a user
-hands over). A parent that has run PyTorch or OpenMP work in threads must not fork; the study's
+The pipe carries a NumPy archive (:mod:`povl.closed_loop.trace_transport`, read without pickle). A
+parent that has run PyTorch or OpenMP work in threads must not fork; the study's
 parent only steps SUMO, the forecasts are made in the children.
 """
 
 from __future__ import annotations
 
 import os
-import pickle
 from collections.abc import Sequence
 
 from povl.closed_loop.forecasters import Forecaster
 from povl.closed_loop.scenario_runner import ClosedLoop
 from povl.closed_loop.scenarios import RecordingScene, Scenario
 from povl.closed_loop.scoring import ScenarioTrace
+from povl.closed_loop.trace_transport import error_bytes, read_trace, trace_bytes
 from povl.closed_loop.world import World
+from povl.errors import PovlInputError, SimulationError
 
 
 def run_forecasters(loop: ClosedLoop, scene: RecordingScene, scenario: Scenario, forecasters: Sequence[Forecaster],
@@ -45,12 +46,13 @@ def _forked_run(loop: ClosedLoop, scene: RecordingScene, scenario: Scenario, for
         os.close(read_end)
         status = 0
         try:
-            outcome: object = loop.run(scene, scenario, forecaster, record=record, world=world)
+            trace = loop.run(scene, scenario, forecaster, record=record, world=world)
+            payload = trace_bytes(trace, world.carried())
         except BaseException as error:  # handed to the parent, which raises it
-            outcome, status = error, 1
+            payload, status = error_bytes(error), 1
         try:
             with os.fdopen(write_end, "wb") as pipe:
-                pickle.dump((outcome, world.carried()), pipe, protocol=pickle.HIGHEST_PROTOCOL)
+                pipe.write(payload)
         finally:
             os._exit(status)
     os.close(write_end)
@@ -60,8 +62,9 @@ def _forked_run(loop: ClosedLoop, scene: RecordingScene, scenario: Scenario, for
     if not payload:
         raise RuntimeError(f"the run of {forecaster.name} on scenario {scenario} ended without a result "
                            f"(status {wait_status})")
-    outcome, carried = pickle.loads(payload)  # written by this process's own child, above
+    outcome, carried = read_trace(payload)
+    if not isinstance(outcome, ScenarioTrace):  # the child's error, in one line
+        raise {"SimulationError": SimulationError, "PovlInputError": PovlInputError}.get(
+            outcome["type"], RuntimeError)(outcome["message"])
     world.carry(carried)  # what a run in this process would have left behind (SUMO: the next new track id)
-    if isinstance(outcome, BaseException):
-        raise outcome
     return outcome
