@@ -75,3 +75,30 @@ def test_the_lane_end_is_a_standing_obstacle_when_the_gap_is_refused() -> None:
     assert not out.committed
     front = out.result.states[:, 0] + 0.5 * planner.params.mpc.vehicle.length
     assert front.max() <= planner.lane_end + 0.5, "the plan stops before the lane's end"
+
+
+def test_a_car_closing_in_from_behind_does_not_brake_the_ev() -> None:
+    # EV in main lane 2 at 20 m/s, a car 10 m behind it at 22 m/s with CV's 5-s spread: before the
+    # safe mode left vehicles behind out of the field, the EV braked to let the field pass through it
+    road = straight_road_with_acceleration_lane(lane_end=600.0)
+    planner = MergePlanner()
+    planner.reset(road, "entry-1")
+    state = np.array([100.0, 20.0, 1.5 * LANE, 0.0, 0.0, 0.0])
+    s_now, d_now, forecast, _ = vehicles([90.0], [1.5 * LANE], 22.0)
+    sigma = np.zeros_like(forecast)
+    sigma[..., 0], sigma[..., 1] = np.linspace(0.2, 9.5, HORIZON)[None, :], 0.1
+    given = PlannerInput(state, np.zeros(2), s_now, d_now, np.full(1, 4.5), np.full(1, 1.8), forecast, sigma)
+    out = planner.plan(given)
+    assert out.result.solved and not out.result.failsafe
+    assert out.result.control[0] > 0.0, "the EV keeps accelerating towards the free lane's speed"
+    assert out.result.states[-1, 1] > state[1]
+
+
+def test_a_car_ahead_still_slows_the_ev() -> None:
+    road = straight_road_with_acceleration_lane(lane_end=600.0)
+    planner = MergePlanner()
+    planner.reset(road, "entry-1")
+    state = np.array([100.0, 20.0, 1.5 * LANE, 0.0, 0.0, 0.0])
+    out = planner.plan(planner_input(state, [115.0], [1.5 * LANE], 14.0))
+    assert out.result.solved
+    assert out.result.control[0] < 0.0 and out.result.states[-1, 1] < state[1]

@@ -11,8 +11,16 @@ scenario, then one :meth:`MergePlanner.plan` per 0.2-s step); it needs no world,
 2. picks the target slot and its centre line, the EV's lateral corridor, and during a lane change
    (and for ``cut_in_s`` after its centre enters the target lane) the lag limit;
 3. treats the acceleration lane's end as a standing obstacle while the EV is on it and not committed;
-4. hands the ``mpc.max_obstacles`` nearest vehicles within ``obstacle_range`` to the MPC's field and
-   every perceived vehicle to the leader and lag limits, and plans.
+4. hands the ``mpc.max_obstacles`` nearest vehicles within ``obstacle_range`` to the MPC's field (in
+   the safe mode only those ahead of the EV or alongside it: some part of them level with or ahead
+   of its rear bumper) and every perceived vehicle to the leader and lag limits, and plans.
+
+Why the safe mode's field leaves out the vehicles behind: the field is a soft cost, and a follower
+forecast to close in sweeps its field over the EV's position, so the cheapest plan was to brake and
+let it pass through (one step at the field's peak instead of many at its flank), with a wide σ all
+the more; the lag limit (a hard constraint with slack) is what keeps the EV clear of a vehicle
+behind it during a lane change, and in its own lane the vehicle behind is the one that must keep
+its distance. The paper's mode keeps the paper's field of every nearby vehicle.
 
 All in the main carriageway's Frenet frame (``s`` along, ``d`` to the left [m]).
 """
@@ -176,8 +184,10 @@ class MergePlanner:
         changing = committed and (ev_slot == MERGE_SLOT or self.time_in_lane_s() < p.cut_in_s)
         lag = lag_limit(others, x[0], vehicle.length, target_slot, mpc.safety, mpc.sigma_factor) if changing else None
         speed = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, target_slot, before_end, p.gap)
-        field_rows = np.flatnonzero(np.hypot(others.s_now - x[0], others.d_now - x[2]) <= p.obstacle_range)
-        field_rows = field_rows[: mpc.max_obstacles]
+        near = np.hypot(others.s_now - x[0], others.d_now - x[2]) <= p.obstacle_range
+        if mpc.safe:  # a vehicle behind is held off by the lag limit; its field only drew the EV back
+            near &= others.s_now + 0.5 * others.length >= x[0] - 0.5 * vehicle.length
+        field_rows = np.flatnonzero(near)[: mpc.max_obstacles]
         bounds = np.stack([road.boundary_d(0, s_ahead), road.boundary_d(road.n_slots, s_ahead)], axis=1)
         # the EV keeps to its lane, and during a lane change to its lane and the target lane
         low, high = (MERGE_SLOT, max(ev_slot, target_slot)) if changing else (ev_slot, ev_slot)
