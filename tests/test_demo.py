@@ -61,8 +61,8 @@ def test_demo_report_holds_every_table_and_figure(demo_run) -> None:
         assert f"]({rel})" in markdown and (out / rel).read_bytes()[:4] == b"\x89PNG"
     page = (out / "report.html").read_text()
     # stages, prediction (cumulative, at-step), then in each world Table II, closed-loop outcomes,
-    # paired CV − POVL, planning summary, merges per density stratum
-    assert page.count("<table>") == 3 + 2 * 5
+    # gap decisions against the oracle, paired CV − POVL, planning summary, merges per density stratum
+    assert page.count("<table>") == 3 + 2 * 6
     assert page.count("data:image/png;base64,") == len(FIGURES) + 1
     views = json.loads((out / "views" / "index.json").read_text())["views"]
     assert len(views) == 1 and f"]({views[0]})" in markdown and f'href="{views[0]}"' in page

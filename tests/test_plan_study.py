@@ -15,6 +15,7 @@ from povl.closed_loop.scenarios import RecordingScene, find_merge_scenarios, fin
 from povl.closed_loop.world import Snapshot
 from povl.features import FeatureConfig, open_prepared
 from povl.models import KinematicPredictor
+from povl.study.comparisons import PAIRED_METRICS
 from povl.study.runner import run_study
 from povl.study.summaries import DISTANCE_BINS_M
 from tests.conftest import run_povl
@@ -187,9 +188,14 @@ def test_merge_scenarios_contain_the_merge_and_the_study_resumes(short_prepared:
     assert outcomes["GT"]["at_fault"] == 0
     paired = metrics["paired"]["CV-POVL"]
     everything = [r for r in paired if r["stratum"] == "all"]
-    assert {r["metric"] for r in everything} == {"at-fault collision rate", "min TTC [s]", "mean |jerk| [m/s³]"}
+    assert {r["metric"] for r in everything} == {label for _, label in PAIRED_METRICS}
     for row in everything:
-        assert row["scenarios"] == 2 and row["ci95"][0] <= row["mean"] <= row["ci95"][1]
+        assert row["scenarios"] <= 2 and row["vehicles"] <= row["scenarios"]
+        if row["scenarios"]:
+            assert row["ci95"][0] <= row["mean"] <= row["ci95"][1]
+    assert {r["metric"]: r["scenarios"] for r in everything}["at-fault collision rate"] == 2
+    assert outcomes["GT"]["gap_checks"] > 0, "the EV decided on gaps"
+    assert outcomes["GT"]["unsafe_accepts"] == outcomes["GT"]["lost_chances"] == 0, "GT decides as the oracle"
     assert metrics["sensitivity"]["order"] == ["GT", "GT+1m", "CV"]
     # a rerun with the same settings reads the stored results instead of planning again
     for path in stored:
@@ -205,7 +211,7 @@ def test_merge_scenarios_contain_the_merge_and_the_study_resumes(short_prepared:
 
     paired = table.split("Paired per-scenario differences CV − POVL")[1].split("\n\n")[1].splitlines()
     widths = {len(split_row(line)) for line in paired}
-    assert widths == {5}, f"every row of the paired table has its 5 cells (a '|' in a header stays in it): {paired}"
+    assert widths == {2 + len(PAIRED_METRICS)}, f"a row of the paired table lost a cell (a '|' in a header): {paired}"
     assert "mean |jerk| [m/s³]" in split_row(paired[0])
 
 

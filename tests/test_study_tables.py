@@ -42,3 +42,22 @@ def test_the_bootstrap_interval_has_the_width_of_the_mean_s_spread() -> None:
     assert lo < result["mean"] < hi
     expected = 2 * 1.96 * noise.std() / np.sqrt(n)
     assert 0.8 * expected < hi - lo < 1.2 * expected
+
+
+def test_the_interval_resamples_vehicles_not_their_start_offsets() -> None:
+    """Three start offsets of one vehicle that agree are one observation, not three: the interval is
+    as wide as for one scenario per vehicle."""
+    rng = np.random.default_rng(2)
+    n = 300
+    noise = rng.normal(0.0, 1.0, n)
+    rows = []
+    for offset in (0, 10, 20):
+        rows += [{"forecaster": "CV", "recording_id": 1, "road": 0, "track_id": i, "start_step": offset,
+                  "tet_s": 0.0} for i in range(n)]
+        rows += [{"forecaster": "POVL", "recording_id": 1, "road": 0, "track_id": i, "start_step": offset,
+                  "tet_s": float(noise[i])} for i in range(n)]
+    result = paired(pd.DataFrame(rows), "tet_s", "CV", "POVL")
+    assert result["scenarios"] == 3 * n and result["vehicles"] == n
+    lo, hi = result["ci95"]
+    expected = 2 * 1.96 * noise.std() / np.sqrt(n)
+    assert 0.8 * expected < hi - lo < 1.2 * expected

@@ -15,7 +15,10 @@ The fault rule follows nuPlan's at-fault collisions:
 * a vehicle whose centre is behind the EV's hits it: not the EV's fault when the EV has kept its
   lane for the last ``cut_in_s`` seconds; the EV's fault when it entered that lane
   within ``cut_in_s`` (it cut in), or when that vehicle's centre is beside the EV (not behind its
-  rear bumper) and the EV moves sideways towards it (a side swipe).
+  rear bumper) and the EV moves sideways towards it (a side swipe);
+* a contact keeps the fault of its first step while it lasts (:func:`povl.closed_loop.scoring.trace_of`):
+  a replayed car that cannot react drives on through a slower EV and ends beside or ahead of it,
+  which read at a later step as the EV's fault.
 """
 
 from __future__ import annotations

@@ -2,8 +2,10 @@
 
 Per step, against the world's vehicles after the step: bounding-box clearance, contact (oriented
 boxes) and whose fault it is (:mod:`povl.closed_loop.collisions`), the largest iTTC and the smallest
-time to collision over the vehicles within ``ittc_range``, the nearest such vehicle's distance to the
-step's planned trajectory, and whether the EV's centre left the road. Per scenario: the merge and
+time to collision over the vehicles within ``ittc_range`` (and over those of them ahead of the EV or
+in the target lane, for TET and TIT), the nearest such vehicle's distance to the step's planned
+trajectory, whether the EV's centre left the road, and the step's gap decision beside an oracle's
+given the true futures (:mod:`povl.closed_loop.decisions`). Per scenario: the merge and
 its step, the commit step and whether a relevant vehicle had been observed only recently then, the
 lag vehicle's time gap at the start, and what the recorded driver did in the same steps.
 """
@@ -16,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from povl.closed_loop.collisions import at_fault, box_corners, boxes_overlap
+from povl.closed_loop.decisions import gap_decisions
 from povl.closed_loop.params import ClosedLoopParams
 from povl.closed_loop.safety_measures import distance_to_polyline, inverse_ttc, time_to_collision
 from povl.closed_loop.scenario_log import ScenarioLog
@@ -42,7 +45,8 @@ class ScenarioTrace:
         ittc: ``(K,)`` largest iTTC [1/s] over vehicles within ``ittc_range`` after the step.
         jerk: ``(K,)`` |longitudinal jerk| [m/s^3] (NaN at ``k = 0``).
         collision: ``(K,)`` the EV's box overlaps another vehicle's after the step.
-        at_fault: ``(K,)`` that contact is the EV's fault (:func:`~povl.closed_loop.collisions.at_fault`).
+        at_fault: ``(K,)`` that contact is the EV's fault (:func:`~povl.closed_loop.collisions.at_fault`),
+            judged per vehicle at the first step of its contact and kept while the contact lasts.
         off_road: ``(K,)`` EV centre beyond the road's right or left boundary after the step.
         merged: EV ends in a main lane; merge_step: first step after which it is there (-1: never).
         recorded_merged: the replaced vehicle was in a main lane within the same steps.
@@ -56,6 +60,11 @@ class ScenarioTrace:
             vehicle) had been observed for less than ``recent_s``.
         lag_gap_s: time gap [s] of main lane 1's nearest vehicle behind the EV at the start (inf: none).
         world: the world's name (``replay``, ``sumo``).
+        committed: ``(K,)`` the EV was committed to the target lane at the step.
+        gap_checked, accepted, oracle_known, oracle_accepted: ``(K,)`` the step's gap decision and the
+            oracle's on the same state (:class:`~povl.closed_loop.decisions.GapDecisions`).
+        conflict_ttc: ``(K,)`` smallest time to collision [s] after the step over the nearby vehicles
+            ahead of the EV or in the target lane (inf: none within the bound); TET and TIT count it.
     """
 
     scenario: Scenario
@@ -86,6 +95,12 @@ class ScenarioTrace:
     recently_observed: bool = False
     lag_gap_s: float = np.inf
     world: str = "replay"
+    committed: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    gap_checked: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    accepted: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    oracle_known: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    oracle_accepted: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    conflict_ttc: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
 
 def ego_velocity(state: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -102,16 +117,22 @@ def trace_of(log: ScenarioLog, scene: RecordingScene, params: ClosedLoopParams, 
     states = np.array(log.states)
     slots = road.slot_of(states[:, 0], states[:, 2]).astype(int)
     results = [r.planned.result for r in log.steps]
-    clearance, collision, fault, ittc, ttc, distance, off_road = [], [], [], [], [], [], []
+    clearance, collision, fault, ittc, ttc, conflict_ttc, distance, off_road = [], [], [], [], [], [], [], []
+    blamed: dict[int, bool] = {}  # the vehicles in contact at the previous step, and whose fault it was
     for k, record_k in enumerate(log.steps):
         x, after = states[k + 1], record_k.after
-        gap, hit, blame = _contact(params, after, x, time_in_lane_s(slots[: k + 2], dt))
+        gap, touching, blames = _contact(params, after, x, time_in_lane_s(slots[: k + 2], dt))
+        # a contact keeps the fault of its first step: a replayed car that drives on through the EV
+        # ends beside or ahead of it, which would read as the EV's fault
+        blamed = {i: blamed.get(i, b) for i, b in zip(touching.tolist(), blames.tolist(), strict=True)}
         clearance.append(gap)
-        collision.append(hit)
-        fault.append(blame)
+        collision.append(bool(blamed))
+        fault.append(any(blamed.values()))
         close = after.take(np.flatnonzero(np.hypot(after.s - x[0], after.d - x[2]) <= params.ittc_range))
         ittc.append(_ittc(close, x))
         ttc.append(_ttc(params, close, x))
+        conflicts = (close.s > x[0]) | (road.slot_of(close.s, close.d) == MERGE_SLOT + 1)
+        conflict_ttc.append(_ttc(params, close.take(np.flatnonzero(conflicts)), x))
         distance.append(_plan_distance(close, x, record_k.planned.result.states))
         off_road.append(bool(x[2] < road.boundary_d(0, x[:1])[0] or x[2] > road.boundary_d(road.n_slots, x[:1])[0]))
     accel = np.diff(states[:, 1]) / dt
@@ -123,6 +144,7 @@ def trace_of(log: ScenarioLog, scene: RecordingScene, params: ClosedLoopParams, 
     first = log.steps[0] if log.steps else None
     lag_gap = np.inf if first is None else _lag_gap_s(road, first.perceived, float(states[0, 0]),
                                                       params.mpc.vehicle.length)
+    decisions = gap_decisions(log, scene, params.planner())
     return ScenarioTrace(
         log.scenario, log.forecaster, states, log.controls,
         np.array([r.solved for r in results], bool), np.array([r.failsafe for r in results], bool),
@@ -135,30 +157,32 @@ def trace_of(log: ScenarioLog, scene: RecordingScene, params: ClosedLoopParams, 
         [r.forecast for r in log.steps] if record else [],
         [r.perceived for r in log.steps] if record else [],
         np.array(ttc), np.array(distance), commit_step, bool(recent), lag_gap, log.world,
+        np.array([r.planned.committed for r in log.steps], bool), decisions.checked, decisions.accepted,
+        decisions.oracle_known, decisions.oracle_accepted, np.array(conflict_ttc),
     )
 
 
 def _contact(params: ClosedLoopParams, after: Snapshot, x: NDArray[np.float64], in_lane_s: float
-             ) -> tuple[float, bool, bool]:
-    """Clearance [m], contact and the EV's fault after a step, against the others ``after`` it; the EV
-    has kept its lane for ``in_lane_s`` [s]."""
+             ) -> tuple[float, NDArray[np.int64], NDArray[np.bool_]]:
+    """Clearance [m] after a step against the others ``after`` it, the ids ``(C,)`` of those whose box
+    overlaps the EV's, and whether each contact would be the EV's fault ``(C,)``; the EV has kept its
+    lane for ``in_lane_s`` [s]."""
     vehicle = params.mpc.vehicle
+    none = np.zeros(0, np.int64), np.zeros(0, bool)
     if len(after) == 0:
-        return np.inf, False, False
+        return np.inf, *none
     gap_s = np.abs(after.s - x[0]) - 0.5 * (after.length + vehicle.length)
     gap_d = np.abs(after.d - x[2]) - 0.5 * (after.width + vehicle.width)
     gap = np.hypot(np.maximum(gap_s, 0.0), np.maximum(gap_d, 0.0))  # boxes aligned with the road
     near = after.take(np.flatnonzero(gap < 1.0))
     if len(near) == 0:
-        return float(gap.min()), False, False
+        return float(gap.min()), *none
     ego = box_corners(x[:1], x[2:3], x[4:5], np.array([vehicle.length]), np.array([vehicle.width]))[0]
-    hit = boxes_overlap(ego, box_corners(near.s, near.d, near.heading, near.length, near.width))
-    if not hit.any():
-        return float(gap.min()), False, False
+    hit = np.flatnonzero(boxes_overlap(ego, box_corners(near.s, near.d, near.heading, near.length, near.width)))
     lateral = float(ego_velocity(x)[1])
-    blame = at_fault(params.fault, float(x[0]), float(x[2]), vehicle.length, float(x[1]), lateral, in_lane_s,
-                     near.s[hit], near.d[hit])
-    return float(gap.min()), True, blame
+    blames = np.array([at_fault(params.fault, float(x[0]), float(x[2]), vehicle.length, float(x[1]), lateral,
+                                in_lane_s, near.s[i:i + 1], near.d[i:i + 1]) for i in hit], bool)
+    return float(gap.min()), near.track_id[hit], blames
 
 
 def _ittc(close: Snapshot, x: NDArray[np.float64]) -> float:

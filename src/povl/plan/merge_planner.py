@@ -99,6 +99,8 @@ class PlannerOutput:
         committed: the EV goes for the target lane; changing: it is changing lanes (the lag limit holds).
         target_slot: the lane slot it keeps to or changes into; ev_slot: the slot of its centre now.
         signal_left: its left blinker is on (changing lanes, centre still in its own lane).
+        gap_checked: the gap acceptance decided this step's ``committed`` (the EV in its own lane, not
+            committed before, not just given up).
     """
 
     result: PlanResult
@@ -107,6 +109,7 @@ class PlannerOutput:
     target_slot: int
     ev_slot: int
     signal_left: bool
+    gap_checked: bool = False
 
 
 def lane_end_s(road: RoadModel, ramp: str, ev_width: float, margin: float) -> float:
@@ -145,10 +148,7 @@ class MergePlanner:
 
     def others(self, given: PlannerInput) -> Others:
         """The perceived vehicles as the safety rules take them."""
-        road = self._require_road()
-        return Others(given.s, given.d, given.positions, given.sigma,
-                      predicted_speed(given.s, given.positions, self.params.mpc.dt), given.length, given.width,
-                      road.slot_of(given.positions[..., 0], given.positions[..., 1]))
+        return others_of(self._require_road(), given, self.params.mpc.dt)
 
     def time_in_lane_s(self) -> float:
         """Seconds since the EV's centre last changed slot (inf when it has not since :meth:`reset`)."""
@@ -167,11 +167,9 @@ class MergePlanner:
             self._committed = True
         elif self._committed and self._last is not None and self._last.slack_m[1] > p.gap.abort_lag_slack:
             self._committed, aborted = False, True  # the gap closed before the EV's centre left its lane
-        if not self._committed and not aborted and ev_slot <= MERGE_SLOT:
-            lane_speed = target_speed(others, x[0], float(x[1]), vehicle.length, None, MERGE_SLOT + 1, None, p.gap)
-            manoeuvre = merge_profile(float(x[0]), float(x[1]), lane_speed, p.gap.merge_accel, mpc.dt, mpc.horizon)
-            self._committed = gap_accepted(others, x[0], manoeuvre, vehicle.length, MERGE_SLOT + 1, p.gap,
-                                           mpc.safety, mpc.sigma_factor, mpc.dt)
+        gap_checked = not self._committed and not aborted and ev_slot <= MERGE_SLOT
+        if gap_checked:
+            self._committed = accepts_gap(others, x, p, mpc.sigma_factor)
         committed = self._committed
         target_slot = MERGE_SLOT + 1 if committed else MERGE_SLOT
         s0 = np.array([x[0]])
@@ -201,12 +199,31 @@ class MergePlanner:
         )
         self._last = result
         return PlannerOutput(result, committed, changing, target_slot, ev_slot,
-                             bool(changing and ev_slot <= MERGE_SLOT))
+                             bool(changing and ev_slot <= MERGE_SLOT), gap_checked)
 
     def _require_road(self) -> RoadModel:
         if self._road is None:
             raise RuntimeError("reset() the planner before planning")
         return self._road
+
+
+def others_of(road: RoadModel, given: PlannerInput, dt: float) -> Others:
+    """The vehicles of ``given`` as the safety rules take them (their predicted speeds over steps of
+    ``dt`` [s], their predicted lane slots on ``road``)."""
+    return Others(given.s, given.d, given.positions, given.sigma, predicted_speed(given.s, given.positions, dt),
+                  given.length, given.width, road.slot_of(given.positions[..., 0], given.positions[..., 1]))
+
+
+def accepts_gap(others: Others, state: NDArray[np.float64], params: MergePlannerParams, sigma_factor: float) -> bool:
+    """The gap acceptance of an EV in state ``state`` ``(6,)`` on its own lane: does main lane 1 leave it
+    the leader and lag gaps, widened by ``sigma_factor`` standard deviations, along the 5-s merge
+    profile towards the lane's speed (:func:`~povl.plan.safety.gap_accepted`)? The planner's rule, and
+    the closed loop's oracle given the true futures with ``sigma_factor`` 0."""
+    mpc, gap, length = params.mpc, params.gap, params.mpc.vehicle.length
+    s, speed = float(state[0]), float(state[1])
+    lane_speed = target_speed(others, s, speed, length, None, MERGE_SLOT + 1, None, gap)
+    manoeuvre = merge_profile(s, speed, lane_speed, gap.merge_accel, mpc.dt, mpc.horizon)
+    return gap_accepted(others, s, manoeuvre, length, MERGE_SLOT + 1, gap, mpc.safety, sigma_factor, mpc.dt)
 
 
 def time_in_lane_s(slots: list[int] | NDArray[np.int64], dt: float) -> float:

@@ -13,7 +13,15 @@ Per-scenario metrics (one row of ``scenarios.csv``):
 - ``mean_jerk``: mean |longitudinal jerk| [m/s^3]; ``comfortable``: acceleration within
   [-4.05, 2.40] m/s^2 and |jerk| <= 4.13 m/s^3 at every step (nuPlan's limits);
 - ``drivable``: the EV's centre never left the road; progress: ``merged``, ``merge_time_s`` and
-  ``distance_m``.
+  ``distance_m``;
+- what responds to the forecast: ``unsafe_accepts`` and ``lost_chances`` (steps at which the gap
+  decision differs from an oracle's given the true futures on the same state), their
+  ``decision_error_rate`` per judged gap check, ``aborts``, ``standing_s`` (speed below 0.5 m/s),
+  ``tet_s`` and ``tit_s2``: the time-exposed and time-integrated TTC (TTC* = 3 s) to the vehicles
+  ahead of the EV and in the target lane.
+
+The paired intervals resample vehicles, not scenarios: a vehicle's start offsets are one cluster
+(they share its traffic).
 """
 
 from __future__ import annotations
@@ -29,9 +37,16 @@ BOOTSTRAP_DRAWS = 2000
 TTC_BOUND_S = 0.95  # nuPlan's time-to-collision bound
 COMFORT_ACCEL = (-4.05, 2.40)  # [m/s^2] nuPlan's longitudinal acceleration limits
 COMFORT_JERK = 4.13  # [m/s^3] nuPlan's longitudinal jerk limit
-PAIRED_METRICS = (("at_fault", "at-fault collision rate"), ("min_ttc_s", "min TTC [s]"),
+TET_TTC_S = 3.0  # [s] TTC* of the time-exposed and time-integrated TTC (Minderhoud and Bovy 2001)
+STANDING_SPEED = 0.5  # [m/s] below which the EV stands
+PAIRED_METRICS = (("decision_error_rate", "gap decision error rate"), ("unsafe_accepts", "unsafe accepts"),
+                  ("lost_chances", "lost chances"), ("merged", "merge success"),
+                  ("merge_time_s", "time to merge [s] (both merged)"), ("tet_s", "TET [s]"),
+                  ("tit_s2", "TIT [s²]"), ("standing_s", "time standing [s]"),
+                  ("at_fault", "at-fault collision rate"), ("min_ttc_s", "min TTC [s]"),
                   ("mean_jerk", "mean |jerk| [m/s³]"))
 LAG_GAP_BINS_S = (1.0, 2.0)
+SENSITIVITY_METRICS = ("decision_error_rate", "at_fault", "min_ttc_s")
 
 
 def lag_stratum(gap_s: float) -> str:
@@ -48,24 +63,44 @@ def scenario_key(outcomes: pd.DataFrame) -> pd.Series:
             + outcomes["track_id"].astype(str) + "/" + outcomes["start_step"].astype(str))
 
 
+def vehicle_key(outcomes: pd.DataFrame) -> pd.Series:
+    """One key per replaced vehicle (recording, road, track): the bootstrap's cluster."""
+    return (outcomes["recording_id"].astype(str) + "/" + outcomes["road"].astype(str) + "/"
+            + outcomes["track_id"].astype(str))
+
+
 def paired(outcomes: pd.DataFrame, metric: str, first: str, second: str, scenarios: pd.Index | None = None,
            seed: int = 0) -> dict[str, Any]:
-    """Mean per-scenario difference ``first - second`` of ``metric`` with a bootstrap 95 % interval."""
-    table = outcomes.assign(key=scenario_key(outcomes)).pivot_table(index="key", columns="forecaster",
-                                                                     values=metric, aggfunc="first")
+    """Mean per-scenario difference ``first - second`` of ``metric`` (scenarios where both have a value)
+    with a 95 % interval from a bootstrap that resamples vehicles."""
+    keyed = outcomes.assign(key=scenario_key(outcomes), vehicle=vehicle_key(outcomes))
+    table = keyed.pivot_table(index=["key", "vehicle"], columns="forecaster", values=metric, aggfunc="first")
     if first not in table or second not in table:
-        return {"scenarios": 0, "mean": np.nan, "ci95": [np.nan, np.nan]}
+        return {"scenarios": 0, "vehicles": 0, "mean": np.nan, "ci95": [np.nan, np.nan]}
     if scenarios is not None:
-        table = table[table.index.isin(scenarios)]
-    diff = (table[first].astype(float) - table[second].astype(float)).dropna().to_numpy()
+        table = table[table.index.get_level_values("key").isin(scenarios)]
+    diff = (table[first].astype(float) - table[second].astype(float)).dropna()
     if len(diff) == 0:
-        return {"scenarios": 0, "mean": np.nan, "ci95": [np.nan, np.nan]}
+        return {"scenarios": 0, "vehicles": 0, "mean": np.nan, "ci95": [np.nan, np.nan]}
+    lo, hi = clustered_interval(diff.to_numpy(), diff.index.get_level_values("vehicle").to_numpy(), seed)
+    both = table.loc[diff.index]
+    return {"scenarios": len(diff), "vehicles": int(diff.index.get_level_values("vehicle").nunique()),
+            "mean": float(diff.mean()), "ci95": [lo, hi],
+            f"mean_{first}": float(both[first].astype(float).mean()),
+            f"mean_{second}": float(both[second].astype(float).mean())}
+
+
+def clustered_interval(values: np.ndarray, clusters: np.ndarray, seed: int = 0) -> tuple[float, float]:
+    """95 % bootstrap interval of the mean of ``values`` ``(N,)``, resampling whole ``clusters`` ``(N,)``
+    with replacement (``BOOTSTRAP_DRAWS`` draws, seeded)."""
+    _, index = np.unique(clusters, return_inverse=True)
+    sums = np.bincount(index, weights=values)
+    counts = np.bincount(index).astype(np.float64)
     rng = np.random.default_rng([seed, 23])
-    draws = diff[rng.integers(0, len(diff), (BOOTSTRAP_DRAWS, len(diff)))].mean(axis=1)
-    lo, hi = np.percentile(draws, [2.5, 97.5])
-    return {"scenarios": len(diff), "mean": float(diff.mean()), "ci95": [float(lo), float(hi)],
-            f"mean_{first}": float(table[first].astype(float).mean()),
-            f"mean_{second}": float(table[second].astype(float).mean())}
+    draws = rng.integers(0, len(sums), (BOOTSTRAP_DRAWS, len(sums)))
+    means = sums[draws].sum(axis=1) / counts[draws].sum(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return float(lo), float(hi)
 
 
 def strata(outcomes: pd.DataFrame, first: str, second: str) -> dict[str, pd.Index]:
@@ -128,33 +163,51 @@ def outcome_table(outcomes: pd.DataFrame, steps: pd.DataFrame, names: Sequence[s
             "failsafe_steps": int(s["failsafe"].astype(bool).sum()),
             "solver_failures": int((~s["solved"].astype(bool)).sum()),
             "plan_median_ms": float(s["plan_ms"].median()), "plan_p95_ms": float(s["plan_ms"].quantile(0.95)),
+            **_decision_summary(o),
         })
     return rows
+
+
+def _decision_summary(o: pd.DataFrame) -> dict[str, Any]:
+    """One forecaster's gap decisions against the oracle, pooled over its scenarios, and the means of
+    the aborts, time standing, TET and TIT."""
+    checks = int(o["gap_checks"].sum()) if "gap_checks" in o else 0
+    if not checks:
+        return {"gap_checks": 0}
+    unsafe, lost = int(o["unsafe_accepts"].sum()), int(o["lost_chances"].sum())
+    return {"gap_checks": checks, "unsafe_accepts": unsafe, "lost_chances": lost,
+            "decision_error_%": 100.0 * (unsafe + lost) / checks, "aborts": int(o["aborts"].sum()),
+            "standing_mean_s": float(o["standing_s"].mean()), "tet_mean_s": float(o["tet_s"].mean()),
+            "tit_mean_s2": float(o["tit_s2"].mean())}
 
 
 def sensitivity_table(outcomes: pd.DataFrame, order: Sequence[str], seed: int = 0) -> dict[str, Any]:
     """Whether the study ranks forecasters of known quality in order (GT, noisier GT, CV).
 
-    Per forecaster the at-fault rate and the mean min TTC with bootstrap intervals over scenarios,
-    and the paired difference of each to the next one in ``order``; ``ranked`` says whether every
-    step of the order is no better than the previous (at-fault rate up or equal, min TTC down or equal).
+    Per forecaster the gap decision error rate, the at-fault rate and the mean min TTC with bootstrap
+    intervals over vehicles, and the paired difference of each to the next one in ``order``;
+    ``ranked`` says whether every step of the order is no better than the previous (decision error
+    and at-fault rate up or equal, min TTC down or equal).
     """
     present = [n for n in order if n in set(outcomes["forecaster"])]
     rows = []
     for name in present:
         o = outcomes[outcomes["forecaster"] == name]
         row: dict[str, Any] = {"forecaster": name, "scenarios": len(o)}
-        for metric in ("at_fault", "min_ttc_s"):
-            values = o[metric].astype(float).to_numpy()
-            rng = np.random.default_rng([seed, 29])
-            draws = values[rng.integers(0, len(values), (BOOTSTRAP_DRAWS, len(values)))].mean(axis=1)
-            row[metric] = float(values.mean())
-            row[f"{metric}_ci95"] = [float(v) for v in np.percentile(draws, [2.5, 97.5])]
+        for metric in SENSITIVITY_METRICS:
+            if metric not in o:
+                continue
+            valid = o[np.isfinite(o[metric].astype(float))]
+            values = valid[metric].astype(float).to_numpy()
+            row[metric] = float(values.mean()) if len(values) else np.nan
+            row[f"{metric}_ci95"] = (list(clustered_interval(values, vehicle_key(valid).to_numpy(), seed))
+                                     if len(values) else [np.nan, np.nan])
         rows.append(row)
     steps = []
     for better, worse in pairwise(present):
-        steps.append({"pair": f"{worse} − {better}",
-                      "at_fault": paired(outcomes, "at_fault", worse, better, seed=seed),
-                      "min_ttc_s": paired(outcomes, "min_ttc_s", worse, better, seed=seed)})
-    ranked = all(s["at_fault"]["mean"] >= 0 and s["min_ttc_s"]["mean"] <= 0 for s in steps)
+        measured = [m for m in SENSITIVITY_METRICS if m in outcomes]
+        steps.append({"pair": f"{worse} − {better}", **{m: paired(outcomes, m, worse, better, seed=seed)
+                                                        for m in measured}})
+    ranked = all(s["at_fault"]["mean"] >= 0 and s["min_ttc_s"]["mean"] <= 0
+                 and not (s.get("decision_error_rate", {}).get("mean", 0.0) < 0) for s in steps)
     return {"order": present, "rows": rows, "steps": steps, "ranked": bool(ranked)}

@@ -40,6 +40,15 @@ def _interval(result: dict[str, Any], digits: int = 3) -> str:
         f"{result['mean']:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]"
 
 
+def _estimate(row: dict[str, Any], metric: str, digits: int = 3) -> str:
+    """``mean [lo, hi]`` of ``metric`` in a sensitivity row (``–`` where it was not measured)."""
+    value = row.get(metric, np.nan)
+    if not np.isfinite(value):
+        return "–"
+    lo, hi = row[f"{metric}_ci95"]
+    return f"{value:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
 def markdown_tables(metrics: dict[str, Any]) -> str:
     """Table II, the closed-loop outcomes, the paired differences, the sensitivity check and the
     merges per density stratum, as Markdown."""
@@ -69,32 +78,41 @@ def markdown_tables(metrics: dict[str, Any]) -> str:
         "min_ttc_median_s", "drivable_%", "merged_%", "merge_time_median_s", "distance_mean_m", "comfortable_%",
         "mean_jerk", "failsafe_steps",
         "solver_failures", "plan_median_ms", "plan_p95_ms"], 1), ""]
+    if any(r.get("gap_checks") for r in metrics["closed_loop"]):
+        out += ["Gap decisions against the oracle given the true futures on the same states (pooled over the "
+                "judged gap checks), aborted lane changes, and per scenario the mean time standing, TET and "
+                "TIT (TTC* = 3 s, vehicles ahead and in the target lane):", "",
+                *_markdown([r for r in metrics["closed_loop"] if r.get("gap_checks")], [
+                    "forecaster", "gap_checks", "unsafe_accepts", "lost_chances", "decision_error_%", "aborts",
+                    "standing_mean_s", "tet_mean_s", "tit_mean_s2"], 2), ""]
     for pair, rows in metrics.get("paired", {}).items():
         first, second = pair.split("-")
-        out += [f"Paired per-scenario differences {first} − {second}, mean [bootstrap 95 % interval] "
-                "(at-fault: positive = the second has fewer; min TTC: negative = the second keeps more time; "
-                "jerk: positive = the second is smoother):", ""]
+        out += [f"Paired per-scenario differences {first} − {second}, mean [95 % interval, bootstrap over "
+                "vehicles] (positive: the second is lower; lower is better for all but merge success and "
+                "min TTC):", ""]
         strata_names = list(dict.fromkeys(r["stratum"] for r in rows))
         head = ["stratum", "scenarios", *(label for _, label in _paired_labels())]
         out += [table_row(head), "|" + "---|" * len(head)]
         for name in strata_names:
             mine = {r["metric"]: r for r in rows if r["stratum"] == name}
-            count = next(iter(mine.values()))["scenarios"]
+            count = max(r["scenarios"] for r in mine.values())
             out.append(table_row([name, str(count), *(_interval(mine[label]) for _, label in _paired_labels())]))
         out.append("")
     if "sensitivity" in metrics:
         check = metrics["sensitivity"]
         out += [f"Sensitivity check (replay world): {' < '.join(check['order'])} expected; "
                 f"ranked in that order: **{'yes' if check['ranked'] else 'no'}**.", "",
-                "| forecaster | scenarios | at-fault rate [95 % CI] | mean min TTC [s] [95 % CI] |",
-                "|---|---|---|---|"]
+                "| forecaster | scenarios | gap decision error rate [95 % CI] | at-fault rate [95 % CI] "
+                "| mean min TTC [s] [95 % CI] |", "|---|---|---|---|---|"]
         for row in check["rows"]:
-            out.append(f"| {row['forecaster']} | {row['scenarios']} | {row['at_fault']:.3f} "
-                       f"[{row['at_fault_ci95'][0]:.3f}, {row['at_fault_ci95'][1]:.3f}] | {row['min_ttc_s']:.2f} "
-                       f"[{row['min_ttc_s_ci95'][0]:.2f}, {row['min_ttc_s_ci95'][1]:.2f}] |")
-        out += ["", "| step | at-fault rate difference | min TTC difference [s] |", "|---|---|---|"]
+            out.append(f"| {row['forecaster']} | {row['scenarios']} | {_estimate(row, 'decision_error_rate')} | "
+                       f"{_estimate(row, 'at_fault')} | {_estimate(row, 'min_ttc_s', 2)} |")
+        out += ["", "| step | gap decision error rate difference | at-fault rate difference | min TTC difference [s] |",
+                "|---|---|---|---|"]
         for step in check["steps"]:
-            out.append(f"| {step['pair']} | {_interval(step['at_fault'])} | {_interval(step['min_ttc_s'], 2)} |")
+            error = step.get("decision_error_rate")
+            out.append(f"| {step['pair']} | {_interval(error) if error else '–'} | {_interval(step['at_fault'])} | "
+                       f"{_interval(step['min_ttc_s'], 2)} |")
         out.append("")
     summary = metrics["summary"]
     keys = ["scenarios", "steps", "merged", "recorded_merged", "collisions", "at_fault", "not_at_fault", "off_road",

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from povl.closed_loop.scoring import ScenarioTrace
-from povl.study.comparisons import COMFORT_ACCEL, COMFORT_JERK, TTC_BOUND_S, lag_stratum
+from povl.study.comparisons import COMFORT_ACCEL, COMFORT_JERK, STANDING_SPEED, TET_TTC_S, TTC_BOUND_S, lag_stratum
 
 DISTANCE_BINS_M = (3.0, 5.0, 7.0, 10.0, 20.0, 30.0, 50.0)
 DENSITY_BINS = (10.0, 25.0)  # main lane 1's vehicles per km: free, medium, dense
@@ -35,6 +35,9 @@ def summarise_trace(trace: ScenarioTrace, dt: float, ttc_horizon_s: float) -> di
         "commit_step": trace.commit_step, "recently_observed": trace.recently_observed, "lag_gap_s": trace.lag_gap_s,
         "recorded_merge_step": s.recorded_merge_step, "accel": np.diff(trace.states[:, 1]) / dt,
         "distance_m": float(trace.states[-1, 0] - trace.states[0, 0]), "dt": dt, "ttc_horizon_s": ttc_horizon_s,
+        "speed": trace.states[1:, 1], "committed": trace.committed, "gap_checked": trace.gap_checked,
+        "accepted": trace.accepted, "oracle_known": trace.oracle_known, "oracle_accepted": trace.oracle_accepted,
+        "conflict_ttc_s": trace.conflict_ttc,
     }
 
 
@@ -96,6 +99,28 @@ def _closed_loop_metrics(r: dict[str, Any]) -> dict[str, Any]:
         "distance_m": float(r["distance_m"]), "commit_step": int(r["commit_step"]),
         "recently_observed": bool(r["recently_observed"]), "lag_gap_s": float(r["lag_gap_s"]),
         "lag_stratum": lag_stratum(float(r["lag_gap_s"])), "recorded_merge_step": int(r["recorded_merge_step"]),
+        **_decision_metrics(r),
+    }
+
+
+def _decision_metrics(r: dict[str, Any]) -> dict[str, Any]:
+    """The per-scenario measures that respond to the forecast: the gap decisions against the oracle
+    given the true futures (:mod:`povl.closed_loop.decisions`), aborted lane changes, time standing,
+    and the time-exposed and time-integrated TTC (Minderhoud and Bovy 2001) to the vehicles ahead and
+    in the target lane."""
+    dt = float(r["dt"])
+    known = np.asarray(r["oracle_known"], bool)
+    accepted, oracle = np.asarray(r["accepted"], bool), np.asarray(r["oracle_accepted"], bool)
+    unsafe, lost = int((known & accepted & ~oracle).sum()), int((known & ~accepted & oracle).sum())
+    committed = np.asarray(r["committed"], bool)
+    ttc = np.asarray(r["conflict_ttc_s"], np.float64)
+    short = np.clip(TET_TTC_S - ttc, 0.0, None)  # inf (no conflict) gives 0
+    return {
+        "gap_checks": int(known.sum()), "unsafe_accepts": unsafe, "lost_chances": lost,
+        "decision_error_rate": (unsafe + lost) / int(known.sum()) if known.any() else np.nan,
+        "aborts": int((committed[:-1] & ~committed[1:]).sum()),
+        "standing_s": dt * int((np.asarray(r["speed"], np.float64) < STANDING_SPEED).sum()),
+        "tet_s": dt * int((ttc < TET_TTC_S).sum()), "tit_s2": dt * float(short.sum()),
     }
 
 

@@ -1,0 +1,103 @@
+"""The EV's gap decisions judged against the oracle given the true futures, on real replayed scenarios."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from povl.closed_loop.decisions import _RealisedFutures, gap_decisions
+from povl.closed_loop.forecasters import Forecast, GroundTruthForecaster, recorded_future
+from povl.closed_loop.perception import Perceived
+from povl.closed_loop.scenario_log import ScenarioLog
+from povl.closed_loop.scenario_runner import ClosedLoop
+from povl.closed_loop.scenarios import RecordingScene, find_scenarios, load_scene
+from povl.closed_loop.scoring import trace_of
+from povl.features import open_prepared
+from povl.study.summaries import scenario_table, summarise_trace
+
+
+class DoubtfulGroundTruth(GroundTruthForecaster):
+    """The recorded future, reported with a 1-km standard deviation: no gap is ever wide enough."""
+
+    name = "doubtful GT"
+
+    def forecast(self, scene: RecordingScene, perceived: Perceived) -> Forecast:
+        exact = super().forecast(scene, perceived)
+        return Forecast(exact.positions, np.full_like(exact.positions, 1000.0))
+
+
+@pytest.fixture(scope="module")
+def scene(short_prepared: Path) -> RecordingScene:
+    manifest, recordings = open_prepared(short_prepared)
+    record = next(r for r in manifest["recordings"] if r["split"] == "test")
+    prepared = next(r for r in recordings if r.recording_id == record["recording_id"])
+    return load_scene(prepared, record, 0.2)
+
+
+@pytest.fixture(scope="module")
+def gt_logs(scene: RecordingScene) -> list[ScenarioLog]:
+    loop = ClosedLoop()
+    return [loop.run_log(scene, sc, GroundTruthForecaster(25)) for sc in find_scenarios(scene, (0, 10))]
+
+
+def test_with_the_true_futures_the_ev_decides_as_the_oracle_at_every_step(scene: RecordingScene,
+                                                                          gt_logs: list[ScenarioLog]) -> None:
+    params = ClosedLoop().params.planner()
+    decisions = [gap_decisions(log, scene, params) for log in gt_logs]
+    assert sum(int(d.checked.sum()) for d in decisions) >= 10, "the scenarios decide on gaps"
+    assert any(d.accepted.any() for d in decisions), "and some gap is accepted"
+    for d in decisions:
+        np.testing.assert_array_equal(d.oracle_known, d.checked)  # replay: the recorded future is always there
+        np.testing.assert_array_equal(d.oracle_accepted, d.accepted)
+        assert d.unsafe_accepts == 0 and d.lost_chances == 0
+
+
+def test_a_forecaster_that_doubts_everything_loses_the_chances_the_oracle_takes(scene: RecordingScene,
+                                                                               gt_logs: list[ScenarioLog]) -> None:
+    loop = ClosedLoop()
+    params = loop.params.planner()
+    taken = [log.scenario for log in gt_logs if gap_decisions(log, scene, params).accepted.any()]
+    assert taken
+    lost = 0
+    for scenario in taken:
+        d = gap_decisions(loop.run_log(scene, scenario, DoubtfulGroundTruth(25)), scene, params)
+        assert d.unsafe_accepts == 0
+        lost += d.lost_chances
+    assert lost >= len(taken), "every scenario in which the oracle merged has at least one lost chance"
+
+
+def test_the_futures_realised_in_the_log_are_the_recorded_ones_in_replay(scene: RecordingScene,
+                                                                         gt_logs: list[ScenarioLog]) -> None:
+    log = ClosedLoop().run_log(scene, replace(gt_logs[0].scenario, steps=60), GroundTruthForecaster(25))
+    assert len(log.steps) > 25
+    realised = _RealisedFutures(log, 25, 0.2)
+    compared = 0
+    for k in range(len(log.steps) - 25):
+        seen = log.steps[k].perceived
+        future = realised.after(k, seen.track_id, np.stack([seen.s, seen.d], 1), np.stack([seen.vs, seen.vd], 1))
+        np.testing.assert_allclose(future, recorded_future(scene, seen.rows, 25), atol=1e-9)
+        compared += len(seen)
+    assert compared > 0
+    # judged as a reactive world's log, the oracle decides as it does on the recorded futures
+    params = ClosedLoop().params.planner()
+    as_replay, as_reactive = gap_decisions(log, scene, params), gap_decisions(replace(log, world="sumo"), scene, params)
+    known = as_reactive.oracle_known
+    assert known.any()
+    assert (known <= as_replay.oracle_known).all()
+    np.testing.assert_array_equal(as_reactive.oracle_accepted[known], as_replay.oracle_accepted[known])
+
+
+def test_the_scenario_table_counts_decisions_and_conflict_times(scene: RecordingScene,
+                                                                gt_logs: list[ScenarioLog]) -> None:
+    params = ClosedLoop().params
+    traces = [trace_of(log, scene, params) for log in gt_logs]
+    for t in traces:
+        assert (t.conflict_ttc >= t.ttc).all(), "the conflict TTC looks at a subset of the nearby vehicles"
+    table = scenario_table([summarise_trace(t, 0.2, 5.0) for t in traces])
+    assert (table["unsafe_accepts"] == 0).all() and (table["lost_chances"] == 0).all()
+    assert (table["gap_checks"] > 0).any()
+    assert ((table["tet_s"] >= 0) & (table["tit_s2"] >= 0) & (table["tit_s2"] <= 3.0 * table["tet_s"] + 1e-9)).all()
+    assert ((table["standing_s"] >= 0) & (table["aborts"] >= 0)).all()
