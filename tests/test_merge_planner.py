@@ -102,3 +102,20 @@ def test_a_car_ahead_still_slows_the_ev() -> None:
     out = planner.plan(planner_input(state, [115.0], [1.5 * LANE], 14.0))
     assert out.result.solved
     assert out.result.control[0] < 0.0 and out.result.states[-1, 1] < state[1]
+
+
+def test_calibrated_margins_replace_the_scaled_sigma_in_the_gap_acceptance() -> None:
+    # a lane-1 car 25 m behind the EV at its speed: the gap is wide for an exact forecast, not for one
+    # whose 8-m sigma is taken at face value; a calibrated margin of 0 accepts it
+    road = straight_road_with_acceleration_lane()
+    state = np.array([50.0, 25.0, -LANE / 2, 0.0, 0.0, 0.0])
+    s_now, d_now, forecast, _ = vehicles([25.0], [LANE / 2], 25.0)
+    sigma = np.full_like(forecast, 8.0)
+    for margin, accepted in ((None, False), (np.zeros_like(forecast), True), (sigma, False)):
+        planner = MergePlanner()
+        planner.reset(road, "entry-1")
+        given = PlannerInput(state, np.zeros(2), s_now, d_now, np.full(1, 4.5), np.full(1, 1.8), forecast, sigma,
+                             margin)
+        out = planner.plan(given)
+        assert out.gap_checked and out.committed == accepted, margin
+        assert out.result.solved

@@ -394,6 +394,10 @@ def guard(checkpoint: Path, prepared_dir: Path, out_dir: Path, samples: int, see
               help="IPOPT, or CasADi's SQP method with qpOASES.")
 @click.option("--sigma-factor", type=click.FloatRange(min=0.0, max=5.0), default=1.0, show_default=True,
               help="Safe mode: obstacle fields and constraint margins grow by this many forecast σ.")
+@click.option("--margins", type=click.Choice(["scaled", "calibrated"]), default="scaled", show_default=True,
+              help="Safe mode: the constraints keep --sigma-factor × σ (scaled), or × each forecaster's 90 % "
+                   "quantile of |error|/σ on the validation split per observation length and step (calibrated; "
+                   "the field's σ-reach capped at 2 m).")
 @click.option("--occlusion", is_flag=True,
               help="The EV does not perceive vehicles hidden behind others (every line of sight blocked).")
 @click.option("--world", type=click.Choice(["replay", "sumo"]), default="replay", show_default=True,
@@ -402,7 +406,7 @@ def guard(checkpoint: Path, prepared_dir: Path, out_dir: Path, samples: int, see
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel processes (default: cores).")
 def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, kind: str, start_offsets: str,
          fixed_checkpoint: Path | None, sensitivity: bool, log_steps: bool, max_scenarios: int | None, mode: str,
-         solver: str, sigma_factor: float, occlusion: bool, world: str, workers: int | None) -> None:
+         solver: str, sigma_factor: float, margins: str, occlusion: bool, world: str, workers: int | None) -> None:
     """Closed-loop merging study on the test recordings with the MPC: Table II, closed-loop outcomes, paired
     differences with intervals, figures. Resumes from the per-scenario results in OUT/scenarios."""
     from povl.study.config import SENSITIVITY_LEVELS_M, StudyConfig, parse_start_offsets, planner_settings
@@ -413,7 +417,7 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, ki
         prepared_dir, None if no_model else checkpoint, fixed_checkpoint, None if kind == "merge" else offsets,
         max_scenarios,
         SENSITIVITY_LEVELS_M if sensitivity else (), world, log_steps,
-        params=planner_settings(mode, solver, sigma_factor, occlusion),
+        params=planner_settings(mode, solver, sigma_factor, occlusion), margins=margins,
     )
     run(config, out_dir, workers)
     click.echo((out_dir / "table.md").read_text(encoding="utf-8"))

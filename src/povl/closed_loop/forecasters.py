@@ -18,6 +18,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from povl.closed_loop.margins import MarginTable, gaussian_quantile
 from povl.closed_loop.perception import Perceived
 from povl.closed_loop.scenarios import RecordingScene
 from povl.closed_loop.world import NO_ROW
@@ -34,10 +35,13 @@ class Forecast:
     Attributes:
         positions: ``(M, horizon, 2)`` main-frame ``(s, d)`` [m].
         sigma: ``(M, horizon, 2)`` standard deviations [m] along and across (0: a perfect forecast).
+        margin: ``(M, horizon, 2)`` calibrated safety margins [m] (:mod:`povl.closed_loop.margins`), or
+            ``None``: the planner scales ``sigma``.
     """
 
     positions: NDArray[np.float64]
     sigma: NDArray[np.float64]
+    margin: NDArray[np.float64] | None = None
 
 
 class Forecaster(Protocol):
@@ -55,15 +59,16 @@ class GroundTruthForecaster:
 
     name = "GT"
 
-    def __init__(self, horizon: int) -> None:
+    def __init__(self, horizon: int, calibrated: bool = False) -> None:
         self.horizon = horizon
+        self.calibrated = calibrated  # report margins (zero: the forecast is exact)
 
     def forecast(self, scene: RecordingScene, perceived: Perceived) -> Forecast:
         if (perceived.rows == NO_ROW).any():
             raise PovlInputError("the ground-truth forecasters need the replay world: in a reactive world the "
                                  "others' recorded futures are not theirs any more")
         positions = recorded_future(scene, perceived.rows, self.horizon)
-        return Forecast(positions, np.zeros_like(positions))
+        return Forecast(positions, np.zeros_like(positions), np.zeros_like(positions) if self.calibrated else None)
 
 
 def recorded_future(scene: RecordingScene, rows: NDArray[np.int64], horizon: int) -> NDArray[np.float64]:
@@ -89,8 +94,8 @@ class NoisyGroundTruthForecaster(GroundTruthForecaster):
     jitters from step to step of its own horizon), reported to the planner as its standard deviation;
     seeded by recording and step so that a rerun draws the same noise."""
 
-    def __init__(self, horizon: int, sigma_m: float, seed: int = 0) -> None:
-        super().__init__(horizon)
+    def __init__(self, horizon: int, sigma_m: float, seed: int = 0, calibrated: bool = False) -> None:
+        super().__init__(horizon, calibrated)
         self.sigma_m = sigma_m
         self.seed = seed
         self.name = f"GT+{sigma_m:g}m"
@@ -100,7 +105,8 @@ class NoisyGroundTruthForecaster(GroundTruthForecaster):
         rng = np.random.default_rng([self.seed, scene.recording_id, perceived.observations.step,
                                      round(self.sigma_m * 1000)])
         noise = rng.normal(0.0, self.sigma_m, (len(exact.positions), 1, 2))
-        return Forecast(exact.positions + noise, np.full_like(exact.positions, self.sigma_m))
+        sigma = np.full_like(exact.positions, self.sigma_m)
+        return Forecast(exact.positions + noise, sigma, gaussian_quantile() * sigma if self.calibrated else None)
 
 
 class ModelForecaster:
@@ -113,16 +119,22 @@ class ModelForecaster:
     """
 
     def __init__(self, predictor: Predictor, config: FeatureConfig, min_length: int = 2,
-                 fallback: KinematicPredictor | None = None, name: str | None = None) -> None:
+                 fallback: KinematicPredictor | None = None, name: str | None = None,
+                 margins: dict[str, MarginTable] | None = None) -> None:
         self.name = name or predictor.name
         self.predictor = predictor
         self.config = config
         self.min_length = 1 if isinstance(predictor, KinematicPredictor) else min_length
         self.fallback = fallback or KinematicPredictor("cv", config.horizon, 1.0 / config.sample_rate_hz)
+        self.margins = margins  # by predictor name; None: no calibrated margins
+        if margins is not None and not {self.predictor.name, self.fallback.name} <= set(margins):
+            raise PovlInputError(f"{self.name}: no calibrated margins for {self.predictor.name} and "
+                                 f"{self.fallback.name} (the prepared data need a validation split)")
 
     def forecast(self, scene: RecordingScene, perceived: Perceived) -> Forecast:
         out = np.empty((len(perceived.rows), self.config.horizon, 2))
         sigma = np.empty_like(out)
+        margin = None if self.margins is None else np.empty_like(out)
         short = perceived.lengths < self.min_length
         for predictor, pick in ((self.predictor, ~short), (self.fallback, short)):
             if pick.any():
@@ -130,7 +142,9 @@ class ModelForecaster:
                 prediction = predictor.predict(batch)
                 out[pick] = self._to_main(scene, batch, prediction.mean)
                 sigma[pick] = np.sqrt(np.diagonal(prediction.cov, axis1=-2, axis2=-1))
-        return Forecast(out, sigma)
+                if margin is not None and self.margins is not None:
+                    margin[pick] = self.margins[predictor.name].margin(sigma[pick], perceived.lengths[pick])
+        return Forecast(out, sigma, margin)
 
     @staticmethod
     def _to_main(scene: RecordingScene, batch: Batch, mean: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -160,22 +174,36 @@ def cv_error_scale(recordings: Sequence[Any], config: FeatureConfig, seed: int =
 
 def make_forecasters(checkpoint: Path | None, config: FeatureConfig, cv_sigma: NDArray[np.float64] | None = None,
                      fixed_checkpoint: Path | None = None, noise_levels: Sequence[float] = (),
-                     ground_truth: bool = True) -> list[Forecaster]:
+                     ground_truth: bool = True, margins: dict[str, MarginTable] | None = None) -> list[Forecaster]:
     """GT, GT with Gaussian noise of each of ``noise_levels`` [m] (only with ``ground_truth``: a reactive
     world has none), CV (with the per-step error scale ``cv_sigma``, :func:`cv_error_scale`; unit
     without), POVL given a checkpoint, and the fixed-length transformer given ``fixed_checkpoint``
-    (``FL``: CV until a vehicle has been observed for 15 steps). Vehicles observed once get CV."""
-    from povl.models import KinematicPredictor, NeuralPredictor, load_checkpoint
+    (``FL``: CV until a vehicle has been observed for 15 steps). Vehicles observed once get CV.
+
+    With ``margins`` (:func:`forecast_predictors`' tables by name, :mod:`povl.closed_loop.margins`)
+    every forecast carries calibrated margins: GT's are 0, the noisy GT's its noise's Gaussian quantile.
+    """
+    calibrated = margins is not None
+    cv, predictors = forecast_predictors(checkpoint, config, cv_sigma, fixed_checkpoint)
+    out: list[Forecaster] = [GroundTruthForecaster(config.horizon, calibrated)] if ground_truth else []
+    out += [NoisyGroundTruthForecaster(config.horizon, level, calibrated=calibrated)
+            for level in noise_levels] if ground_truth else []
+    for predictor in predictors:
+        min_length = config.max_observation if predictor.name == "FL" else 2
+        out.append(ModelForecaster(predictor, config, min_length=min_length, fallback=cv, margins=margins))
+    return out
+
+
+def forecast_predictors(checkpoint: Path | None, config: FeatureConfig, cv_sigma: NDArray[np.float64] | None = None,
+                        fixed_checkpoint: Path | None = None) -> tuple[KinematicPredictor, list[Predictor]]:
+    """CV (with the per-step error scale ``cv_sigma``) and the predictors the model forecasters run:
+    CV, POVL given ``checkpoint``, FL given ``fixed_checkpoint``."""
+    from povl.models import NeuralPredictor, load_checkpoint
 
     cv = KinematicPredictor("cv", config.horizon, 1.0 / config.sample_rate_hz, sigma=cv_sigma)
-    out: list[Forecaster] = [GroundTruthForecaster(config.horizon)] if ground_truth else []
-    out += [NoisyGroundTruthForecaster(config.horizon, level) for level in noise_levels] if ground_truth else []
-    out.append(ModelForecaster(cv, config, fallback=cv))
-    if checkpoint is not None:
-        model, _ = load_checkpoint(checkpoint)
-        out.append(ModelForecaster(NeuralPredictor(model, name="POVL"), config, fallback=cv))
-    if fixed_checkpoint is not None:
-        model, _ = load_checkpoint(fixed_checkpoint)
-        out.append(ModelForecaster(NeuralPredictor(model, name="FL"), config, min_length=config.max_observation,
-                                   fallback=cv))
-    return out
+    predictors: list[Predictor] = [cv]
+    for folder, name in ((checkpoint, "POVL"), (fixed_checkpoint, "FL")):
+        if folder is not None:
+            model, _ = load_checkpoint(folder)
+            predictors.append(NeuralPredictor(model, name=name))
+    return cv, predictors

@@ -43,4 +43,5 @@ class ClosedLoopParams:
 
     def planner(self) -> MergePlannerParams:
         """The merge planner's share of these settings."""
-        return MergePlannerParams(self.obstacle_range, self.fault.cut_in_s, self.gap, self.mpc)
+        return MergePlannerParams(obstacle_range=self.obstacle_range, cut_in_s=self.fault.cut_in_s, gap=self.gap,
+                                  mpc=self.mpc)

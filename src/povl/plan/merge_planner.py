@@ -27,7 +27,7 @@ All in the main carriageway's Frenet frame (``s`` along, ``d`` to the left [m]).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -58,11 +58,14 @@ class MergePlannerParams:
             ``mpc.max_obstacles`` nearest of them).
         cut_in_s: [s] after the EV's centre enters the target lane its lane change still counts (the
             lag limit holds).
+        field_sigma_cap: [m] with calibrated margins, the most the field's reach grows by a forecast's σ
+            (the margins keep the EV clear; the field keeps to the mean).
         gap: gap acceptance and target speed; mpc: the MPC's parameters.
     """
 
     obstacle_range: float = 80.0
     cut_in_s: float = 2.0
+    field_sigma_cap: float = 2.0
     gap: GapRule = field(default_factory=GapRule)
     mpc: MPCParams = field(default_factory=MPCParams)
 
@@ -78,6 +81,9 @@ class PlannerInput:
         length, width: ``(M,)`` their size [m].
         positions: ``(M, H, 2)`` their forecast ``(s, d)`` [m] at horizon steps 1..H.
         sigma: ``(M, H, 2)`` the forecast's standard deviations [m].
+        margin: ``(M, H, 2)`` calibrated safety margins [m] (:mod:`povl.closed_loop.margins`): the
+            constraints and the gap acceptance keep ``kappa * margin`` and the field's reach grows by
+            ``kappa * sigma`` capped at ``field_sigma_cap``; ``None``: both take ``kappa * sigma``.
     """
 
     state: NDArray[np.float64]
@@ -88,6 +94,7 @@ class PlannerInput:
     width: NDArray[np.float64]
     positions: NDArray[np.float64]
     sigma: NDArray[np.float64]
+    margin: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True)
@@ -160,6 +167,10 @@ class MergePlanner:
         mpc, vehicle, x = p.mpc, p.mpc.vehicle, given.state
         self._slots.append(int(road.slot_of(x[:1], x[2:3])[0]))
         others = self.others(given)
+        field_sigma = given.sigma
+        if given.margin is not None:  # the margins replace sigma in the constraints; the field's reach is capped
+            others = replace(others, sigma=given.margin)
+            field_sigma = np.minimum(given.sigma, p.field_sigma_cap / max(mpc.sigma_factor, 1e-9))
         s_ahead = self.mpc.expected_longitudinal(x)
         ev_slot = self._slots[-1]
         aborted = False
@@ -194,7 +205,7 @@ class MergePlanner:
         markings = [float(road.boundary_d(i, s0)[0]) for i in range(1, road.n_slots)]
         result = self.mpc.plan(
             x, given.previous_control, given.positions[field_rows], markings, bounds, target_y, speed,
-            np.stack([others.length, others.width], axis=1)[field_rows], given.sigma[field_rows],
+            np.stack([others.length, others.width], axis=1)[field_rows], field_sigma[field_rows],
             road.main_path.curvature_at, lead, lag, changing, lanes,
         )
         self._last = result

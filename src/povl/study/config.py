@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from povl.closed_loop.margins import MARGIN_MODES
 from povl.closed_loop.params import ClosedLoopParams
 from povl.errors import PovlInputError
 from povl.plan.mpc import PLANNER_VERSION, MPCParams, SafetyParams
@@ -29,6 +30,9 @@ class StudyConfig:
         world: ``replay`` or ``sumo`` (:mod:`povl.closed_loop.sumo_world`; no ground truth there).
         log_steps: write every scenario's per-step log; figures: draw the study's figures.
         params: the closed loop's and planner's settings.
+        margins: ``scaled``: the constraints keep ``kappa sigma``; ``calibrated``: ``kappa q sigma`` with each
+            forecaster's conformal quantile ``q`` fitted on the validation split
+            (:mod:`povl.closed_loop.margins`), the field's σ-reach capped.
     """
 
     prepared_dir: Path
@@ -41,10 +45,13 @@ class StudyConfig:
     log_steps: bool = False
     figures: bool = True
     params: ClosedLoopParams = field(default_factory=ClosedLoopParams)
+    margins: str = "scaled"
 
     def __post_init__(self) -> None:
         if self.world not in WORLDS:
             raise PovlInputError(f"unknown world {self.world!r}: one of {', '.join(WORLDS)}")
+        if self.margins not in MARGIN_MODES:
+            raise PovlInputError(f"unknown margins {self.margins!r}: one of {', '.join(MARGIN_MODES)}")
         if self.world != "replay" and self.noise_levels:
             raise PovlInputError("the sensitivity check needs ground truth, which only the replay world has")
         if self.max_scenarios is not None and self.max_scenarios < 1:
@@ -81,6 +88,7 @@ class StudyConfig:
             "offsets": None if self.start_offsets is None else list(self.start_offsets),
             "planner": PLANNER_VERSION, "data": [r["key"] for r in manifest["recordings"]],
             **({"world": self.world} if self.world != "replay" else {}),  # replay results predate worlds
+            **({"margins": self.margins} if self.margins != "scaled" else {}),
         }
 
     def to_json(self) -> dict[str, Any]:

@@ -30,8 +30,9 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from povl.atomic import atomic_path, write_json_atomic, write_text_atomic
-from povl.closed_loop.forecasters import cv_error_scale, make_forecasters
+from povl.closed_loop.forecasters import cv_error_scale, forecast_predictors, make_forecasters
 from povl.closed_loop.forked_runs import run_forecasters
+from povl.closed_loop.margins import MarginTable, fit_margin_tables
 from povl.closed_loop.scenario_log import log_name
 from povl.closed_loop.scenario_runner import ClosedLoop, ClosedLoopParams
 from povl.closed_loop.scenarios import (
@@ -46,6 +47,7 @@ from povl.closed_loop.sumo_world import SumoWorld, recording_spec
 from povl.closed_loop.world import ReplayWorld, World
 from povl.errors import PovlInputError
 from povl.features import FeatureConfig, open_prepared
+from povl.features.split_samples import SplitSamples
 from povl.study.comparisons import outcome_table, paired_table, sensitivity_table
 from povl.study.config import StudyConfig
 from povl.study.markdown import markdown_tables
@@ -63,7 +65,24 @@ from povl.study.summaries import (
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(config: StudyConfig, cv_sigma: NDArray[np.float64] | None, log_dir: str | None) -> None:
+def forecast_calibration(config: StudyConfig) -> tuple[NDArray[np.float64] | None, dict[str, MarginTable] | None]:
+    """CV's per-step error scale on the train split and, with calibrated margins, every model
+    forecaster's margin table on the validation split: fitted once, handed to the workers."""
+    manifest, recordings = open_prepared(config.prepared_dir)
+    features = FeatureConfig.from_json(manifest["config"])
+    cv_sigma = cv_error_scale(recordings, features)
+    if config.margins != "calibrated":
+        return cv_sigma, None
+    _, predictors = forecast_predictors(config.checkpoint, features, cv_sigma, config.fixed_checkpoint)
+    tables = fit_margin_tables(predictors, SplitSamples([r for r in recordings if r.split == "val"], features),
+                               features)
+    if not tables:
+        raise PovlInputError(f"{config.prepared_dir}: calibrated margins need a validation split")
+    return cv_sigma, tables
+
+
+def _init_worker(config: StudyConfig, cv_sigma: NDArray[np.float64] | None, margins: dict[str, MarginTable] | None,
+                 log_dir: str | None) -> None:
     import torch
 
     torch.set_num_threads(1)
@@ -74,7 +93,7 @@ def _init_worker(config: StudyConfig, cv_sigma: NDArray[np.float64] | None, log_
         prepared={r.recording_id: r for r in recordings},
         dt=1.0 / features.sample_rate_hz,
         forecasters=make_forecasters(config.checkpoint, features, cv_sigma, config.fixed_checkpoint,
-                                     config.noise_levels, ground_truth=config.world == "replay"),
+                                     config.noise_levels, ground_truth=config.world == "replay", margins=margins),
         loop=ClosedLoop(config.params, features),
         log_dir=Path(log_dir) if log_dir else None,
         scenes={},
@@ -183,7 +202,7 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
     same settings). With ``log_steps`` every scenario's per-step log goes to ``out_dir/log/``
     (:mod:`povl.closed_loop.log_archive`).
     """
-    manifest, recordings = open_prepared(config.prepared_dir)
+    manifest, _ = open_prepared(config.prepared_dir)
     config.check_checkpoints(manifest)
     scenarios = scenarios_of(config.prepared_dir, config.start_offsets, config.max_scenarios)
     if not scenarios:
@@ -193,8 +212,8 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
         records = {r["recording_id"]: r for r in manifest["recordings"]}
         for recording_id in sorted({s.recording_id for s in scenarios}):
             recording_spec(records[recording_id])
-    cv_sigma = cv_error_scale(recordings, FeatureConfig.from_json(manifest["config"]))  # once, not per worker
-    init = (config, cv_sigma, str(out_dir / "log") if config.log_steps else None)
+    cv_sigma, margins = forecast_calibration(config)  # once, not per worker
+    init = (config, cv_sigma, margins, str(out_dir / "log") if config.log_steps else None)
     store = ResultStore(out_dir / "scenarios", config.store_settings(manifest))
     results_by: dict[Scenario, list[dict[str, Any]] | None] = {s: store.load(s) for s in scenarios}
     logged = (lambda s: (out_dir / "log" / log_name(s)).is_file()) if config.log_steps else (lambda s: True)
@@ -234,6 +253,10 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
         "paired": {f"CV-{other}": paired_table(outcomes, "CV", other) for other in ("POVL", "FL") if other in names},
         "merges_by_density": merge_table(outcomes, names),
         "params": asdict(config.params),
+        "margins": config.margins,
+        **({"margin_quantiles": {name: {"coverage": table.coverage, "samples": table.samples,
+                                        "quantile_at_5s": table.quantile[:, -1].tolist()}
+                                 for name, table in margins.items()}} if margins else {}),
     }
     if config.noise_levels:
         metrics["sensitivity"] = sensitivity_table(outcomes, ["GT", *(f"GT+{v:g}m" for v in config.noise_levels),
@@ -250,7 +273,7 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
         from povl.study.scenario_figures import pick_scenario, plot_study_figures
 
         scenario = pick_scenario(scenarios, outcomes)
-        scene, traces = figure_traces(config, scenario, cv_sigma)
+        scene, traces = figure_traces(config, scenario, cv_sigma, margins)
         plot_study_figures(scene, scenario, traces, out_dir / "figures", config.params)
         from povl.closed_loop.log_archive import write_log
 
@@ -259,14 +282,14 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
     return metrics
 
 
-def figure_traces(config: StudyConfig, scenario: Scenario, cv_sigma: NDArray[np.float64] | None
-                  ) -> tuple[RecordingScene, dict[str, Any]]:
+def figure_traces(config: StudyConfig, scenario: Scenario, cv_sigma: NDArray[np.float64] | None,
+                  margins: dict[str, MarginTable] | None = None) -> tuple[RecordingScene, dict[str, Any]]:
     """The scene of ``scenario`` and its recorded traces (plans, forecasts, perceived vehicles) with GT
     (replay only), CV and POVL, for the figures: the scenario is run again with them, in ``config.world``
     (runs are deterministic, so these are the study's own; keeping every scenario's full-precision log
     until the figure's scenario is known would cost megabytes per scenario)."""
-    _init_worker(StudyConfig(config.prepared_dir, config.checkpoint, world=config.world, params=config.params),
-                 cv_sigma, None)
+    _init_worker(StudyConfig(config.prepared_dir, config.checkpoint, world=config.world, params=config.params,
+                             margins=config.margins), cv_sigma, margins, None)
     scene = _scene(scenario.recording_id, scenario.road_key)
     try:
         world = _world(scene, scenario)
