@@ -101,3 +101,37 @@ def test_the_scenario_table_counts_decisions_and_conflict_times(scene: Recording
     assert (table["gap_checks"] > 0).any()
     assert ((table["tet_s"] >= 0) & (table["tit_s2"] >= 0) & (table["tit_s2"] <= 3.0 * table["tet_s"] + 1e-9)).all()
     assert ((table["standing_s"] >= 0) & (table["aborts"] >= 0)).all()
+
+
+def test_gt_displaced_as_a_forecaster_errs_keeps_its_error_per_vehicle_through_the_scenario(
+        scene: RecordingScene, gt_logs: list[ScenarioLog]) -> None:
+    from povl.closed_loop.matched_noise import MatchedNoiseForecaster
+
+    profile = np.stack([np.linspace(0.1, 4.0, 25), np.linspace(0.05, 0.5, 25)], axis=1)
+    noisy = MatchedNoiseForecaster(25, "CV", profile)
+    scenario = gt_logs[0].scenario
+    log = ClosedLoop().run_log(scene, scenario, noisy)
+    offsets: dict[int, np.ndarray] = {}
+    for record in log.steps:
+        exact = recorded_future(scene, record.perceived.rows, 25)
+        z = (record.forecast - exact) / profile[None]
+        np.testing.assert_allclose(record.sigma, np.broadcast_to(profile, record.sigma.shape))
+        for i, vehicle in enumerate(record.perceived.track_id.tolist()):
+            np.testing.assert_allclose(z[i], np.broadcast_to(z[i, 0], z[i].shape), atol=1e-9)  # one draw per horizon
+            if vehicle in offsets:
+                np.testing.assert_allclose(z[i, 0], offsets[vehicle], atol=1e-9)  # and per scenario
+            offsets[vehicle] = z[i, 0]
+    assert len(offsets) >= 3
+    draws = np.array(list(offsets.values()))
+    assert np.abs(draws).max() < 5.0 and draws.std() > 0.3
+    noisy.begin(replace(scenario, start_step=scenario.start_step + 1))  # another scenario draws anew
+    again = noisy.forecast(scene, _perceived_at(scene, log, 0))
+    assert not np.allclose(again.positions, log.steps[0].forecast)
+
+
+def _perceived_at(scene: RecordingScene, log: ScenarioLog, k: int) -> Perceived:
+    """The perceived vehicles of step ``k`` of ``log`` as the forecasters take them (rows only)."""
+    from types import SimpleNamespace
+
+    record = log.steps[k]
+    return SimpleNamespace(vehicles=record.perceived, rows=record.perceived.rows)  # type: ignore[return-value]

@@ -76,3 +76,17 @@ def test_a_study_with_calibrated_margins_runs_and_reports_them(short_prepared: P
         assert all(np.isfinite(v).all() and (np.asarray(v) > 0).all() for v in table["quantile_at_5s"])
     assert {r["forecaster"] for r in metrics["closed_loop"]} == {"GT", "CV", "POVL"}
     assert next(r for r in metrics["closed_loop"] if r["forecaster"] == "GT")["at_fault"] == 0
+
+
+def test_the_self_check_plans_with_gt_displaced_as_each_forecaster_errs(short_prepared: Path, small_checkpoint: Path,
+                                                                        tmp_path: Path) -> None:
+    config = StudyConfig(short_prepared, small_checkpoint, max_scenarios=2, figures=False, self_check=True)
+    metrics = run(config, tmp_path / "study", workers=1)
+    names = [r["forecaster"] for r in metrics["closed_loop"]]
+    assert names == ["GT", "GT~POVL", "GT~CV", "CV", "POVL"]
+    check = metrics["self_check"]
+    assert check["order"] == ["GT", "GT~POVL", "GT~CV"] and len(check["steps"]) == 2
+    povl, cv = (np.asarray(check["error_profiles_at_5s_m"][n]) for n in ("POVL", "CV"))
+    assert (povl > 0).all() and povl[0] < cv[0], "POVL errs less than CV along the road at 5 s"
+    assert isinstance(check["ranked"], bool) and isinstance(check["separated"], bool)
+    assert "Self-check (replay world)" in (tmp_path / "study" / "table.md").read_text()

@@ -383,6 +383,9 @@ def guard(checkpoint: Path, prepared_dir: Path, out_dir: Path, samples: int, see
                    "(e.g. checkpoints/small-fixed15); CV until it has 15 frames of a vehicle.")
 @click.option("--sensitivity", is_flag=True,
               help="Also plan with GT displaced by Gaussian noise of 0.5, 1 and 2 m (the study's own check).")
+@click.option("--self-check", is_flag=True,
+              help="Also plan with GT displaced as POVL and as CV err on the validation split (GT~POVL, GT~CV; "
+                   "replay) and check that the study ranks GT < GT~POVL < GT~CV.")
 @click.option("--log-steps", is_flag=True,
               help="Write every scenario's per-step log (world, forecasts, plans, metrics) to OUT/log/.")
 @click.option("--max-scenarios", type=click.IntRange(min=1), default=None,
@@ -405,7 +408,8 @@ def guard(checkpoint: Path, prepared_dir: Path, out_dir: Path, samples: int, see
                    "react to it (recordings this project generated only; no GT there).")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel processes (default: cores).")
 def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, kind: str, start_offsets: str,
-         fixed_checkpoint: Path | None, sensitivity: bool, log_steps: bool, max_scenarios: int | None, mode: str,
+         fixed_checkpoint: Path | None, sensitivity: bool, self_check: bool, log_steps: bool,
+         max_scenarios: int | None, mode: str,
          solver: str, sigma_factor: float, margins: str, occlusion: bool, world: str, workers: int | None) -> None:
     """Closed-loop merging study on the test recordings with the MPC: Table II, closed-loop outcomes, paired
     differences with intervals, figures. Resumes from the per-scenario results in OUT/scenarios."""
@@ -417,7 +421,7 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, ki
         prepared_dir, None if no_model else checkpoint, fixed_checkpoint, None if kind == "merge" else offsets,
         max_scenarios,
         SENSITIVITY_LEVELS_M if sensitivity else (), world, log_steps,
-        params=planner_settings(mode, solver, sigma_factor, occlusion), margins=margins,
+        params=planner_settings(mode, solver, sigma_factor, occlusion), margins=margins, self_check=self_check,
     )
     run(config, out_dir, workers)
     click.echo((out_dir / "table.md").read_text(encoding="utf-8"))

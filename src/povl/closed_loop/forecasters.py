@@ -10,17 +10,15 @@ paths' headings differ by a few degrees where they meet).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from povl.closed_loop.margins import MarginTable, gaussian_quantile
 from povl.closed_loop.perception import Perceived
-from povl.closed_loop.scenarios import RecordingScene
+from povl.closed_loop.scenarios import RecordingScene, Scenario
 from povl.closed_loop.world import NO_ROW
 from povl.errors import PovlInputError
 from povl.features.config import FeatureConfig
@@ -49,6 +47,10 @@ class Forecaster(Protocol):
 
     name: str
 
+    def begin(self, scenario: Scenario) -> None:
+        """A new scenario starts (a forecaster whose errors are drawn per scenario draws them anew)."""
+        ...
+
     def forecast(self, scene: RecordingScene, perceived: Perceived) -> Forecast:
         """Positions ``(s, d)`` [m] and their standard deviations of the perceived vehicles."""
         ...
@@ -62,6 +64,9 @@ class GroundTruthForecaster:
     def __init__(self, horizon: int, calibrated: bool = False) -> None:
         self.horizon = horizon
         self.calibrated = calibrated  # report margins (zero: the forecast is exact)
+
+    def begin(self, scenario: Scenario) -> None:
+        pass
 
     def forecast(self, scene: RecordingScene, perceived: Perceived) -> Forecast:
         if (perceived.rows == NO_ROW).any():
@@ -131,6 +136,9 @@ class ModelForecaster:
             raise PovlInputError(f"{self.name}: no calibrated margins for {self.predictor.name} and "
                                  f"{self.fallback.name} (the prepared data need a validation split)")
 
+    def begin(self, scenario: Scenario) -> None:
+        pass
+
     def forecast(self, scene: RecordingScene, perceived: Perceived) -> Forecast:
         out = np.empty((len(perceived.rows), self.config.horizon, 2))
         sigma = np.empty_like(out)
@@ -157,53 +165,3 @@ class ModelForecaster:
                 x, y = scene.road.path(path_id).to_cartesian(s[rows], d[rows])
                 s[rows], d[rows] = scene.road.main_path.to_frenet(x, y)
         return np.stack([s, d], axis=2)
-
-
-def cv_error_scale(recordings: Sequence[Any], config: FeatureConfig, seed: int = 0) -> NDArray[np.float64] | None:
-    """``(H, 2)`` constant velocity's per-step error scale [m] on the train split (``None`` without one)."""
-    from povl.eval.evaluate import calibration_batch
-    from povl.models import KinematicPredictor
-
-    calib = calibration_batch(list(recordings), config, seed)
-    if calib is None:
-        return None
-    cv = KinematicPredictor("cv", config.horizon, 1.0 / config.sample_rate_hz)
-    cv.calibrate(calib)
-    return cv.sigma
-
-
-def make_forecasters(checkpoint: Path | None, config: FeatureConfig, cv_sigma: NDArray[np.float64] | None = None,
-                     fixed_checkpoint: Path | None = None, noise_levels: Sequence[float] = (),
-                     ground_truth: bool = True, margins: dict[str, MarginTable] | None = None) -> list[Forecaster]:
-    """GT, GT with Gaussian noise of each of ``noise_levels`` [m] (only with ``ground_truth``: a reactive
-    world has none), CV (with the per-step error scale ``cv_sigma``, :func:`cv_error_scale`; unit
-    without), POVL given a checkpoint, and the fixed-length transformer given ``fixed_checkpoint``
-    (``FL``: CV until a vehicle has been observed for 15 steps). Vehicles observed once get CV.
-
-    With ``margins`` (:func:`forecast_predictors`' tables by name, :mod:`povl.closed_loop.margins`)
-    every forecast carries calibrated margins: GT's are 0, the noisy GT's its noise's Gaussian quantile.
-    """
-    calibrated = margins is not None
-    cv, predictors = forecast_predictors(checkpoint, config, cv_sigma, fixed_checkpoint)
-    out: list[Forecaster] = [GroundTruthForecaster(config.horizon, calibrated)] if ground_truth else []
-    out += [NoisyGroundTruthForecaster(config.horizon, level, calibrated=calibrated)
-            for level in noise_levels] if ground_truth else []
-    for predictor in predictors:
-        min_length = config.max_observation if predictor.name == "FL" else 2
-        out.append(ModelForecaster(predictor, config, min_length=min_length, fallback=cv, margins=margins))
-    return out
-
-
-def forecast_predictors(checkpoint: Path | None, config: FeatureConfig, cv_sigma: NDArray[np.float64] | None = None,
-                        fixed_checkpoint: Path | None = None) -> tuple[KinematicPredictor, list[Predictor]]:
-    """CV (with the per-step error scale ``cv_sigma``) and the predictors the model forecasters run:
-    CV, POVL given ``checkpoint``, FL given ``fixed_checkpoint``."""
-    from povl.models import NeuralPredictor, load_checkpoint
-
-    cv = KinematicPredictor("cv", config.horizon, 1.0 / config.sample_rate_hz, sigma=cv_sigma)
-    predictors: list[Predictor] = [cv]
-    for folder, name in ((checkpoint, "POVL"), (fixed_checkpoint, "FL")):
-        if folder is not None:
-            model, _ = load_checkpoint(folder)
-            predictors.append(NeuralPredictor(model, name=name))
-    return cv, predictors

@@ -74,6 +74,7 @@ class ClosedLoop:
         curvature = road.main_path.curvature_at
         planner = self.merge_planner
         planner.reset(road, scenario.ramp)
+        forecaster.begin(scenario)
         perception = self._warm_perception(scene, scenario, world)
         ego = kinematics_of(world.replaced())
         x = world.ev_start()

@@ -47,6 +47,8 @@ PAIRED_METRICS = (("decision_error_rate", "gap decision error rate"), ("unsafe_a
                   ("mean_jerk", "mean |jerk| [m/s³]"))
 LAG_GAP_BINS_S = (1.0, 2.0)
 SENSITIVITY_METRICS = ("decision_error_rate", "at_fault", "min_ttc_s")
+SELF_CHECK_METRICS = ("decision_error_rate", "merge_time_s", "merged", "tet_s", "at_fault")
+SELF_CHECK_RANKED_BY = ("decision_error_rate", "merge_time_s")  # must rise from each forecast to the worse one
 
 
 def lag_stratum(gap_s: float) -> str:
@@ -211,3 +213,34 @@ def sensitivity_table(outcomes: pd.DataFrame, order: Sequence[str], seed: int = 
     ranked = all(s["at_fault"]["mean"] >= 0 and s["min_ttc_s"]["mean"] <= 0
                  and not (s.get("decision_error_rate", {}).get("mean", 0.0) < 0) for s in steps)
     return {"order": present, "rows": rows, "steps": steps, "ranked": bool(ranked)}
+
+
+def self_check_table(outcomes: pd.DataFrame, order: Sequence[str], seed: int = 0) -> dict[str, Any]:
+    """Whether the study ranks forecasts of known quality in ``order`` (GT, GT displaced as POVL errs,
+    GT displaced as CV errs: :mod:`povl.closed_loop.matched_noise`).
+
+    Per forecaster the means of :data:`SELF_CHECK_METRICS` with 95 % intervals (bootstrap over
+    vehicles), and per neighbouring pair the paired difference worse − better. ``ranked``: every
+    difference of :data:`SELF_CHECK_RANKED_BY` is positive; ``separated``: every one of their
+    intervals lies above 0 (the study resolves the difference). Only a study that passes is fit to
+    compare the real forecasters.
+    """
+    present = [n for n in order if n in set(outcomes["forecaster"])]
+    rows = []
+    for name in present:
+        o = outcomes[outcomes["forecaster"] == name]
+        row: dict[str, Any] = {"forecaster": name, "scenarios": len(o)}
+        for metric in SELF_CHECK_METRICS:
+            valid = o[np.isfinite(o[metric].astype(float))]
+            values = valid[metric].astype(float).to_numpy()
+            row[metric] = float(values.mean()) if len(values) else np.nan
+            row[f"{metric}_ci95"] = (list(clustered_interval(values, vehicle_key(valid).to_numpy(), seed))
+                                     if len(values) else [np.nan, np.nan])
+        rows.append(row)
+    steps = [{"pair": f"{worse} − {better}", **{m: paired(outcomes, m, worse, better, seed=seed)
+                                                for m in SELF_CHECK_METRICS}}
+             for better, worse in pairwise(present)]
+    ranked = bool(steps) and all(s[m]["mean"] > 0 for s in steps for m in SELF_CHECK_RANKED_BY)
+    separated = bool(steps) and all(s[m]["ci95"][0] > 0 for s in steps for m in SELF_CHECK_RANKED_BY)
+    return {"order": present, "ranked_by": list(SELF_CHECK_RANKED_BY), "rows": rows, "steps": steps,
+            "ranked": ranked, "separated": separated}

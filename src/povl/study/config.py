@@ -33,6 +33,8 @@ class StudyConfig:
         margins: ``scaled``: the constraints keep ``kappa sigma``; ``calibrated``: ``kappa q sigma`` with each
             forecaster's conformal quantile ``q`` fitted on the validation split
             (:mod:`povl.closed_loop.margins`), the field's σ-reach capped.
+        self_check: also plan with GT displaced by POVL's and CV's error profiles (``GT~POVL``,
+            ``GT~CV``, :mod:`povl.closed_loop.matched_noise`; replay only) and rank them.
     """
 
     prepared_dir: Path
@@ -46,14 +48,16 @@ class StudyConfig:
     figures: bool = True
     params: ClosedLoopParams = field(default_factory=ClosedLoopParams)
     margins: str = "scaled"
+    self_check: bool = False
 
     def __post_init__(self) -> None:
         if self.world not in WORLDS:
             raise PovlInputError(f"unknown world {self.world!r}: one of {', '.join(WORLDS)}")
         if self.margins not in MARGIN_MODES:
             raise PovlInputError(f"unknown margins {self.margins!r}: one of {', '.join(MARGIN_MODES)}")
-        if self.world != "replay" and self.noise_levels:
-            raise PovlInputError("the sensitivity check needs ground truth, which only the replay world has")
+        if self.world != "replay" and (self.noise_levels or self.self_check):
+            raise PovlInputError("the sensitivity check and the self-check need ground truth, which only the "
+                                 "replay world has")
         if self.max_scenarios is not None and self.max_scenarios < 1:
             raise PovlInputError(f"max_scenarios must be at least 1, got {self.max_scenarios}")
         if self.start_offsets is not None and any(offset < 0 for offset in self.start_offsets):
@@ -89,6 +93,7 @@ class StudyConfig:
             "planner": PLANNER_VERSION, "data": [r["key"] for r in manifest["recordings"]],
             **({"world": self.world} if self.world != "replay" else {}),  # replay results predate worlds
             **({"margins": self.margins} if self.margins != "scaled" else {}),
+            **({"self_check": True} if self.self_check else {}),
         }
 
     def to_json(self) -> dict[str, Any]:

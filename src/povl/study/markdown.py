@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from povl.study.comparisons import PAIRED_METRICS
+from povl.study.comparisons import PAIRED_METRICS, SELF_CHECK_METRICS
 from povl.study.summaries import METRICS
 
 
@@ -114,6 +114,8 @@ def markdown_tables(metrics: dict[str, Any]) -> str:
             out.append(f"| {step['pair']} | {_interval(error) if error else '–'} | {_interval(step['at_fault'])} | "
                        f"{_interval(step['min_ttc_s'], 2)} |")
         out.append("")
+    if "self_check" in metrics:
+        out += _self_check_lines(metrics["self_check"])
     summary = metrics["summary"]
     keys = ["scenarios", "steps", "merged", "recorded_merged", "collisions", "at_fault", "not_at_fault", "off_road",
             "failsafe_steps", "slack_steps", "solver_failures", "solve_median_ms", "solve_p95_ms", "plan_median_ms",
@@ -134,3 +136,21 @@ def markdown_tables(metrics: dict[str, Any]) -> str:
 
 def _paired_labels() -> tuple[tuple[str, str], ...]:
     return PAIRED_METRICS
+
+
+def _self_check_lines(check: dict[str, Any]) -> list[str]:
+    """The self-check's two tables: per forecast of known quality, and per neighbouring pair."""
+    verdict = ("ranked and separated" if check["separated"] else "ranked, not separated" if check["ranked"]
+               else "**not ranked**")
+    profiles = ", ".join(f"{n} {v[0]:.2f} / {v[1]:.2f} m" for n, v in check["error_profiles_at_5s_m"].items())
+    out = [f"Self-check (replay world): GT, then GT displaced as POVL and as CV err (error profiles at 5 s "
+           f"along / across: {profiles}); "
+           f"{' < '.join(check['order'])} expected on {' and '.join(check['ranked_by'])}: {verdict}.", "",
+           table_row(["forecaster", "scenarios", *SELF_CHECK_METRICS]), "|" + "---|" * (2 + len(SELF_CHECK_METRICS))]
+    for row in check["rows"]:
+        out.append(table_row([row["forecaster"], str(row["scenarios"]),
+                              *(_estimate(row, m, 3) for m in SELF_CHECK_METRICS)]))
+    out += ["", table_row(["pair", *SELF_CHECK_METRICS]), "|" + "---|" * (1 + len(SELF_CHECK_METRICS))]
+    for step in check["steps"]:
+        out.append(table_row([step["pair"], *(_interval(step[m]) for m in SELF_CHECK_METRICS)]))
+    return [*out, ""]

@@ -21,7 +21,7 @@ import multiprocessing
 import os
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,9 +30,10 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from povl.atomic import atomic_path, write_json_atomic, write_text_atomic
-from povl.closed_loop.forecasters import cv_error_scale, forecast_predictors, make_forecasters
+from povl.closed_loop.forecaster_set import cv_error_scale, forecast_predictors, make_forecasters
 from povl.closed_loop.forked_runs import run_forecasters
 from povl.closed_loop.margins import MarginTable, fit_margin_tables
+from povl.closed_loop.matched_noise import error_profile
 from povl.closed_loop.scenario_log import log_name
 from povl.closed_loop.scenario_runner import ClosedLoop, ClosedLoopParams
 from povl.closed_loop.scenarios import (
@@ -48,7 +49,7 @@ from povl.closed_loop.world import ReplayWorld, World
 from povl.errors import PovlInputError
 from povl.features import FeatureConfig, open_prepared
 from povl.features.split_samples import SplitSamples
-from povl.study.comparisons import outcome_table, paired_table, sensitivity_table
+from povl.study.comparisons import outcome_table, paired_table, self_check_table, sensitivity_table
 from povl.study.config import StudyConfig
 from povl.study.markdown import markdown_tables
 from povl.study.store import ResultStore
@@ -65,24 +66,42 @@ from povl.study.summaries import (
 _WORKER: dict[str, Any] = {}
 
 
-def forecast_calibration(config: StudyConfig) -> tuple[NDArray[np.float64] | None, dict[str, MarginTable] | None]:
-    """CV's per-step error scale on the train split and, with calibrated margins, every model
-    forecaster's margin table on the validation split: fitted once, handed to the workers."""
+@dataclass(frozen=True)
+class ForecastCalibration:
+    """What the forecasters are calibrated with, fitted once by the study and handed to its workers.
+
+    Attributes:
+        cv_sigma: ``(H, 2)`` CV's per-step error scale on the train split [m] (``None``: no train split).
+        margins: each model forecaster's margin table on the validation split (calibrated margins only).
+        profiles: error profiles ``(H, 2)`` [m] on the validation split of the forecasters GT is matched
+            to in the self-check (POVL first, then CV; self-check only).
+    """
+
+    cv_sigma: NDArray[np.float64] | None
+    margins: dict[str, MarginTable] | None = None
+    profiles: dict[str, NDArray[np.float64]] | None = None
+
+
+def forecast_calibration(config: StudyConfig) -> ForecastCalibration:
+    """CV's error scale and, where ``config`` asks for them, the margin tables and error profiles."""
     manifest, recordings = open_prepared(config.prepared_dir)
     features = FeatureConfig.from_json(manifest["config"])
     cv_sigma = cv_error_scale(recordings, features)
-    if config.margins != "calibrated":
-        return cv_sigma, None
-    _, predictors = forecast_predictors(config.checkpoint, features, cv_sigma, config.fixed_checkpoint)
-    tables = fit_margin_tables(predictors, SplitSamples([r for r in recordings if r.split == "val"], features),
-                               features)
-    if not tables:
-        raise PovlInputError(f"{config.prepared_dir}: calibrated margins need a validation split")
-    return cv_sigma, tables
+    if config.margins != "calibrated" and not config.self_check:
+        return ForecastCalibration(cv_sigma)
+    cv, predictors = forecast_predictors(config.checkpoint, features, cv_sigma, config.fixed_checkpoint)
+    val = SplitSamples([r for r in recordings if r.split == "val"], features)
+    if len(val) == 0:
+        raise PovlInputError(f"{config.prepared_dir}: calibrated margins and the self-check need a validation split")
+    margins = fit_margin_tables(predictors, val, features) if config.margins == "calibrated" else None
+    profiles = None
+    if config.self_check:
+        like = [p for p in predictors if p.name == "POVL"] + [cv]
+        profiles = {p.name: error_profile(p, val) for p in like}
+    return ForecastCalibration(cv_sigma, margins, profiles)  # type: ignore[arg-type]
 
 
-def _init_worker(config: StudyConfig, cv_sigma: NDArray[np.float64] | None, margins: dict[str, MarginTable] | None,
-                 log_dir: str | None) -> None:
+def _init_worker(config: StudyConfig, calibration: ForecastCalibration, log_dir: str | None) -> None:
     import torch
 
     torch.set_num_threads(1)
@@ -92,8 +111,9 @@ def _init_worker(config: StudyConfig, cv_sigma: NDArray[np.float64] | None, marg
         records={r["recording_id"]: r for r in manifest["recordings"]},
         prepared={r.recording_id: r for r in recordings},
         dt=1.0 / features.sample_rate_hz,
-        forecasters=make_forecasters(config.checkpoint, features, cv_sigma, config.fixed_checkpoint,
-                                     config.noise_levels, ground_truth=config.world == "replay", margins=margins),
+        forecasters=make_forecasters(config.checkpoint, features, calibration.cv_sigma, config.fixed_checkpoint,
+                                     config.noise_levels, ground_truth=config.world == "replay",
+                                     margins=calibration.margins, matched=calibration.profiles),
         loop=ClosedLoop(config.params, features),
         log_dir=Path(log_dir) if log_dir else None,
         scenes={},
@@ -212,8 +232,8 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
         records = {r["recording_id"]: r for r in manifest["recordings"]}
         for recording_id in sorted({s.recording_id for s in scenarios}):
             recording_spec(records[recording_id])
-    cv_sigma, margins = forecast_calibration(config)  # once, not per worker
-    init = (config, cv_sigma, margins, str(out_dir / "log") if config.log_steps else None)
+    calibration = forecast_calibration(config)  # once, not per worker
+    init = (config, calibration, str(out_dir / "log") if config.log_steps else None)
     store = ResultStore(out_dir / "scenarios", config.store_settings(manifest))
     results_by: dict[Scenario, list[dict[str, Any]] | None] = {s: store.load(s) for s in scenarios}
     logged = (lambda s: (out_dir / "log" / log_name(s)).is_file()) if config.log_steps else (lambda s: True)
@@ -256,11 +276,16 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
         "margins": config.margins,
         **({"margin_quantiles": {name: {"coverage": table.coverage, "samples": table.samples,
                                         "quantile_at_5s": table.quantile[:, -1].tolist()}
-                                 for name, table in margins.items()}} if margins else {}),
+                                 for name, table in calibration.margins.items()}} if calibration.margins else {}),
     }
     if config.noise_levels:
         metrics["sensitivity"] = sensitivity_table(outcomes, ["GT", *(f"GT+{v:g}m" for v in config.noise_levels),
                                                               "CV"])
+    if calibration.profiles:
+        order = ["GT", *(f"GT~{name}" for name in calibration.profiles)]
+        metrics["self_check"] = {**self_check_table(outcomes, order),
+                                 "error_profiles_at_5s_m": {name: profile[-1].tolist()
+                                                            for name, profile in calibration.profiles.items()}}
     out_dir.mkdir(parents=True, exist_ok=True)
     with atomic_path(out_dir / "steps.csv") as tmp:
         steps.to_csv(tmp, index=False)
@@ -273,7 +298,7 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
         from povl.study.scenario_figures import pick_scenario, plot_study_figures
 
         scenario = pick_scenario(scenarios, outcomes)
-        scene, traces = figure_traces(config, scenario, cv_sigma, margins)
+        scene, traces = figure_traces(config, scenario, calibration)
         plot_study_figures(scene, scenario, traces, out_dir / "figures", config.params)
         from povl.closed_loop.log_archive import write_log
 
@@ -282,14 +307,14 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
     return metrics
 
 
-def figure_traces(config: StudyConfig, scenario: Scenario, cv_sigma: NDArray[np.float64] | None,
-                  margins: dict[str, MarginTable] | None = None) -> tuple[RecordingScene, dict[str, Any]]:
+def figure_traces(config: StudyConfig, scenario: Scenario, calibration: ForecastCalibration
+                  ) -> tuple[RecordingScene, dict[str, Any]]:
     """The scene of ``scenario`` and its recorded traces (plans, forecasts, perceived vehicles) with GT
     (replay only), CV and POVL, for the figures: the scenario is run again with them, in ``config.world``
     (runs are deterministic, so these are the study's own; keeping every scenario's full-precision log
     until the figure's scenario is known would cost megabytes per scenario)."""
     _init_worker(StudyConfig(config.prepared_dir, config.checkpoint, world=config.world, params=config.params,
-                             margins=config.margins), cv_sigma, margins, None)
+                             margins=config.margins), replace(calibration, profiles=None), None)
     scene = _scene(scenario.recording_id, scenario.road_key)
     try:
         world = _world(scene, scenario)
