@@ -119,3 +119,18 @@ def test_calibrated_margins_replace_the_scaled_sigma_in_the_gap_acceptance() -> 
         out = planner.plan(given)
         assert out.gap_checked and out.committed == accepted, margin
         assert out.result.solved
+
+
+def test_the_paper_s_planner_heads_for_the_target_lane_without_a_gap_acceptance() -> None:
+    from povl.plan.merge_planner import MergePlannerParams
+    from povl.plan.mpc import MPCParams
+
+    road = straight_road_with_acceleration_lane(lane_end=120.0)
+    state = np.array([60.0, 20.0, -LANE / 2, 0.0, 0.0, 0.0])
+    given = planner_input(state, [40.0, 55.0, 70.0, 85.0], [LANE / 2] * 4, 20.0)  # a platoon alongside
+    safe, paper = MergePlanner(), MergePlanner(MergePlannerParams(mpc=MPCParams(mode="paper")))
+    for planner in (safe, paper):
+        planner.reset(road, "entry-1")
+    kept, merging = safe.plan(given), paper.plan(given)
+    assert kept.gap_checked and not kept.committed
+    assert not merging.gap_checked and merging.committed and merging.target_slot == MERGE_SLOT + 1

@@ -262,3 +262,22 @@ def test_a_trace_crosses_the_fork_pipe_unchanged_without_pickle(test_scene: Reco
             assert a == b, f.name
     error, none = read_trace(error_bytes(ValueError("bad")))
     assert error == {"type": "ValueError", "message": "bad"} and none == {}
+
+
+def test_the_paper_protocol_bins_by_the_farthest_nearby_vehicle(short_prepared: Path, small_checkpoint: Path,
+                                                                tmp_path: Path) -> None:
+    from povl.study.config import planner_settings
+
+    out = tmp_path / "paper"
+    metrics = run_study(short_prepared, out, small_checkpoint, (0, 5), max_scenarios=2, workers=1, figures=False,
+                        params=planner_settings(mode="paper"))
+    for nearest, farthest in zip(metrics["table_ii"], metrics["table_ii_paper"], strict=True):
+        for name in ("GT", "CV", "POVL"):
+            # every nearby vehicle within D means the nearest one is: never more steps in a paper bin
+            assert farthest[f"steps_{name}"] <= nearest[f"steps_{name}"]
+            assert farthest[f"ittc_{name}"] >= 0.0 or not farthest[f"steps_{name}"]
+    assert metrics["table_ii_paper"][-1]["steps_CV"] == metrics["table_ii"][-1]["steps_CV"]
+    assert 0.0 <= metrics["table_ii_paper"][-1]["ittc_CV"] < 1.0  # a mean of centre-distance iTTCs
+    outcomes = {r["forecaster"]: r for r in metrics["closed_loop"]}
+    assert outcomes["CV"]["gap_checks"] == 0, "the paper's planner has no gap acceptance"
+    assert "Table II by the paper's protocol" in (out / "table.md").read_text()

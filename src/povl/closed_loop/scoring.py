@@ -55,6 +55,7 @@ class ScenarioTrace:
             vehicles' predictions ``(M, H, 2)`` and the vehicles themselves (kept when ``record`` is set).
         ttc: ``(K,)`` smallest time to collision [s] after the step (inf: none within the bound).
         plan_distance: ``(K,)`` distance [m] of the nearest nearby vehicle to the step's planned trajectory.
+        plan_distance_max: ``(K,)`` that of the farthest nearby vehicle (the paper's binning; inf: none).
         commit_step: the step at which the EV committed to the target lane (-1: never).
         recently_observed: at that step a relevant vehicle (own-lane leader, target-lane leader or lag
             vehicle) had been observed for less than ``recent_s``.
@@ -101,6 +102,7 @@ class ScenarioTrace:
     oracle_known: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
     oracle_accepted: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
     conflict_ttc: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    plan_distance_max: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
 
 def ego_velocity(state: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -133,7 +135,7 @@ def trace_of(log: ScenarioLog, scene: RecordingScene, params: ClosedLoopParams, 
         ttc.append(_ttc(params, close, x))
         conflicts = (close.s > x[0]) | (road.slot_of(close.s, close.d) == MERGE_SLOT + 1)
         conflict_ttc.append(_ttc(params, close.take(np.flatnonzero(conflicts)), x))
-        distance.append(_plan_distance(close, x, record_k.planned.result.states))
+        distance.append(_plan_distances(close, x, record_k.planned.result.states))
         off_road.append(bool(x[2] < road.boundary_d(0, x[:1])[0] or x[2] > road.boundary_d(road.n_slots, x[:1])[0]))
     accel = np.diff(states[:, 1]) / dt
     jerk = np.concatenate([[np.nan], np.abs(np.diff(accel)) / dt]) if len(accel) else np.zeros(0)
@@ -156,9 +158,10 @@ def trace_of(log: ScenarioLog, scene: RecordingScene, params: ClosedLoopParams, 
         [r.planned.result.states for r in log.steps] if record else [],
         [r.forecast for r in log.steps] if record else [],
         [r.perceived for r in log.steps] if record else [],
-        np.array(ttc), np.array(distance), commit_step, bool(recent), lag_gap, log.world,
+        np.array(ttc), np.array([d[0] for d in distance]), commit_step, bool(recent), lag_gap, log.world,
         np.array([r.planned.committed for r in log.steps], bool), decisions.checked, decisions.accepted,
         decisions.oracle_known, decisions.oracle_accepted, np.array(conflict_ttc),
+        np.array([d[1] for d in distance]),
     )
 
 
@@ -207,14 +210,16 @@ def _ttc(params: ClosedLoopParams, close: Snapshot, x: NDArray[np.float64]) -> f
     return float(ttc.min())
 
 
-def _plan_distance(close: Snapshot, x: NDArray[np.float64], plan: NDArray[np.float64]) -> float:
-    """Distance [m] from the EV's planned trajectory ``(H + 1, 6)`` to the nearest of ``close`` (inf: none)."""
+def _plan_distances(close: Snapshot, x: NDArray[np.float64], plan: NDArray[np.float64]) -> tuple[float, float]:
+    """Distance [m] from the EV's planned trajectory ``(H + 1, 6)`` to the nearest and to the farthest
+    of ``close`` (inf, inf: none)."""
     if len(close) == 0:
-        return np.inf
+        return np.inf, np.inf
     points = np.stack([close.s, close.d], axis=1)
     path = plan[:, [0, 2]]
     path = path[(np.abs(path) < PLAN_SANE_M).all(axis=1)]  # a diverged solve's plan is no trajectory
-    return float(distance_to_polyline(points, path if len(path) else x[None, [0, 2]]).min())
+    distance = distance_to_polyline(points, path if len(path) else x[None, [0, 2]])
+    return float(distance.min()), float(distance.max())
 
 
 def _recently_observed(params: ClosedLoopParams, road: RoadModel, log: ScenarioLog, step: int) -> bool:

@@ -7,7 +7,9 @@ scenario, then one :meth:`MergePlanner.plan` per 0.2-s step); it needs no world,
 1. decides whether the EV is committed to the target lane (main lane 1): committed once its centre
    is there; given up while still in its own lane when the previous plan needed more lag slack than
    ``gap.abort_lag_slack`` (the gap closed); otherwise the gap acceptance decides
-   (:func:`~povl.plan.safety.gap_accepted`, along the 5-s merge profile);
+   (:func:`~povl.plan.safety.gap_accepted`, along the 5-s merge profile). In the paper's mode it is
+   always committed: the paper's planner tracks the target lane's centre from the start, with no
+   gap acceptance (and so no lane end as an obstacle);
 2. picks the target slot and its centre line, the EV's lateral corridor, and during a lane change
    (and for ``cut_in_s`` after its centre enters the target lane) the lag limit;
 3. treats the acceleration lane's end as a standing obstacle while the EV is on it and not committed;
@@ -178,8 +180,10 @@ class MergePlanner:
             self._committed = True
         elif self._committed and self._last is not None and self._last.slack_m[1] > p.gap.abort_lag_slack:
             self._committed, aborted = False, True  # the gap closed before the EV's centre left its lane
-        gap_checked = not self._committed and not aborted and ev_slot <= MERGE_SLOT
-        if gap_checked:
+        gap_checked = mpc.safe and not self._committed and not aborted and ev_slot <= MERGE_SLOT
+        if not mpc.safe:  # the paper's planner has no gap acceptance: it always heads for the target lane
+            self._committed = True
+        elif gap_checked:
             self._committed = accepts_gap(others, x, p, mpc.sigma_factor)
         committed = self._committed
         target_slot = MERGE_SLOT + 1 if committed else MERGE_SLOT

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from povl.study.comparisons import PAIRED_METRICS, SELF_CHECK_METRICS
-from povl.study.summaries import METRICS
+from povl.study.summaries import METRICS, PAPER_IMPROVEMENT_PERCENT
 
 
 def table_row(cells: Sequence[str]) -> str:
@@ -49,16 +49,14 @@ def _estimate(row: dict[str, Any], metric: str, digits: int = 3) -> str:
     return f"{value:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
-def markdown_tables(metrics: dict[str, Any]) -> str:
-    """Table II, the closed-loop outcomes, the paired differences, the sensitivity check and the
-    merges per density stratum, as Markdown."""
-    names = metrics["forecasters"]
+def _table_ii_lines(table: Sequence[dict[str, Any]], names: Sequence[str]) -> list[str]:
+    """A Table II (per distance bin, iTTC, jerk and force per forecaster, (CV − POVL)/CV) as Markdown rows."""
     has_gain = "CV" in names and "POVL" in names
     head = ["plan distance <"]
     for _, label in METRICS:
         head += [f"{label} {n}" for n in names] + (["(CV−POVL)/CV"] if has_gain else [])
     lines = [table_row(head), "|" + "---|" * len(head)]
-    for row in metrics["table_ii"]:
+    for row in table:
         bound = row["plan_distance_below_m"]
         cells = ["all" if bound == "all" else f"{bound:g} m"]
         for key, _ in METRICS:
@@ -67,12 +65,31 @@ def markdown_tables(metrics: dict[str, Any]) -> str:
                 gain = row[f"{key}_improvement_%"]
                 cells.append("–" if not np.isfinite(gain) else f"{gain:+.1f} %")
         lines.append(table_row(cells))
+    return lines
+
+
+def markdown_tables(metrics: dict[str, Any]) -> str:
+    """Table II, the closed-loop outcomes, the paired differences, the sensitivity check and the
+    merges per density stratum, as Markdown."""
+    names = metrics["forecasters"]
+    lines = _table_ii_lines(metrics["table_ii"], names)
     steps_line = ", ".join(f"{n} {metrics['table_ii'][-1][f'steps_{n}']} "
                            f"({metrics['table_ii'][-1][f'steps_with_ttc_{n}']} with a TTC)" for n in names)
     out = [f"{metrics['scenarios']} scenarios ({metrics['scenario_kind']}). Table II: per bin of the distance "
            "from the EV's planned trajectory to the nearest vehicle within 50 m, iTTC = 1 / mean TTC over the "
            "steps with a time to collision (boxes at constant velocity, 5-s look-ahead), mean |longitudinal "
            f"jerk|, mean |F_u|. Steps per forecaster: {steps_line}.", "", *lines, ""]
+    paper_protocol = metrics["scenario_kind"] == "paper" and metrics["params"]["mpc"]["mode"] == "paper"
+    if paper_protocol and "table_ii_paper" in metrics:
+        paper = PAPER_IMPROVEMENT_PERCENT
+        out += ["Table II by the paper's protocol (replayed traffic, 5-s scenarios from several start steps, the "
+                "paper's planner): a step is in bin < D when the farthest vehicle within 50 m is within D of the "
+                "planned trajectory (the paper's \"max distance of the nearby vehicles\"), iTTC = mean over the "
+                "bin's steps of the largest centre-distance iTTC (closing speed / distance). The paper's own "
+                f"(CV−POVL)/CV: iTTC +{paper['ittc'][0]:.2f} % overall, +{paper['ittc'][1]:.2f} % within 3 m; jerk "
+                f"+{paper['jerk'][0]:.2f} % / +{paper['jerk'][1]:.2f} %; force +{paper['force_kN'][0]:.2f} % / "
+                f"+{paper['force_kN'][1]:.2f} % (its planner and exiD recordings, not these).", "",
+                *_table_ii_lines(metrics["table_ii_paper"], names), ""]
     out += ["Closed-loop outcomes (nuPlan-like):", "", *_markdown(metrics["closed_loop"], [
         "forecaster", "scenarios", "at_fault", "at_fault_%_95ci", "collisions", "ttc_within_bound_%",
         "min_ttc_median_s", "drivable_%", "merged_%", "merge_time_median_s", "distance_mean_m", "comfortable_%",

@@ -268,6 +268,7 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
         "distance_bins_m": list(DISTANCE_BINS_M),
         "forecasters": names,
         "table_ii": table_ii(steps, names),
+        "table_ii_paper": table_ii(steps, names, paper_protocol=True),
         "summary": summary_table(steps, outcomes, names),
         "closed_loop": outcome_table(outcomes, steps, names),
         "paired": {f"CV-{other}": paired_table(outcomes, "CV", other) for other in ("POVL", "FL") if other in names},

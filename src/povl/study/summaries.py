@@ -16,6 +16,8 @@ DISTANCE_BINS_M = (3.0, 5.0, 7.0, 10.0, 20.0, 30.0, 50.0)
 DENSITY_BINS = (10.0, 25.0)  # main lane 1's vehicles per km: free, medium, dense
 SLACK_USED_M = 0.05  # a constraint's slack above this [m] counts as used
 METRICS = (("ittc", "iTTC [1/s]"), ("jerk", "jerk [m/s³]"), ("force_kN", "force [kN]"))
+# the paper's (CV - POVL) / CV [%] of iTTC, jerk and force, over all steps and within 3 m
+PAPER_IMPROVEMENT_PERCENT = {"ittc": (9.15, 19.18), "jerk": (1.02, 19.78), "force_kN": (4.80, 13.20)}
 
 
 def summarise_trace(trace: ScenarioTrace, dt: float, ttc_horizon_s: float) -> dict[str, Any]:
@@ -37,7 +39,7 @@ def summarise_trace(trace: ScenarioTrace, dt: float, ttc_horizon_s: float) -> di
         "distance_m": float(trace.states[-1, 0] - trace.states[0, 0]), "dt": dt, "ttc_horizon_s": ttc_horizon_s,
         "speed": trace.states[1:, 1], "committed": trace.committed, "gap_checked": trace.gap_checked,
         "accepted": trace.accepted, "oracle_known": trace.oracle_known, "oracle_accepted": trace.oracle_accepted,
-        "conflict_ttc_s": trace.conflict_ttc,
+        "conflict_ttc_s": trace.conflict_ttc, "plan_distance_max_m": trace.plan_distance_max,
     }
 
 
@@ -54,7 +56,7 @@ def step_table(results: list[dict[str, Any]]) -> pd.DataFrame:
             "slack_leader_m": r["slack_m"][:, 0], "slack_lag_m": r["slack_m"][:, 1], "slack_road_m": r["slack_m"][:, 2],
             "solve_ms": r["solve_ms"], "plan_ms": r["plan_ms"], "collision": r["collision"],
             "at_fault": r["at_fault"], "off_road": r["off_road"], "ttc_s": r["ttc_s"],
-            "plan_distance_m": r["plan_distance_m"],
+            "plan_distance_m": r["plan_distance_m"], "plan_distance_max_m": r["plan_distance_max_m"],
         }))
     return pd.concat(frames, ignore_index=True)
 
@@ -145,7 +147,7 @@ def merge_table(outcomes: pd.DataFrame, names: Sequence[str]) -> list[dict[str, 
     return rows
 
 
-def table_ii(steps: pd.DataFrame, names: Sequence[str]) -> list[dict[str, Any]]:
+def table_ii(steps: pd.DataFrame, names: Sequence[str], paper_protocol: bool = False) -> list[dict[str, Any]]:
     """The paper's Table II: per distance bin, iTTC, mean |jerk| and mean |F_u| per forecaster.
 
     A step is in bin ``< D`` when the nearest vehicle within 50 m of the EV is within ``D`` [m] of the
@@ -153,17 +155,29 @@ def table_ii(steps: pd.DataFrame, names: Sequence[str]) -> list[dict[str, Any]]:
     step. iTTC is the inverse of the average time to collision over the bin's steps that have one
     (:meth:`ClosedLoop._ttc`: boxes at constant velocity within 5 s), 0 without any. ``improvement_%``
     is ``(CV - POVL) / CV`` (positive: POVL lower).
+
+    With ``paper_protocol`` the table as the paper defines it, in our reading: a step is in bin ``< D``
+    when **every** vehicle within 50 m (the farthest of them) is within ``D`` of the planned trajectory,
+    and iTTC is the mean over the bin's steps of the step's largest centre-distance iTTC (closing
+    speed over distance, 0 when not closing; :func:`~povl.closed_loop.safety_measures.inverse_ttc`),
+    which gives values of the paper's order (0.1–0.2 1/s) where the inverse of a 5-s-capped TTC
+    cannot be below 0.2.
     """
     rows = []
+    column = "plan_distance_max_m" if paper_protocol else "plan_distance_m"
     for bound in (*DISTANCE_BINS_M, np.inf):
-        inside = steps[steps["plan_distance_m"] < bound] if np.isfinite(bound) else steps
+        inside = steps[steps[column] < bound] if np.isfinite(bound) else steps
         row: dict[str, Any] = {"plan_distance_below_m": "all" if np.isinf(bound) else bound}
         finite = inside[np.isfinite(inside["ttc_s"])]
         mean_ttc = finite.groupby("forecaster")["ttc_s"].mean()
+        mean_centre_ittc = inside.groupby("forecaster")["ittc"].mean()
         counts = inside.groupby("forecaster")["ttc_s"].count()
         for name in names:
             ttc = float(mean_ttc.get(name, np.nan))
-            row[f"ittc_{name}"] = 1.0 / ttc if np.isfinite(ttc) and ttc > 0 else 0.0
+            if paper_protocol:
+                row[f"ittc_{name}"] = float(mean_centre_ittc.get(name, np.nan))
+            else:
+                row[f"ittc_{name}"] = 1.0 / ttc if np.isfinite(ttc) and ttc > 0 else 0.0
             row[f"steps_{name}"] = int(counts.get(name, 0))
             row[f"steps_with_ttc_{name}"] = int((finite["forecaster"] == name).sum())
         for key in ("jerk", "force_kN"):
