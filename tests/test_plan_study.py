@@ -227,6 +227,10 @@ def test_povl_plan_rejects_bad_flags(short_prepared: Path, tmp_path: Path) -> No
     result = run_povl("plan", "--data", str(short_prepared), "--model", str(corrupt), "--out", str(tmp_path))
     assert result.returncode == 2 and "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "table.md").exists()
+    result = run_povl("plan", "--data", str(short_prepared), "--perception-range", "5", "--out", str(tmp_path))
+    assert result.returncode == 2 and "perception-range" in result.stderr and "Traceback" not in result.stderr
+    result = run_povl("plan", "--data", str(short_prepared), "--self-check", "--world", "sumo", "--out", str(tmp_path))
+    assert result.returncode == 2 and "self-check" in result.stderr and "Traceback" not in result.stderr
 
 
 def test_feature_config_of_the_prepared_folder_matches_the_planning_rate(short_prepared: Path) -> None:

@@ -403,6 +403,9 @@ def guard(checkpoint: Path, prepared_dir: Path, out_dir: Path, samples: int, see
                    "the field's σ-reach capped at 2 m).")
 @click.option("--occlusion", is_flag=True,
               help="The EV does not perceive vehicles hidden behind others (every line of sight blocked).")
+@click.option("--perception-range", type=click.FloatRange(min=20.0, max=300.0), default=150.0, show_default=True,
+              help="Centre distance [m] within which the EV perceives a vehicle; 40-60 m detects vehicles late, "
+                   "so that many are planned for from few observed frames.")
 @click.option("--world", type=click.Choice(["replay", "sumo"]), default="replay", show_default=True,
               help="replay: the others replay their recording; sumo: SUMO's drivers, co-simulated with the EV, "
                    "react to it (recordings this project generated only; no GT there).")
@@ -410,7 +413,8 @@ def guard(checkpoint: Path, prepared_dir: Path, out_dir: Path, samples: int, see
 def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, kind: str, start_offsets: str,
          fixed_checkpoint: Path | None, sensitivity: bool, self_check: bool, log_steps: bool,
          max_scenarios: int | None, mode: str,
-         solver: str, sigma_factor: float, margins: str, occlusion: bool, world: str, workers: int | None) -> None:
+         solver: str, sigma_factor: float, margins: str, occlusion: bool, perception_range: float, world: str,
+         workers: int | None) -> None:
     """Closed-loop merging study on the test recordings with the MPC: Table II, closed-loop outcomes, paired
     differences with intervals, figures. Resumes from the per-scenario results in OUT/scenarios."""
     from povl.study.config import SENSITIVITY_LEVELS_M, StudyConfig, parse_start_offsets, planner_settings
@@ -421,7 +425,8 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, ki
         prepared_dir, None if no_model else checkpoint, fixed_checkpoint, None if kind == "merge" else offsets,
         max_scenarios,
         SENSITIVITY_LEVELS_M if sensitivity else (), world, log_steps,
-        params=planner_settings(mode, solver, sigma_factor, occlusion), margins=margins, self_check=self_check,
+        params=planner_settings(mode, solver, sigma_factor, occlusion, perception_range), margins=margins,
+        self_check=self_check,
     )
     run(config, out_dir, workers)
     click.echo((out_dir / "table.md").read_text(encoding="utf-8"))

@@ -118,7 +118,7 @@ def parse_start_offsets(text: str) -> tuple[int, ...]:
 
 
 def planner_settings(mode: str = "safe", solver: str = "ipopt", sigma_factor: float = 1.0,
-                     occlusion: bool = False) -> ClosedLoopParams:
+                     occlusion: bool = False, perception_range: float = 150.0) -> ClosedLoopParams:
     """The closed loop's settings for ``povl plan``'s options (the rest at their defaults)."""
     return ClosedLoopParams(mpc=MPCParams(mode=mode, solver=solver, safety=SafetyParams(sigma_factor=sigma_factor)),
-                            occlusion=occlusion)
+                            occlusion=occlusion, perception_range=perception_range)
