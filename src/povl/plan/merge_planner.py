@@ -11,7 +11,12 @@ scenario, then one :meth:`MergePlanner.plan` per 0.2-s step); it needs no world,
    always committed: the paper's planner tracks the target lane's centre from the start, with no
    gap acceptance (and so no lane end as an obstacle);
 2. picks the target slot and its centre line, the EV's lateral corridor, and during a lane change
-   (and for ``cut_in_s`` after its centre enters the target lane) the lag limit;
+   (and for ``cut_in_s`` after its centre enters the target lane) the lag limit, capped at the
+   farthest the EV can reach (:func:`reachable_s`): a lag vehicle that closes in faster than the EV
+   can accelerate made the limit unreachable by metres, and the soft constraint's slack (cost
+   ``w (e + e^2)``, some 10^5 at 10 m) swamped the rest of the cost, so that the plans' lateral
+   part swung from step to step and the EV drifted back out of the lane it had entered; the
+   shortfall still counts as the slack that gives a merge up;
 3. treats the acceleration lane's end as a standing obstacle while the EV is on it and not committed;
 4. hands the ``mpc.max_obstacles`` nearest vehicles within ``obstacle_range`` to the MPC's field (in
    the safe mode only those ahead of the EV or alongside it: some part of them level with or ahead
@@ -147,6 +152,7 @@ class MergePlanner:
         self._slots: list[int] = []
         self._committed = False
         self._last: PlanResult | None = None
+        self._lag_short = 0.0
 
     def reset(self, road: RoadModel, ramp: str) -> None:
         """Start a new merge on ``road`` from the acceleration lane of ``ramp``."""
@@ -154,6 +160,7 @@ class MergePlanner:
         self.lane_end = lane_end_s(road, ramp, self.params.mpc.vehicle.width, self.params.gap.corridor_margin)
         self.mpc.reset()
         self._slots, self._committed, self._last = [], False, None
+        self._lag_short = 0.0  # [m] how far the last plan fell short of the lag limit
 
     def others(self, given: PlannerInput) -> Others:
         """The perceived vehicles as the safety rules take them."""
@@ -178,7 +185,7 @@ class MergePlanner:
         aborted = False
         if ev_slot > MERGE_SLOT:
             self._committed = True
-        elif self._committed and self._last is not None and self._last.slack_m[1] > p.gap.abort_lag_slack:
+        elif self._committed and self._lag_short > p.gap.abort_lag_slack:
             self._committed, aborted = False, True  # the gap closed before the EV's centre left its lane
         gap_checked = mpc.safe and not self._committed and not aborted and ev_slot <= MERGE_SLOT
         if not mpc.safe:  # the paper's planner has no gap acceptance: it always heads for the target lane
@@ -196,6 +203,11 @@ class MergePlanner:
             lead = np.minimum(lead, before_end - p.gap.end_margin - 0.5 * vehicle.length)
         changing = committed and (ev_slot == MERGE_SLOT or self.time_in_lane_s() < p.cut_in_s)
         lag = lag_limit(others, x[0], vehicle.length, target_slot, mpc.safety, mpc.sigma_factor) if changing else None
+        lag_short = 0.0
+        if lag is not None:  # a bound beyond the EV's reach is its reach: the shortfall stays known
+            reach = reachable_s(x, given.previous_control, mpc)
+            lag_short = float(np.max(lag - reach, initial=0.0))
+            lag = np.minimum(lag, reach)
         speed = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, target_slot, before_end, p.gap)
         near = np.hypot(others.s_now - x[0], others.d_now - x[2]) <= p.obstacle_range
         if mpc.safe:  # a vehicle behind is held off by the lag limit; its field only drew the EV back
@@ -213,6 +225,7 @@ class MergePlanner:
             road.main_path.curvature_at, lead, lag, changing, lanes,
         )
         self._last = result
+        self._lag_short = max(lag_short, float(result.slack_m[1]))
         return PlannerOutput(result, committed, changing, target_slot, ev_slot,
                              bool(changing and ev_slot <= MERGE_SLOT), gap_checked)
 
@@ -220,6 +233,18 @@ class MergePlanner:
         if self._road is None:
             raise RuntimeError("reset() the planner before planning")
         return self._road
+
+
+def reachable_s(state: NDArray[np.float64], previous_control: NDArray[np.float64], mpc: MPCParams
+                ) -> NDArray[np.float64]:
+    """``(H,)`` the farthest ``s`` [m] the EV in ``state`` can reach at each horizon step: its force
+    rising from the previous input at the rate bound to the upper force bound, on the mass alone
+    (no resistance; an upper bound of what the plan can do)."""
+    dt, n = mpc.dt, mpc.horizon
+    force = np.minimum(max(float(previous_control[0]) / 1000.0, mpc.lower_force) + mpc.force_rate * dt
+                       * np.arange(1, n + 1), mpc.force_bounds[1])
+    speed = float(state[1]) + np.cumsum(force * 1000.0 / mpc.vehicle.mass * dt)
+    return float(state[0]) + np.cumsum(speed * dt)
 
 
 def others_of(road: RoadModel, given: PlannerInput, dt: float) -> Others:
