@@ -114,3 +114,18 @@ def test_a_standing_ev_is_not_at_fault_when_a_replayed_car_drives_through_it() -
     assert not at_fault(rule, 0.0, 0.0, car, 0.0, 0.0, 100.0, np.array([1.0]), np.array([0.0]))
     assert not at_fault(rule, 0.0, 0.0, car, 0.3, 0.0, 0.5, np.array([2.0]), np.array([0.3]))
     assert at_fault(rule, 0.0, 0.0, car, 1.0, 0.0, 100.0, np.array([2.0]), np.array([0.0])), "moving into it is"
+
+
+def test_a_vehicle_straddling_into_the_target_lane_is_one_of_its_vehicles() -> None:
+    """A car 8 m behind with its centre at d = 3.76 m (lane 2's side of the marking at 3.5 m) reaches
+    0.66 m into lane 1: it is a lag vehicle and the gap in front of it is refused (recording 5, track
+    87 of the default benchmark: the EV cut in ahead of such a car and was struck)."""
+    rule, safety = GapRule(), SafetyParams()
+    straddling = others_at([-8.0], [3.76], [26.0], [2])
+    ev = merge_profile(0.0, 20.0, 26.0, rule.merge_accel, DT, H)
+    assert gap_accepted(straddling, 0.0, ev, CAR[0], 1, rule, safety, 0.0, DT), "by its centre alone, not in lane 1"
+    assert not gap_accepted(straddling, 0.0, ev, CAR[0], 1, rule, safety, 0.0, DT, band=(0.0, 3.5))
+    assert (lag_limit(straddling, 0.0, CAR[0], 1, safety, 0.0) == -FAR).all()
+    assert (lag_limit(straddling, 0.0, CAR[0], 1, safety, 0.0, band=(0.0, 3.5)) > -FAR).all()
+    in_lane_2 = others_at([-8.0], [5.25], [26.0], [2])  # its right edge 0.9 m beyond the marking
+    assert gap_accepted(in_lane_2, 0.0, ev, CAR[0], 1, rule, safety, 0.0, DT, band=(0.0, 3.5))

@@ -81,7 +81,7 @@ def gap_decisions(log: ScenarioLog, scene: RecordingScene, params: MergePlannerP
         given = PlannerInput(log.states[k], np.zeros(2), seen.s, seen.d, seen.length, seen.width, future,
                              np.zeros_like(future))
         known[k] = True
-        oracle[k] = accepts_gap(others_of(scene.road, given, dt), log.states[k], params, 0.0)
+        oracle[k] = accepts_gap(others_of(scene.road, given, dt), log.states[k], params, 0.0, scene.road)
     return GapDecisions(checked, accepted, known, oracle)
 
 

@@ -191,7 +191,7 @@ class MergePlanner:
         if not mpc.safe:  # the paper's planner has no gap acceptance: it always heads for the target lane
             self._committed = True
         elif gap_checked:
-            self._committed = accepts_gap(others, x, p, mpc.sigma_factor)
+            self._committed = accepts_gap(others, x, p, mpc.sigma_factor, road)
         committed = self._committed
         target_slot = MERGE_SLOT + 1 if committed else MERGE_SLOT
         s0 = np.array([x[0]])
@@ -202,7 +202,9 @@ class MergePlanner:
         if before_end is not None:  # the lane's end is a standing obstacle
             lead = np.minimum(lead, before_end - p.gap.end_margin - 0.5 * vehicle.length)
         changing = committed and (ev_slot == MERGE_SLOT or self.time_in_lane_s() < p.cut_in_s)
-        lag = lag_limit(others, x[0], vehicle.length, target_slot, mpc.safety, mpc.sigma_factor) if changing else None
+        band = target_band(road, float(x[0]))
+        lag = (lag_limit(others, x[0], vehicle.length, target_slot, mpc.safety, mpc.sigma_factor, band,
+                         p.gap.corridor_margin) if changing else None)
         lag_short = 0.0
         if lag is not None:  # a bound beyond the EV's reach is its reach: the shortfall stays known
             reach = reachable_s(x, given.previous_control, mpc)
@@ -254,16 +256,25 @@ def others_of(road: RoadModel, given: PlannerInput, dt: float) -> Others:
                   given.length, given.width, road.slot_of(given.positions[..., 0], given.positions[..., 1]))
 
 
-def accepts_gap(others: Others, state: NDArray[np.float64], params: MergePlannerParams, sigma_factor: float) -> bool:
-    """The gap acceptance of an EV in state ``state`` ``(6,)`` on its own lane: does main lane 1 leave it
-    the leader and lag gaps, widened by ``sigma_factor`` standard deviations, along the 5-s merge
-    profile towards the lane's speed (:func:`~povl.plan.safety.gap_accepted`)? The planner's rule, and
-    the closed loop's oracle given the true futures with ``sigma_factor`` 0."""
+def target_band(road: RoadModel, s: float) -> tuple[float, float]:
+    """``(lo, hi)`` [m]: the lateral extent of the target lane (main lane 1) at ``s``."""
+    at = np.array([s])
+    return float(road.boundary_d(MERGE_SLOT + 1, at)[0]), float(road.boundary_d(MERGE_SLOT + 2, at)[0])
+
+
+def accepts_gap(others: Others, state: NDArray[np.float64], params: MergePlannerParams, sigma_factor: float,
+                road: RoadModel) -> bool:
+    """The gap acceptance of an EV in state ``state`` ``(6,)`` on its own lane of ``road``: does main lane
+    1 (every vehicle reaching into it) leave it the leader and lag gaps, widened by ``sigma_factor``
+    standard deviations, along the 5-s merge profile towards the lane's speed
+    (:func:`~povl.plan.safety.gap_accepted`)? The planner's rule, and the closed loop's oracle given the
+    true futures with ``sigma_factor`` 0."""
     mpc, gap, length = params.mpc, params.gap, params.mpc.vehicle.length
     s, speed = float(state[0]), float(state[1])
     lane_speed = target_speed(others, s, speed, length, None, MERGE_SLOT + 1, None, gap)
     manoeuvre = merge_profile(s, speed, lane_speed, gap.merge_accel, mpc.dt, mpc.horizon)
-    return gap_accepted(others, s, manoeuvre, length, MERGE_SLOT + 1, gap, mpc.safety, sigma_factor, mpc.dt)
+    return gap_accepted(others, s, manoeuvre, length, MERGE_SLOT + 1, gap, mpc.safety, sigma_factor, mpc.dt,
+                        target_band(road, s))
 
 
 def time_in_lane_s(slots: list[int] | NDArray[np.int64], dt: float) -> float:

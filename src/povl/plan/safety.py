@@ -101,23 +101,39 @@ def leader_limit(others: Others, ev_s: float, ev_length: float, corridor: tuple[
     return np.where(inside, limit, FAR).min(axis=0, initial=FAR)
 
 
+def in_lane(others: Others, target_slot: int, band: tuple[float, float] | None, overlap: float) -> NDArray[np.bool_]:
+    """``(M, H)`` whether each vehicle is predicted in the target lane at each step: its centre in
+    ``target_slot``, or (given the lane's lateral ``band`` ``(lo, hi)`` [m]) its footprint reaching more
+    than ``overlap`` [m] into it — a vehicle straddling the marking, changing into the lane, is in it."""
+    inside = others.slot == target_slot
+    if band is None:
+        return inside
+    lo, hi = band
+    d, half = others.positions[..., 1], 0.5 * others.width[:, None]
+    return inside | ((d - half < hi - overlap) & (d + half > lo + overlap))
+
+
 def lag_limit(others: Others, ev_s: float, ev_length: float, target_slot: int, safety: SafetyParams,
-              sigma_factor: float) -> NDArray[np.float64]:
-    """``(H,)`` the lower bound of ``s_k`` [m] set by the target lane's lag vehicles (``-FAR``: none)."""
-    behind = (others.slot == target_slot) & (others.s_now < ev_s)[:, None]
+              sigma_factor: float, band: tuple[float, float] | None = None, overlap: float = 0.3
+              ) -> NDArray[np.float64]:
+    """``(H,)`` the lower bound of ``s_k`` [m] set by the target lane's lag vehicles (``-FAR``: none); with
+    the lane's ``band``, a vehicle straddling into it counts (:func:`in_lane`)."""
+    behind = in_lane(others, target_slot, band, overlap) & (others.s_now < ev_s)[:, None]
     limit = (others.positions[..., 0] + 0.5 * (others.length[:, None] + ev_length) + safety.standstill_gap
              + safety.lag_time_gap * np.maximum(others.speed, 0.0) + sigma_factor * others.sigma[..., 0])
     return np.where(behind, limit, -FAR).max(axis=0, initial=-FAR)
 
 
 def gap_accepted(others: Others, ev_s: float, s_expected: NDArray[np.float64], ev_length: float,
-                 target_slot: int, rule: GapRule, safety: SafetyParams, sigma_factor: float, dt: float) -> bool:
-    """Whether every target-lane vehicle leaves the gaps of the leader and lag constraints over
-    ``rule.check_steps`` steps of the manoeuvre ``s_expected`` ``(H,)``."""
+                 target_slot: int, rule: GapRule, safety: SafetyParams, sigma_factor: float, dt: float,
+                 band: tuple[float, float] | None = None) -> bool:
+    """Whether every target-lane vehicle (with the lane's ``band``: every one reaching into it,
+    :func:`in_lane`) leaves the gaps of the leader and lag constraints over ``rule.check_steps`` steps
+    of the manoeuvre ``s_expected`` ``(H,)``."""
     if len(others.s_now) == 0:
         return True
-    in_lane = others.slot == target_slot
-    in_lane[:, rule.check_steps:] = False
+    inside = in_lane(others, target_slot, band, rule.corridor_margin)
+    inside[:, rule.check_steps:] = False
     ev_speed = np.diff(np.concatenate([[ev_s], s_expected])) / dt
     half = 0.5 * (others.length[:, None] + ev_length)
     margin = sigma_factor * others.sigma[..., 0]
@@ -128,7 +144,7 @@ def gap_accepted(others: Others, ev_s: float, s_expected: NDArray[np.float64], e
     need_ahead = (safety.standstill_gap + safety.time_headway * np.maximum(ev_speed, 0.0))[None, :]
     need_behind = safety.standstill_gap + safety.lag_time_gap * np.maximum(others.speed, 0.0)
     short = np.where(ahead, gap_ahead < need_ahead, gap_behind < need_behind)
-    return not bool((in_lane & short).any())
+    return not bool((inside & short).any())
 
 
 def target_speed(others: Others, ev_s: float, ev_speed: float, ev_length: float,
