@@ -160,8 +160,8 @@ def table_ii(steps: pd.DataFrame, names: Sequence[str], paper_protocol: bool = F
     when **every** vehicle within 50 m (the farthest of them) is within ``D`` of the planned trajectory,
     and iTTC is the mean over the bin's steps of the step's largest centre-distance iTTC (closing
     speed over distance, 0 when not closing; :func:`~povl.closed_loop.safety_measures.inverse_ttc`),
-    which gives values of the paper's order (0.1–0.2 1/s) where the inverse of a 5-s-capped TTC
-    cannot be below 0.2.
+    which can fall below 0.2 1/s as the paper's values do, where the inverse of a mean 5-s-capped
+    TTC cannot.
     """
     rows = []
     column = "plan_distance_max_m" if paper_protocol else "plan_distance_m"
