@@ -63,3 +63,15 @@ def small_checkpoint() -> Path:
     folder = Path(__file__).resolve().parents[1] / "checkpoints" / "small"
     assert (folder / "config.json").is_file(), "checkpoints/small is part of the repository"
     return folder
+
+
+@pytest.fixture(scope="session")
+def test_scene(short_prepared: Path):  # -> RecordingScene
+    """The scene of the short dataset's test recording (its main carriageway)."""
+    from povl.closed_loop.scenarios import load_scene
+    from povl.features import open_prepared
+
+    manifest, recordings = open_prepared(short_prepared)
+    record = next(r for r in manifest["recordings"] if r["split"] == "test")
+    prepared = next(r for r in recordings if r.recording_id == record["recording_id"])
+    return load_scene(prepared, record, 0.2)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,9 +12,8 @@ from povl.closed_loop.forecasters import Forecast, GroundTruthForecaster, record
 from povl.closed_loop.perception import Perceived
 from povl.closed_loop.scenario_log import ScenarioLog
 from povl.closed_loop.scenario_runner import ClosedLoop
-from povl.closed_loop.scenarios import RecordingScene, find_scenarios, load_scene
+from povl.closed_loop.scenarios import RecordingScene, find_scenarios
 from povl.closed_loop.scoring import trace_of
-from povl.features import open_prepared
 from povl.study.summaries import scenario_table, summarise_trace
 
 
@@ -30,11 +28,8 @@ class DoubtfulGroundTruth(GroundTruthForecaster):
 
 
 @pytest.fixture(scope="module")
-def scene(short_prepared: Path) -> RecordingScene:
-    manifest, recordings = open_prepared(short_prepared)
-    record = next(r for r in manifest["recordings"] if r["split"] == "test")
-    prepared = next(r for r in recordings if r.recording_id == record["recording_id"])
-    return load_scene(prepared, record, 0.2)
+def scene(test_scene: RecordingScene) -> RecordingScene:
+    return test_scene
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ import pytest
 from povl.closed_loop.forecasters import GroundTruthForecaster, ModelForecaster, NoisyGroundTruthForecaster
 from povl.closed_loop.perception import Perceived, Perception, recorded_ego
 from povl.closed_loop.scenario_runner import ClosedLoop
-from povl.closed_loop.scenarios import RecordingScene, find_merge_scenarios, find_scenarios, load_scene
+from povl.closed_loop.scenarios import RecordingScene, find_merge_scenarios, find_scenarios
 from povl.closed_loop.world import Snapshot
 from povl.features import FeatureConfig, open_prepared
 from povl.models import KinematicPredictor
@@ -19,14 +19,6 @@ from povl.study.comparisons import PAIRED_METRICS
 from povl.study.runner import run_study
 from povl.study.summaries import DISTANCE_BINS_M
 from tests.conftest import run_povl
-
-
-@pytest.fixture(scope="module")
-def test_scene(short_prepared: Path) -> RecordingScene:
-    manifest, recordings = open_prepared(short_prepared)
-    record = next(r for r in manifest["recordings"] if r["split"] == "test")
-    prepared = next(r for r in recordings if r.recording_id == record["recording_id"])
-    return load_scene(prepared, record, 0.2)
 
 
 def test_scenarios_start_on_the_acceleration_lane_and_the_vehicle_merges_later(test_scene: RecordingScene) -> None:

@@ -191,25 +191,8 @@ def sensitivity_table(outcomes: pd.DataFrame, order: Sequence[str], seed: int = 
     ``ranked`` says whether every step of the order is no better than the previous (decision error
     and at-fault rate up or equal, min TTC down or equal).
     """
-    present = [n for n in order if n in set(outcomes["forecaster"])]
-    rows = []
-    for name in present:
-        o = outcomes[outcomes["forecaster"] == name]
-        row: dict[str, Any] = {"forecaster": name, "scenarios": len(o)}
-        for metric in SENSITIVITY_METRICS:
-            if metric not in o:
-                continue
-            valid = o[np.isfinite(o[metric].astype(float))]
-            values = valid[metric].astype(float).to_numpy()
-            row[metric] = float(values.mean()) if len(values) else np.nan
-            row[f"{metric}_ci95"] = (list(clustered_interval(values, vehicle_key(valid).to_numpy(), seed))
-                                     if len(values) else [np.nan, np.nan])
-        rows.append(row)
-    steps = []
-    for better, worse in pairwise(present):
-        measured = [m for m in SENSITIVITY_METRICS if m in outcomes]
-        steps.append({"pair": f"{worse} − {better}", **{m: paired(outcomes, m, worse, better, seed=seed)
-                                                        for m in measured}})
+    present, rows, steps = _ordered_comparison(outcomes, order, [m for m in SENSITIVITY_METRICS if m in outcomes],
+                                               seed)
     ranked = all(s["at_fault"]["mean"] >= 0 and s["min_ttc_s"]["mean"] <= 0
                  and not (s.get("decision_error_rate", {}).get("mean", 0.0) < 0) for s in steps)
     return {"order": present, "rows": rows, "steps": steps, "ranked": bool(ranked)}
@@ -225,22 +208,30 @@ def self_check_table(outcomes: pd.DataFrame, order: Sequence[str], seed: int = 0
     intervals lies above 0 (the study resolves the difference). Only a study that passes is fit to
     compare the real forecasters.
     """
+    present, rows, steps = _ordered_comparison(outcomes, order, SELF_CHECK_METRICS, seed)
+    ranked = bool(steps) and all(s[m]["mean"] > 0 for s in steps for m in SELF_CHECK_RANKED_BY)
+    separated = bool(steps) and all(s[m]["ci95"][0] > 0 for s in steps for m in SELF_CHECK_RANKED_BY)
+    return {"order": present, "ranked_by": list(SELF_CHECK_RANKED_BY), "rows": rows, "steps": steps,
+            "ranked": ranked, "separated": separated}
+
+
+def _ordered_comparison(outcomes: pd.DataFrame, order: Sequence[str], metrics: Sequence[str], seed: int
+                        ) -> tuple[list[str], list[dict[str, Any]], list[dict[str, Any]]]:
+    """The forecasters of ``order`` present in ``outcomes``; per forecaster the mean of each of ``metrics``
+    over its scenarios where it is finite, with a 95 % interval from a bootstrap over vehicles; per
+    neighbouring pair the paired difference worse − better of each."""
     present = [n for n in order if n in set(outcomes["forecaster"])]
     rows = []
     for name in present:
         o = outcomes[outcomes["forecaster"] == name]
         row: dict[str, Any] = {"forecaster": name, "scenarios": len(o)}
-        for metric in SELF_CHECK_METRICS:
+        for metric in metrics:
             valid = o[np.isfinite(o[metric].astype(float))]
             values = valid[metric].astype(float).to_numpy()
             row[metric] = float(values.mean()) if len(values) else np.nan
             row[f"{metric}_ci95"] = (list(clustered_interval(values, vehicle_key(valid).to_numpy(), seed))
                                      if len(values) else [np.nan, np.nan])
         rows.append(row)
-    steps = [{"pair": f"{worse} − {better}", **{m: paired(outcomes, m, worse, better, seed=seed)
-                                                for m in SELF_CHECK_METRICS}}
+    steps = [{"pair": f"{worse} − {better}", **{m: paired(outcomes, m, worse, better, seed=seed) for m in metrics}}
              for better, worse in pairwise(present)]
-    ranked = bool(steps) and all(s[m]["mean"] > 0 for s in steps for m in SELF_CHECK_RANKED_BY)
-    separated = bool(steps) and all(s[m]["ci95"][0] > 0 for s in steps for m in SELF_CHECK_RANKED_BY)
-    return {"order": present, "ranked_by": list(SELF_CHECK_RANKED_BY), "rows": rows, "steps": steps,
-            "ranked": ranked, "separated": separated}
+    return present, rows, steps
