@@ -8,13 +8,13 @@ scenario asserts no contact at the EV's fault and a sane decision.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from povl.closed_loop.collisions import FaultRule, at_fault, box_corners, boxes_overlap
 from povl.closed_loop.ego_motion import EgoMotion
-from povl.plan import MergePlanner, PlannerInput
+from povl.plan import MergePlanner, MergePlannerParams, PlannerInput
 from povl.road import MERGE_SLOT
 from tests.test_merge_planner import LANE, straight_road_with_acceleration_lane
 
@@ -54,10 +54,11 @@ class Outcome:
     ev_fault: bool
 
 
-def close_the_loop(state: np.ndarray, scripts: list[Script], steps: int, lane_end: float = 400.0) -> Outcome:
+def close_the_loop(state: np.ndarray, scripts: list[Script], steps: int, lane_end: float = 400.0,
+                   params: MergePlannerParams | None = None) -> Outcome:
     """The EV from ``state`` among ``scripts`` for ``steps`` steps of 0.2 s, planning with their exact futures."""
     road = straight_road_with_acceleration_lane(lane_end=lane_end)
-    planner = MergePlanner()
+    planner = MergePlanner(params)
     planner.reset(road, "entry-1")
     motion, vehicle, rule = EgoMotion(planner.params.mpc), planner.params.mpc.vehicle, FaultRule()
     x, u = state.astype(np.float64), np.zeros(2)
@@ -127,3 +128,23 @@ def test_a_vehicle_detected_late_in_the_target_lane_is_not_merged_into() -> None
     car_s = late.motion(t_in * DT)[0]
     overlap = np.abs(out.states[t_in, 0] - car_s) < 0.5 * (CAR[0] + 4.7)
     assert not overlap.any(), "never level with the late car once in its lane"
+
+
+def test_the_ev_drops_back_into_the_gap_behind_a_car_beside_it() -> None:
+    # lane 1 at 22 m/s: a car level with the EV, the next one 80 m behind it, a third 48 m ahead; the
+    # gap behind the car beside is the one the forecasts open, and the EV slows down into it
+    cars = [Script(constant(s, LANE / 2, 22.0)) for s in (-20.0, 62.0, 110.0)]
+    start = np.array([60.0, 22.0, -LANE / 2, 0.0, 0.0, 0.0])
+    chosen = close_the_loop(start, cars, 60, lane_end=250.0)
+    params = MergePlannerParams()
+    held = close_the_loop(start, cars, 60, lane_end=250.0,
+                          params=replace(params, gap=replace(params.gap, choose_gap=False)))
+    assert not chosen.contact and not held.contact
+    assert not chosen.committed[0], "the gap beside the EV is closed"
+    assert chosen.states[5, 1] < start[1] - 1.0, "the EV slows down towards the gap behind"
+    first = chosen.committed.index(True)
+    beside, behind = (cars[i].motion(np.array([first * DT]))[0][0] for i in (1, 0))
+    assert behind < chosen.states[first, 0] < beside, "it commits into that gap"
+    assert chosen.states[-1, 2] > 0.5, "and ends in main lane 1"
+    assert first < (held.committed.index(True) if any(held.committed) else len(held.committed)), \
+        "earlier than holding the lane's speed beside the car"

@@ -65,6 +65,9 @@ def cli() -> None:
 @click.option("--id-offset", type=click.IntRange(min=0, max=98), default=0, show_default=True,
               help="Not with --wide: add this to every recording id (the seeds stay), so that the recordings "
                    "can be prepared beside another benchmark's.")
+@click.option("--seed-offset", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Not with --wide or --site: add this to every recording's SUMO seed: fresh recordings of the "
+                   "same sites and demand (with --id-offset, test-only recordings no model was trained on).")
 @click.option("--minutes", type=click.FloatRange(min=0.1, max=240), default=None,
               help="Recorded minutes per recording (default: benchmark 6, wide 5, single recording 10).")
 @click.option("--main-flow", type=click.FloatRange(min=50, max=3000), default=1400.0, show_default=True,
@@ -80,7 +83,7 @@ def cli() -> None:
 def simulate(
     out_dir: Path, site: str | None, extended: bool, wide: int | None, minutes: float | None, main_flow: float,
     ramp_flow: float, seed: int, recording_id: int, workers: int | None, as_json: bool, plain_traffic: bool,
-    drivers: str, id_offset: int,
+    drivers: str, id_offset: int, seed_offset: int,
 ) -> None:
     """Simulate highway recordings with SUMO and write them in exiD format.
 
@@ -110,6 +113,8 @@ def simulate(
         raise click.UsageError("--plain-traffic needs --wide")
     if wide is not None and (drivers != "krauss" or id_offset):
         raise click.UsageError("--wide draws its own drivers and ids: --drivers and --id-offset are for the others")
+    if seed_offset and (wide is not None or site is not None):
+        raise click.UsageError("--seed-offset is for the benchmarks; --site takes --seed")
     if wide is not None:
         _simulate_wide(out_dir, wide, seed, minutes, workers, as_json, plain_traffic)
         return
@@ -125,7 +130,7 @@ def simulate(
     if max(s.recording_id for s in specs) + id_offset > 99:
         raise click.UsageError(f"--id-offset {id_offset}: recording ids must stay at most 99")
     calibrated = drivers == "calibrated"
-    specs = [replace(s, recording_id=s.recording_id + id_offset,
+    specs = [replace(s, recording_id=s.recording_id + id_offset, seed=s.seed + seed_offset,
                      traffic=replace(s.traffic, drivers=CALIBRATED_DRIVERS) if calibrated else s.traffic)
              for s in specs]
     if calibrated and click.get_current_context().get_parameter_source("out_dir") == click.core.ParameterSource.DEFAULT:
@@ -406,9 +411,10 @@ def guard(checkpoint: Path, prepared_dir: Path, out_dir: Path, samples: int, see
 @click.option("--perception-range", type=click.FloatRange(min=20.0, max=300.0), default=150.0, show_default=True,
               help="Centre distance [m] within which the EV perceives a vehicle; 40-60 m detects vehicles late, "
                    "so that many are planned for from few observed frames.")
-@click.option("--world", type=click.Choice(["replay", "sumo"]), default="replay", show_default=True,
+@click.option("--world", type=click.Choice(["replay", "sumo", "idm"]), default="replay", show_default=True,
               help="replay: the others replay their recording; sumo: SUMO's drivers, co-simulated with the EV, "
-                   "react to it (recordings this project generated only; no GT there).")
+                   "react to it (recordings this project generated only); idm: the recorded vehicles follow "
+                   "their paths and brake for the EV with the IDM (any recording). No GT in the reactive two.")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel processes (default: cores).")
 def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, kind: str, start_offsets: str,
          fixed_checkpoint: Path | None, sensitivity: bool, self_check: bool, log_steps: bool,

@@ -9,7 +9,9 @@ scenario, then one :meth:`MergePlanner.plan` per 0.2-s step); it needs no world,
    ``gap.abort_lag_slack`` (the gap closed); otherwise the gap acceptance decides
    (:func:`~povl.plan.safety.gap_accepted`, along the 5-s merge profile). In the paper's mode it is
    always committed: the paper's planner tracks the target lane's centre from the start, with no
-   gap acceptance (and so no lane end as an obstacle);
+   gap acceptance (and so no lane end as an obstacle). While the gap is refused, the gap choice
+   (:mod:`povl.plan.gap_choice`) picks from the forecasts the gap of the target lane and the commit
+   time the EV goes for, and its approach speed becomes the target speed;
 2. picks the target slot and its centre line, the EV's lateral corridor, and during a lane change
    (and for ``cut_in_s`` after its centre enters the target lane) the lag limit, capped at the
    farthest the EV can reach (:func:`reachable_s`): a lag vehicle that closes in faster than the EV
@@ -34,11 +36,13 @@ All in the main carriageway's Frenet frame (``s`` along, ``d`` to the left [m]).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
+from povl.plan.gap_choice import GapPlan, later_commits
 from povl.plan.mpc import MPCParams, MPCPlanner, PlanResult
 from povl.plan.safety import (
     GapRule,
@@ -115,6 +119,8 @@ class PlannerOutput:
         signal_left: its left blinker is on (changing lanes, centre still in its own lane).
         gap_checked: the gap acceptance decided this step's ``committed`` (the EV in its own lane, not
             committed before, not just given up).
+        commit_in_s: [s] when the gap choice plans to commit (0: now; NaN: no gap was checked, or no
+            feasible manoeuvre).
     """
 
     result: PlanResult
@@ -124,6 +130,7 @@ class PlannerOutput:
     ev_slot: int
     signal_left: bool
     gap_checked: bool = False
+    commit_in_s: float = float("nan")
 
 
 def lane_end_s(road: RoadModel, ramp: str, ev_width: float, margin: float) -> float:
@@ -171,7 +178,9 @@ class MergePlanner:
         return time_in_lane_s(self._slots, self.params.mpc.dt)
 
     def plan(self, given: PlannerInput) -> PlannerOutput:
-        """Decide and plan one step from ``given``."""
+        """Decide and plan one step from ``given``; the result's ``plan_time_s`` is this whole call's wall
+        time (decision, gap choice, limits and the MPC)."""
+        start = time.perf_counter()
         p, road = self.params, self._require_road()
         mpc, vehicle, x = p.mpc, p.mpc.vehicle, given.state
         self._slots.append(int(road.slot_of(x[:1], x[2:3])[0]))
@@ -210,7 +219,14 @@ class MergePlanner:
             reach = reachable_s(x, given.previous_control, mpc)
             lag_short = float(np.max(lag - reach, initial=0.0))
             lag = np.minimum(lag, reach)
-        speed = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, target_slot, before_end, p.gap)
+        approach: GapPlan | None = None
+        if gap_checked and not committed and p.gap.choose_gap:
+            approach = later_commits(others, x, self._lane_speed(others, x), lead, p.gap, mpc, mpc.sigma_factor,
+                                     MERGE_SLOT + 1, band)
+        speed = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, target_slot, before_end, p.gap,
+                             approach.speed if approach is not None and approach.feasible else None)
+        commit_in_s = (0.0 if committed else approach.commit_step * mpc.dt
+                       if approach is not None and approach.feasible else np.nan) if gap_checked else np.nan
         near = np.hypot(others.s_now - x[0], others.d_now - x[2]) <= p.obstacle_range
         if mpc.safe:  # a vehicle behind is held off by the lag limit; its field only drew the EV back
             near &= others.s_now + 0.5 * others.length >= x[0] - 0.5 * vehicle.length
@@ -226,10 +242,17 @@ class MergePlanner:
             np.stack([others.length, others.width], axis=1)[field_rows], field_sigma[field_rows],
             road.main_path.curvature_at, lead, lag, changing, lanes,
         )
+        result = replace(result, plan_time_s=time.perf_counter() - start)
         self._last = result
         self._lag_short = max(lag_short, float(result.slack_m[1]))
         return PlannerOutput(result, committed, changing, target_slot, ev_slot,
-                             bool(changing and ev_slot <= MERGE_SLOT), gap_checked)
+                             bool(changing and ev_slot <= MERGE_SLOT), gap_checked, float(commit_in_s))
+
+    def _lane_speed(self, others: Others, state: NDArray[np.float64]) -> float:
+        """[m/s] the target lane's speed the merge moves towards (as the gap acceptance's)."""
+        gap = self.params.gap
+        return target_speed(others, float(state[0]), float(state[1]), self.params.mpc.vehicle.length, None,
+                            MERGE_SLOT + 1, None, gap)
 
     def _require_road(self) -> RoadModel:
         if self._road is None:

@@ -39,7 +39,7 @@ from povl.plan.field import FieldParams, lane_field, obstacle_scales, road_field
 from povl.plan.vehicle import VehicleParams, linearised, rk4_step
 
 FAR = 1.0e4  # position of an absent obstacle or constraint [m]
-PLANNER_VERSION = 11  # raised when the planner's behaviour changes, so that cached plans are redone
+PLANNER_VERSION = 12  # raised when the planner's behaviour changes, so that cached plans are redone
 MODES = ("safe", "paper")
 SOLVERS = ("ipopt", "sqp")
 
@@ -148,8 +148,9 @@ class PlanResult:
         failsafe: whether the fail-safe replaced the plan (a failed solve, or too much slack).
         slack_m: ``(3,)`` the largest slack on the leader, lag and road constraints [m] (0 in paper mode).
         cost: the objective at the solution (NaN when the solve failed).
-        solve_time_s: wall time of the solver [s]; plan_time_s: of the whole call (linearisation,
-            parameters, solve, fallback) [s].
+        solve_time_s: wall time of the solver [s]; plan_time_s: of the whole call [s] (here the MPC's:
+            linearisation, parameters, solve, fallback; from :meth:`MergePlanner.plan` the merge
+            planner's whole step: decision, gap choice, limits and the MPC).
     """
 
     control: NDArray[np.float64]

@@ -47,6 +47,13 @@ class GapRule:
         abort_lag_slack: [m] a lane change whose plan needs more lag slack than this while the EV's
             centre is still in its own lane is given up (the gap has closed); the gap acceptance then
             decides afresh.
+        choose_gap: while the gap is refused, choose the gap and commit time from the forecasts
+            (:mod:`povl.plan.gap_choice`) and approach it; False: hold the target lane's speed.
+        approach_accels: [m/s^2] the accelerations of the approach manoeuvres the gap choice checks.
+        accel_cost: [s/(m/s^2)^2] an approach acceleration ``a`` costs like a wait of ``accel_cost a^2``.
+        cross_s: [s] from the commit until the EV's centre is in the target lane (its own lane's
+            leader and end hold until then).
+        max_approach_speed: [m/s] the fastest approach.
     """
 
     merge_accel: float = 1.5
@@ -58,6 +65,11 @@ class GapRule:
     end_decel: float = 2.0
     end_margin: float = 2.0
     abort_lag_slack: float = 0.5
+    choose_gap: bool = True
+    approach_accels: tuple[float, ...] = (-3.0, -2.0, -1.0, 0.0, 1.0, 2.0)
+    accel_cost: float = 0.5
+    cross_s: float = 2.0
+    max_approach_speed: float = 36.0
 
 
 @dataclass
@@ -149,13 +161,15 @@ def gap_accepted(others: Others, ev_s: float, s_expected: NDArray[np.float64], e
 
 def target_speed(others: Others, ev_s: float, ev_speed: float, ev_length: float,
                  corridor: tuple[float, float] | None, target_slot: int, lane_end: float | None,
-                 rule: GapRule) -> float:
-    """Target speed [m/s]: the target lane's mean speed nearby (``free_speed`` if empty), capped by the
-    speed of the leader in ``corridor`` when it is within ``leader_window`` (``None``: no cap) and,
-    while the EV must stay on the acceleration lane, by the speed from which it stops at
-    ``end_decel`` before the lane's end."""
+                 rule: GapRule, desired: float | None = None) -> float:
+    """Target speed [m/s]: ``desired``, or (``None``) the target lane's mean speed nearby (``free_speed``
+    if empty), capped by the speed of the leader in ``corridor`` when it is within ``leader_window``
+    (``None``: no cap) and, while the EV must stay on the acceleration lane, by the speed from which it
+    stops at ``end_decel`` before the lane's end."""
     near = (others.slot[:, 0] == target_slot) & (np.abs(others.s_now - ev_s) <= rule.lane_speed_window)
     speed = float(others.speed[near, 0].mean()) if near.any() else rule.free_speed
+    if desired is not None:
+        speed = desired
     if corridor is None:
         return max(speed if lane_end is None else min(speed, _stopping_speed(ev_s, ev_length, lane_end, rule)), 0.0)
     lo, hi = corridor

@@ -11,7 +11,7 @@ from povl.closed_loop.params import ClosedLoopParams
 from povl.errors import PovlInputError
 from povl.plan.mpc import PLANNER_VERSION, MPCParams, SafetyParams
 
-WORLDS = ("replay", "sumo")
+WORLDS = ("replay", "sumo", "idm")
 SENSITIVITY_LEVELS_M = (0.5, 1.0, 2.0)  # GT displaced by these [m] in the study's sensitivity check
 
 
@@ -27,7 +27,8 @@ class StudyConfig:
             these start steps (5 Hz) after a merging vehicle's first acceleration-lane step.
         max_scenarios: at most this many scenarios, spread evenly over all of them (``None``: all).
         noise_levels: GT displaced by Gaussian noise of each of these [m] (the sensitivity check).
-        world: ``replay`` or ``sumo`` (:mod:`povl.closed_loop.sumo_world`; no ground truth there).
+        world: ``replay``, ``sumo`` (:mod:`povl.closed_loop.sumo_world`) or ``idm``
+            (:mod:`povl.closed_loop.idm_world`); no ground truth in the reactive two.
         log_steps: write every scenario's per-step log; figures: draw the study's figures.
         params: the closed loop's and planner's settings.
         margins: ``scaled``: the constraints keep ``kappa sigma``; ``calibrated``: ``kappa q sigma`` with each

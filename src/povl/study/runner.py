@@ -32,6 +32,7 @@ from tqdm import tqdm
 from povl.atomic import atomic_path, write_json_atomic, write_text_atomic
 from povl.closed_loop.forecaster_set import cv_error_scale, forecast_predictors, make_forecasters
 from povl.closed_loop.forked_runs import run_forecasters
+from povl.closed_loop.idm_world import IdmWorld, TrackTable
 from povl.closed_loop.margins import MarginTable, fit_margin_tables
 from povl.closed_loop.matched_noise import error_profile
 from povl.closed_loop.scenario_log import log_name
@@ -119,6 +120,7 @@ def _init_worker(config: StudyConfig, calibration: ForecastCalibration, log_dir:
         scenes={},
         world=config.world,
         worlds={},
+        tables={},
     )
 
 
@@ -132,15 +134,23 @@ def _scene(recording_id: int, road_key: int) -> RecordingScene:
 
 
 def _world(scene: RecordingScene, scenario: Scenario) -> World:
-    """The worker's world for ``scenario``: the replay of ``scene``, or its recording's SUMO co-simulation
-    (one at a time: libsumo runs one simulation per process)."""
+    """The worker's world for ``scenario``: the replay of ``scene``, its IDM world (the track table kept
+    per recording), or its recording's SUMO co-simulation (one at a time: libsumo runs one simulation
+    per process)."""
     if _WORKER["world"] == "replay":
         return ReplayWorld(scene)
+    vehicle = _WORKER["loop"].params.mpc.vehicle
+    if _WORKER["world"] == "idm":
+        tables: dict[tuple[int, int], TrackTable] = _WORKER["tables"]
+        key = (scenario.recording_id, scenario.road_key)
+        if key not in tables:
+            tables.clear()
+            tables[key] = TrackTable.of_scene(scene)
+        return IdmWorld(scene, (vehicle.length, vehicle.width), table=tables[key])
     worlds: dict[tuple[int, int], World] = _WORKER["worlds"]
     key = (scenario.recording_id, scenario.road_key)
     if key not in worlds:
         _close_worlds()
-        vehicle = _WORKER["loop"].params.mpc.vehicle
         worlds[key] = SumoWorld.of_record(scene, _WORKER["records"][scenario.recording_id],
                                           (vehicle.length, vehicle.width))
     return worlds[key]
@@ -216,8 +226,9 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
     """Run every scenario with every forecaster on ``workers`` processes (default: cores); write tables
     and figures to ``out_dir`` and the settings to ``out_dir/study.json``.
 
-    In the ``sumo`` world SUMO's drivers react to the EV (:mod:`povl.closed_loop.sumo_world`); there is
-    no ground truth there, so no GT forecasters. Each scenario's results are written to
+    In the ``sumo`` world SUMO's drivers react to the EV (:mod:`povl.closed_loop.sumo_world`), in the
+    ``idm`` world the recorded vehicles brake for it (:mod:`povl.closed_loop.idm_world`); there is no
+    ground truth in either, so no GT forecasters. Each scenario's results are written to
     ``out_dir/scenarios/`` as it finishes, so an interrupted study resumes where it stopped (with the
     same settings). With ``log_steps`` every scenario's per-step log goes to ``out_dir/log/``
     (:mod:`povl.closed_loop.log_archive`).

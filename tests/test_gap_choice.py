@@ -1,0 +1,71 @@
+"""The gap choice: which gap of the target lane the EV approaches, and when it commits."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from povl.plan import MergePlanner, MergePlannerParams
+from povl.plan.gap_choice import approach_profiles, later_commits
+from povl.plan.merge_planner import others_of, target_band
+from povl.plan.mpc import FAR
+from povl.plan.safety import merge_profile
+from povl.road import MERGE_SLOT
+from tests.test_merge_planner import LANE, planner_input, straight_road_with_acceleration_lane
+
+PARAMS = MergePlannerParams()
+ROAD = straight_road_with_acceleration_lane()
+NO_LEADER = np.full(PARAMS.mpc.horizon, FAR)
+
+
+def choose(state: np.ndarray, s: list[float], speed: float, lead: np.ndarray = NO_LEADER):
+    others = others_of(ROAD, planner_input(state, s, [LANE / 2] * len(s), speed), PARAMS.mpc.dt)
+    return later_commits(others, state, speed, lead, PARAMS.gap, PARAMS.mpc, 1.0, MERGE_SLOT + 1,
+                         target_band(ROAD, float(state[0])))
+
+
+def test_committing_at_once_is_the_gap_acceptance_s_merge_profile() -> None:
+    s, v = approach_profiles(10.0, 18.0, 25.0, np.array([-2.0, 2.0]), np.array([0, 0]), 1.5, 36.0, 0.2, 25)
+    expected = merge_profile(10.0, 18.0, 25.0, 1.5, 0.2, 25)
+    np.testing.assert_allclose(s, np.stack([expected, expected]))
+    s, v = approach_profiles(0.0, 20.0, 20.0, np.array([-2.0]), np.array([5]), 1.5, 36.0, 0.2, 25)
+    assert v[0, 4] == 18.0, "-2 m/s^2 for 1 s"
+    assert v[0, 5] > v[0, 4] and v[0, -1] == 20.0, "then back to the lane's speed at 1.5 m/s^2"
+
+
+def test_a_car_beside_the_ev_with_room_behind_it_makes_the_ev_drop_back() -> None:
+    state = np.array([60.0, 22.0, -LANE / 2, 0.0, 0.0, 0.0])
+    plan = choose(state, [62.0, -20.0], 22.0)
+    assert plan.feasible and plan.commit_step > 0
+    assert plan.accel < 0.0 and plan.speed < 22.0
+
+
+def test_a_slower_car_beside_the_ev_with_room_ahead_makes_it_move_ahead() -> None:
+    state = np.array([60.0, 22.0, -LANE / 2, 0.0, 0.0, 0.0])
+    plan = choose(state, [58.0, 0.0], 18.0)  # lane 1 at 18 m/s; nothing ahead
+    assert plan.feasible and plan.accel > 0.0 and plan.speed > 22.0
+
+
+def test_a_slow_leader_on_the_ev_s_own_lane_rules_out_moving_ahead() -> None:
+    state = np.array([60.0, 22.0, -LANE / 2, 0.0, 0.0, 0.0])
+    dt, horizon = PARAMS.mpc.dt, PARAMS.mpc.horizon
+    lead = 80.0 + 15.0 * dt * np.arange(1, horizon + 1)  # its rear 20 m ahead, at 15 m/s
+    plan = choose(state, [58.0, 0.0], 18.0, lead=lead)
+    assert not plan.feasible or plan.accel <= 0.0
+
+
+def test_a_platoon_with_no_gap_leaves_no_manoeuvre() -> None:
+    state = np.array([60.0, 22.0, -LANE / 2, 0.0, 0.0, 0.0])
+    plan = choose(state, [float(s) for s in np.arange(-140.0, 260.0, 14.0)], 22.0)
+    assert not plan.feasible and plan.commit_step == -1
+
+
+def test_the_planner_reports_when_it_plans_to_commit() -> None:
+    planner = MergePlanner(PARAMS)
+    planner.reset(ROAD, "entry-1")
+    state = np.array([60.0, 22.0, -LANE / 2, 0.0, 0.0, 0.0])
+    waiting = planner.plan(planner_input(state, [62.0, -20.0], [LANE / 2] * 2, 22.0))
+    assert waiting.gap_checked and not waiting.committed and waiting.commit_in_s > 0.0
+    assert waiting.result.control[0] < 0.0, "it brakes towards the gap behind"
+    planner.reset(ROAD, "entry-1")
+    now = planner.plan(planner_input(state, [], [], 22.0))
+    assert now.committed and now.commit_in_s == 0.0
