@@ -7,7 +7,8 @@ in the target lane, for TET and TIT), the nearest such vehicle's distance to the
 trajectory, whether the EV's centre left the road, and the step's gap decision beside an oracle's
 given the true futures (:mod:`povl.closed_loop.decisions`). Per scenario: the merge and
 its step, the commit step and whether a relevant vehicle had been observed only recently then, the
-lag vehicle's time gap at the start, and what the recorded driver did in the same steps.
+lag vehicle's time gap at the start, what the recorded driver did in the same steps, and the lag
+vehicle's side of the merge (:mod:`povl.closed_loop.merge_interaction`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from numpy.typing import NDArray
 
 from povl.closed_loop.collisions import at_fault, box_corners, boxes_overlap
 from povl.closed_loop.decisions import gap_decisions
+from povl.closed_loop.merge_interaction import merge_interaction
 from povl.closed_loop.params import ClosedLoopParams
 from povl.closed_loop.safety_measures import distance_to_polyline, inverse_ttc, time_to_collision
 from povl.closed_loop.scenario_log import ScenarioLog
@@ -66,6 +68,9 @@ class ScenarioTrace:
             oracle's on the same state (:class:`~povl.closed_loop.decisions.GapDecisions`).
         conflict_ttc: ``(K,)`` smallest time to collision [s] after the step over the nearby vehicles
             ahead of the EV or in the target lane (inf: none within the bound); TET and TIT count it.
+        lag_decel_max, lag_drac_max, merge_pet_s: the lag vehicle's side of the merge, its largest
+            deceleration and DRAC [m/s^2] and the post-encroachment time [s]
+            (:mod:`povl.closed_loop.merge_interaction`; NaN: no merge, or no lag vehicle).
     """
 
     scenario: Scenario
@@ -103,6 +108,9 @@ class ScenarioTrace:
     oracle_accepted: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
     conflict_ttc: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     plan_distance_max: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    lag_decel_max: float = np.nan
+    lag_drac_max: float = np.nan
+    merge_pet_s: float = np.nan
 
 
 def ego_velocity(state: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -147,6 +155,7 @@ def trace_of(log: ScenarioLog, scene: RecordingScene, params: ClosedLoopParams, 
     lag_gap = np.inf if first is None else _lag_gap_s(road, first.perceived, float(states[0, 0]),
                                                       params.mpc.vehicle.length)
     decisions = gap_decisions(log, scene, params.planner())
+    interaction = merge_interaction(log, road, params.mpc.vehicle.length, dt)
     return ScenarioTrace(
         log.scenario, log.forecaster, states, log.controls,
         np.array([r.solved for r in results], bool), np.array([r.failsafe for r in results], bool),
@@ -161,7 +170,7 @@ def trace_of(log: ScenarioLog, scene: RecordingScene, params: ClosedLoopParams, 
         np.array(ttc), np.array([d[0] for d in distance]), commit_step, bool(recent), lag_gap, log.world,
         np.array([r.planned.committed for r in log.steps], bool), decisions.checked, decisions.accepted,
         decisions.oracle_known, decisions.oracle_accepted, np.array(conflict_ttc),
-        np.array([d[1] for d in distance]),
+        np.array([d[1] for d in distance]), interaction.lag_decel_max, interaction.lag_drac_max, interaction.pet_s,
     )
 
 

@@ -40,6 +40,7 @@ def summarise_trace(trace: ScenarioTrace, dt: float, ttc_horizon_s: float) -> di
         "speed": trace.states[1:, 1], "committed": trace.committed, "gap_checked": trace.gap_checked,
         "accepted": trace.accepted, "oracle_known": trace.oracle_known, "oracle_accepted": trace.oracle_accepted,
         "conflict_ttc_s": trace.conflict_ttc, "plan_distance_max_m": trace.plan_distance_max,
+        "lag_decel_max": trace.lag_decel_max, "lag_drac_max": trace.lag_drac_max, "merge_pet_s": trace.merge_pet_s,
     }
 
 
@@ -101,6 +102,8 @@ def _closed_loop_metrics(r: dict[str, Any]) -> dict[str, Any]:
         "distance_m": float(r["distance_m"]), "commit_step": int(r["commit_step"]),
         "recently_observed": bool(r["recently_observed"]), "lag_gap_s": float(r["lag_gap_s"]),
         "lag_stratum": lag_stratum(float(r["lag_gap_s"])), "recorded_merge_step": int(r["recorded_merge_step"]),
+        # the lag vehicle's side of the merge (results stored before it was measured have none)
+        **{name: float(r.get(name, np.nan)) for name in ("lag_decel_max", "lag_drac_max", "merge_pet_s")},
         **_decision_metrics(r),
     }
 
