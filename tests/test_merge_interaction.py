@@ -33,3 +33,23 @@ def test_a_merge_in_front_of_a_lag_vehicle_is_measured_and_no_merge_is_not(test_
             assert got.lag_drac_max >= 0.0 and got.lag_decel_max >= 0.0
             measured += 1
     assert measured >= 1, "some EV merges in front of a lag vehicle"
+
+
+def test_an_ev_that_never_merges_costs_more_than_one_that_does(test_scene: RecordingScene) -> None:
+    from povl.closed_loop.executed_cost import executed_cost
+    from tests.test_gap_decisions import DoubtfulGroundTruth
+
+    loop = ClosedLoop()
+    params = loop.params
+    for scenario in find_scenarios(test_scene, (0,))[:6]:
+        merged = loop.run_log(test_scene, scenario, GroundTruthForecaster(25))
+        states = np.asarray(merged.states)[1:]
+        if not (test_scene.road.slot_of(states[:, 0], states[:, 2]) > MERGE_SLOT).any():
+            continue
+        stayed = loop.run_log(test_scene, scenario, DoubtfulGroundTruth(25))
+        costs = [executed_cost(log, test_scene, params.mpc, params.obstacle_range, params.gap.free_speed)
+                 for log in (merged, stayed)]
+        assert np.isfinite(costs).all() and costs[0] >= 0.0
+        assert costs[1] > costs[0], "keeping off main lane 1 costs its tracking term"
+        return
+    raise AssertionError("no scenario in which GT merges")

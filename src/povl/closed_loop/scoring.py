@@ -8,7 +8,8 @@ trajectory, whether the EV's centre left the road, and the step's gap decision b
 given the true futures (:mod:`povl.closed_loop.decisions`). Per scenario: the merge and
 its step, the commit step and whether a relevant vehicle had been observed only recently then, the
 lag vehicle's time gap at the start, what the recorded driver did in the same steps, and the lag
-vehicle's side of the merge (:mod:`povl.closed_loop.merge_interaction`).
+vehicle's side of the merge (:mod:`povl.closed_loop.merge_interaction`), and the paper's objective
+of the executed run (:mod:`povl.closed_loop.executed_cost`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from numpy.typing import NDArray
 
 from povl.closed_loop.collisions import at_fault, box_corners, boxes_overlap
 from povl.closed_loop.decisions import gap_decisions
+from povl.closed_loop.executed_cost import executed_cost
 from povl.closed_loop.merge_interaction import merge_interaction
 from povl.closed_loop.params import ClosedLoopParams
 from povl.closed_loop.safety_measures import distance_to_polyline, inverse_ttc, time_to_collision
@@ -71,6 +73,8 @@ class ScenarioTrace:
         lag_decel_max, lag_drac_max, merge_pet_s: the lag vehicle's side of the merge, its largest
             deceleration and DRAC [m/s^2] and the post-encroachment time [s]
             (:mod:`povl.closed_loop.merge_interaction`; NaN: no merge, or no lag vehicle).
+        executed_cost: the paper's objective of the executed trajectory against where the others
+            really were, per step (:mod:`povl.closed_loop.executed_cost`; minus GT's: the regret).
     """
 
     scenario: Scenario
@@ -111,6 +115,7 @@ class ScenarioTrace:
     lag_decel_max: float = np.nan
     lag_drac_max: float = np.nan
     merge_pet_s: float = np.nan
+    executed_cost: float = np.nan
 
 
 def ego_velocity(state: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -171,6 +176,7 @@ def trace_of(log: ScenarioLog, scene: RecordingScene, params: ClosedLoopParams, 
         np.array([r.planned.committed for r in log.steps], bool), decisions.checked, decisions.accepted,
         decisions.oracle_known, decisions.oracle_accepted, np.array(conflict_ttc),
         np.array([d[1] for d in distance]), interaction.lag_decel_max, interaction.lag_drac_max, interaction.pet_s,
+        executed_cost(log, scene, params.mpc, params.obstacle_range, params.gap.free_speed),
     )
 
 

@@ -16,7 +16,8 @@ from povl.closed_loop.world import Snapshot
 from povl.data.vehicle_states import VehicleStates
 
 SCALARS = ("forecaster", "merged", "merge_step", "recorded_merged", "density", "commit_step", "recently_observed",
-           "lag_gap_s", "world", "lag_decel_max", "lag_drac_max", "merge_pet_s")
+           "lag_gap_s", "world", "lag_decel_max", "lag_drac_max", "merge_pet_s",
+           "executed_cost")
 PER_STEP_LISTS = ("plans", "predictions", "perceived")
 SNAPSHOT_ARRAYS = ("s", "d", "vs", "vd", "rows")
 STATE_ARRAYS = ("track_id", "kinematics", "length", "width", "lanelet_id")

@@ -47,7 +47,8 @@ PAIRED_METRICS = (("decision_error_rate", "gap decision error rate"), ("unsafe_a
                   ("mean_jerk", "mean |jerk| [m/s³]"),
                   ("lag_decel_max", "lag vehicle's largest deceleration [m/s²] (both merged)"),
                   ("lag_drac_max", "lag vehicle's largest DRAC [m/s²] (both merged)"),
-                  ("merge_pet_s", "PET at the merge [s] (both merged)"))
+                  ("merge_pet_s", "PET at the merge [s] (both merged)"),
+                  ("executed_cost", "executed cost per step (paper objective; the regret's difference)"))
 LAG_GAP_BINS_S = (1.0, 2.0)
 SENSITIVITY_METRICS = ("decision_error_rate", "at_fault", "min_ttc_s")
 SELF_CHECK_METRICS = ("decision_error_rate", "merge_time_s", "merged", "tet_s", "at_fault")

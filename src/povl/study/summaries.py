@@ -41,6 +41,7 @@ def summarise_trace(trace: ScenarioTrace, dt: float, ttc_horizon_s: float) -> di
         "accepted": trace.accepted, "oracle_known": trace.oracle_known, "oracle_accepted": trace.oracle_accepted,
         "conflict_ttc_s": trace.conflict_ttc, "plan_distance_max_m": trace.plan_distance_max,
         "lag_decel_max": trace.lag_decel_max, "lag_drac_max": trace.lag_drac_max, "merge_pet_s": trace.merge_pet_s,
+        "executed_cost": trace.executed_cost,
     }
 
 
@@ -103,7 +104,8 @@ def _closed_loop_metrics(r: dict[str, Any]) -> dict[str, Any]:
         "recently_observed": bool(r["recently_observed"]), "lag_gap_s": float(r["lag_gap_s"]),
         "lag_stratum": lag_stratum(float(r["lag_gap_s"])), "recorded_merge_step": int(r["recorded_merge_step"]),
         # the lag vehicle's side of the merge (results stored before it was measured have none)
-        **{name: float(r.get(name, np.nan)) for name in ("lag_decel_max", "lag_drac_max", "merge_pet_s")},
+        **{name: float(r.get(name, np.nan)) for name in ("lag_decel_max", "lag_drac_max", "merge_pet_s",
+                                                         "executed_cost")},
         **_decision_metrics(r),
     }
 
