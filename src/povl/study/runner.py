@@ -102,6 +102,9 @@ def forecast_calibration(config: StudyConfig) -> ForecastCalibration:
     return ForecastCalibration(cv_sigma, margins, profiles)  # type: ignore[arg-type]
 
 
+PAIRS = (("CV", "POVL"), ("CV", "FL"), ("FL", "POVL"))  # the paired comparisons, where both ran
+
+
 def _init_worker(config: StudyConfig, calibration: ForecastCalibration, log_dir: str | None) -> None:
     import torch
 
@@ -282,7 +285,8 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
         "table_ii_paper": table_ii(steps, names, paper_protocol=True),
         "summary": summary_table(steps, outcomes, names),
         "closed_loop": outcome_table(outcomes, steps, names),
-        "paired": {f"CV-{other}": paired_table(outcomes, "CV", other) for other in ("POVL", "FL") if other in names},
+        "paired": {f"{first}-{second}": paired_table(outcomes, first, second)
+                   for first, second in PAIRS if {first, second} <= set(names)},
         "merges_by_density": merge_table(outcomes, names),
         "params": asdict(config.params),
         "margins": config.margins,
