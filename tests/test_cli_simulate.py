@@ -61,7 +61,8 @@ def test_simulate_drives_a_recording_with_the_calibrated_population(tmp_path: Pa
     (record,) = manifest["config"]["recordings"]
     assert record["recording_id"] == 81 and (out / "data" / "81_tracks.csv").is_file()
     assert TrafficSpec.from_json(record["traffic"]).drivers == CALIBRATED_DRIVERS
-    for bad in (["--wide", "1", "--drivers", "calibrated"], ["--id-offset", "90"]):
+    for bad in (["--wide", "1", "--drivers", "calibrated"], ["--id-offset", "90"],
+                ["--site", "exit", "--seed-offset", "7000"], ["--wide", "2", "--seed-offset", "1"]):
         refused = run_povl("simulate", *bad, "--out", str(tmp_path / "refused"))
         assert refused.returncode == 2 and "Traceback" not in refused.stderr
         assert not (tmp_path / "refused").exists()
