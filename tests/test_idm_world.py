@@ -105,3 +105,24 @@ def test_a_closed_loop_in_the_idm_world_is_judged_on_the_futures_it_realised(
     assert trace.world == "idm"
     decisions = gap_decisions(log, scene, loop.params.planner())
     assert decisions.checked.any() and decisions.oracle_known.any(), "the oracle sees the realised futures"
+
+
+def test_a_vehicle_brakes_for_the_rear_corner_of_an_ev_pulling_out_at_an_angle(
+        scene: RecordingScene, scenario: Scenario) -> None:
+    # the EV's centre clear of the follower's lane, its heading 0.3 rad: only its turned box reaches in
+    idm = IdmWorld(scene, EV_SIZE)
+    idm.reset(scenario, 0)
+    now = idm.others()
+    moving = np.flatnonzero((now.vs > 15.0) & (np.abs(now.d) < 6.0))
+    follower = moving[np.argmin(now.s[moving])]
+    track = int(now.track_id[follower])
+    offset = 0.5 * (now.width[follower] + EV_SIZE[1]) + 0.3
+    ev = np.array([now.s[follower] + 40.0, 0.0, now.d[follower] + offset, 0.0, 0.3, 0.0])
+    path = np.repeat(ev[None], POINTS, axis=0)
+    for _ in range(40):
+        idm.advance(path)
+        them = idm.others()
+        mine = np.flatnonzero(them.track_id == track)
+        if len(mine):
+            assert them.s[mine[0]] + 0.5 * them.length[mine[0]] < ev[0], "it stops short of the EV's rear"
+    assert len(mine) and them.vs[mine[0]] < 0.5

@@ -43,6 +43,7 @@ from povl.closed_loop.scenarios import RecordingScene, Scenario
 from povl.closed_loop.world import NO_ROW, Snapshot, initial_state
 from povl.data.vehicle_states import VehicleStates
 
+IDM_WORLD_VERSION = 2  # raised when the world's behaviour changes, so that stored results are redone
 REACTION_MPS2 = 1e-3  # [m/s^2] a reaction weaker than this leaves a vehicle attached to its recording
 
 
@@ -239,10 +240,13 @@ class IdmWorld:
         d = self._lateral(d_rec)[live]
         attached = self.attached[live]
         ev_speed = float(self._ev[1] * np.cos(self._ev[4]))
+        # the EV's lateral extent along the road: its box turned by its heading (a slow EV pulling
+        # out at an angle sweeps its rear corner into the lane it leaves)
+        ev_extent = self.ev_length * abs(np.sin(self._ev[4])) + self.ev_width * abs(np.cos(self._ev[4]))
         # the situation now: the EV and every active vehicle
         now_gap, now_v = _leaders(s, d, length, width, np.concatenate([[self._ev[0]], s]),
                                   np.concatenate([[self._ev[2]], d]), np.concatenate([[ev_speed], v]),
-                                  np.concatenate([[self.ev_length], length]), np.concatenate([[self.ev_width], width]),
+                                  np.concatenate([[self.ev_length], length]), np.concatenate([[ev_extent], width]),
                                   np.arange(len(live)) + 1, p.lateral_margin)
         desired = np.maximum(np.nan_to_num(v_rec[live], nan=v), 1.0)
         a_now = _idm(p, v, desired, now_gap, now_v)

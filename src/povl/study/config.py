@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from povl.closed_loop.idm_world import IDM_WORLD_VERSION
 from povl.closed_loop.margins import MARGIN_MODES
 from povl.closed_loop.params import ClosedLoopParams
 from povl.errors import PovlInputError
@@ -93,6 +94,7 @@ class StudyConfig:
             "offsets": None if self.start_offsets is None else list(self.start_offsets),
             "planner": PLANNER_VERSION, "data": [r["key"] for r in manifest["recordings"]],
             **({"world": self.world} if self.world != "replay" else {}),  # replay results predate worlds
+            **({"idm_world": IDM_WORLD_VERSION} if self.world == "idm" else {}),
             **({"margins": self.margins} if self.margins != "scaled" else {}),
             **({"self_check": True} if self.self_check else {}),
         }
