@@ -33,7 +33,7 @@ recording's 5-Hz steps, with the recording's frame for the kinematics the percep
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -43,7 +43,7 @@ from povl.closed_loop.scenarios import RecordingScene, Scenario
 from povl.closed_loop.world import NO_ROW, Snapshot, initial_state
 from povl.data.vehicle_states import VehicleStates
 
-IDM_WORLD_VERSION = 2  # raised when the world's behaviour changes, so that stored results are redone
+IDM_WORLD_VERSION = 3  # raised when the world's behaviour changes, so that stored results are redone
 REACTION_MPS2 = 1e-3  # [m/s^2] a reaction weaker than this leaves a vehicle attached to its recording
 
 
@@ -144,8 +144,11 @@ class IdmWorld:
     def others(self) -> Snapshot:
         rows = self.scene.rows_at(self.step)
         if not self._live:
-            return Snapshot.of_rows(self.scene, rows[self.scene.track_id[rows] != self._current().track_id])
-        return self._snapshot()
+            seen = Snapshot.of_rows(self.scene, rows[self.scene.track_id[rows] != self._current().track_id])
+        else:
+            seen = self._snapshot()
+        # a reactive world: no vehicle's recorded future is its future (no ground truth)
+        return replace(seen, rows=np.full(len(seen), NO_ROW, np.int64))
 
     def replaced(self) -> NDArray[np.float64]:
         scenario = self._current()
@@ -190,14 +193,22 @@ class IdmWorld:
         """``(U,)`` recorded position ``s``, ``d`` [m], speed [m/s] and acceleration [m/s^2] at fractional
         step index ``t``, linear between the steps (NaN where the track has no row there)."""
         tab, last = self.table, len(self.table.s) - 1
-        lo = min(int(np.floor(t)), last)
-        hi, w = min(lo + 1, last), t - lo
+        lo = min(int(np.floor(t + 1e-9)), last)  # a sub-step's time lands a rounding error below its step
+        hi, w = min(lo + 1, last), max(t - lo, 0.0)
 
         def at(values: NDArray[np.float64]) -> NDArray[np.float64]:
             a, b = values[lo], values[hi]
             return np.where(np.isfinite(b), (1.0 - w) * a + w * b, a) if w > 0 else a
 
         return at(tab.s), at(tab.d), at(tab.speed), tab.accel[lo]
+
+    def _recorded_heading(self, t: float) -> float:
+        """[rad] the replaced vehicle's recorded heading relative to the road at fractional step index ``t``
+        (from its main-frame velocity; 0 where it has no row)."""
+        row = int(self.table.row[min(int(np.floor(t + 1e-9)), len(self.table.row) - 1), self._replaced])
+        if row < 0:
+            return 0.0
+        return float(np.arctan2(self.scene.vd[row], max(float(self.scene.vs[row]), 0.1)))
 
     def _enter(self, t: int) -> None:
         """Tracks whose recording holds a row at step index ``t`` and that are not active yet enter, attached."""
@@ -257,12 +268,21 @@ class IdmWorld:
         self_col = np.where((self_col < len(rec)) & (rec[np.minimum(self_col, len(rec) - 1)] == live), self_col, -1)
         mine_s, mine_d = np.nan_to_num(s_rec[live]), np.where(np.isfinite(d_rec[live]), d_rec[live], d)
         mine_v = np.nan_to_num(v_rec[live], nan=v)
+        # the replaced vehicle had the EV's size then, turned by its recorded heading, so that an EV on
+        # its recording meets the situation the recording had
+        rec_length, rec_width = self.length[rec].copy(), self.width[rec].copy()
+        replaced = np.flatnonzero(rec == self._replaced)
+        if len(replaced):
+            heading = self._recorded_heading(before)
+            rec_length[replaced] = self.ev_length
+            rec_width[replaced] = self.ev_length * abs(np.sin(heading)) + self.ev_width * abs(np.cos(heading))
         rec_gap, rec_v = _leaders(mine_s, mine_d, length, width, s_rec[rec], d_rec[rec], v_rec[rec],
-                                  self.length[rec], self.width[rec], self_col, p.lateral_margin)
+                                  rec_length, rec_width, self_col, p.lateral_margin)
         a_then = _idm(p, mine_v, desired, rec_gap, rec_v)
         reaction = np.minimum(a_now - a_then, 0.0)
         pull = p.track_s * (np.nan_to_num(s_rec[live]) - s) + p.track_v * (np.nan_to_num(v_rec[live]) - v)
         a_known = np.nan_to_num(a_rec[live]) + np.where(attached, 0.0, np.minimum(pull, p.max_accel)) + reaction
+        a_known = np.where(attached, a_known, np.minimum(a_known, a_now))  # no catching up into what is ahead
         a_unknown = np.minimum(np.minimum(p.track_v * (desired - v), p.max_accel), a_now)
         a = np.clip(np.where(known, a_known, a_unknown), -p.max_decel, None)
         reacting = reaction < -REACTION_MPS2

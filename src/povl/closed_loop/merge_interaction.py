@@ -65,7 +65,8 @@ def merge_interaction(log: ScenarioLog, road: RoadModel, ev_length: float, dt: f
     first = max(merge - round(BEFORE_MERGE_S / dt), 0)
     decel = -np.diff(v_lag[first:]) / dt
     lag_decel = float(np.nanmax(decel, initial=0.0)) if np.isfinite(decel).any() else 0.0
-    ev_speed = np.diff(states[:, 0]) / dt  # (K,) over each step
+    after_step = states[1:]  # (K, 6): the EV after each step, when the lag vehicle's speed is read too
+    ev_speed = after_step[:, 1] * np.cos(after_step[:, 4]) - after_step[:, 3] * np.sin(after_step[:, 4])
     gap = states[1:, 0] - s_lag - 0.5 * (ev_length + lag_length)
     closing = v_lag - ev_speed
     mask = (np.arange(len(gap)) >= merge) & (gap > 0) & (closing > 0) & np.isfinite(gap)

@@ -16,8 +16,9 @@ stops short of the lane's end. Of the feasible ones the cheapest is chosen: ``t_
 * otherwise the chosen manoeuvre's speed at its commit becomes the MPC's target speed, so that the
   EV drops back behind a vehicle beside it or moves ahead of one, towards the gap the forecasts say
   will open, instead of holding the lane's speed alongside a closed one;
-* no feasible manoeuvre: the EV keeps the target lane's speed (capped by its leader and the lane's
-  end) and waits.
+* no feasible manoeuvre: the EV keeps the target speed it has without the gap choice (the mean
+  speed of its own lane's vehicles nearby, ``free_speed`` with none, capped by its leader and the
+  lane's end) and waits.
 
 The candidates' commit steps stop where less than ``cross_s`` of the horizon would be left to check
 them; a commit planned later is re-chosen as the horizon moves on.

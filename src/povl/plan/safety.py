@@ -48,7 +48,7 @@ class GapRule:
             centre is still in its own lane is given up (the gap has closed); the gap acceptance then
             decides afresh.
         choose_gap: while the gap is refused, choose the gap and commit time from the forecasts
-            (:mod:`povl.plan.gap_choice`) and approach it; False: hold the target lane's speed.
+            (:mod:`povl.plan.gap_choice`) and approach it; False: keep the target speed of its lane.
         approach_accels: [m/s^2] the accelerations of the approach manoeuvres the gap choice checks.
         accel_cost: [s/(m/s^2)^2] an approach acceleration ``a`` costs like a wait of ``accel_cost a^2``.
         cross_s: [s] from the commit until the EV's centre is in the target lane (its own lane's
