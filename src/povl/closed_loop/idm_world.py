@@ -34,13 +34,12 @@ recording's 5-Hz steps, with the recording's frame for the kinematics the percep
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from povl.closed_loop.scenarios import RecordingScene, Scenario
-from povl.closed_loop.world import NO_ROW, Snapshot, initial_state
+from povl.closed_loop.world import NO_ROW, ReplayWorld, Snapshot
 from povl.data.vehicle_states import VehicleStates
 
 IDM_WORLD_VERSION = 3  # raised when the world's behaviour changes, so that stored results are redone
@@ -108,8 +107,11 @@ class TrackTable:
         return cls(ids, row, s, np.where(present, scene.d[row], np.nan), speed, np.nan_to_num(accel), scene.first_step)
 
 
-class IdmWorld:
-    """The recording's vehicles on their recorded paths, braking with the IDM for the EV (module docstring)."""
+class IdmWorld(ReplayWorld):
+    """The recording's vehicles on their recorded paths, braking with the IDM for the EV (module docstring).
+
+    Until the scenario's start it is the replay (warm-up, the replaced vehicle, the EV's start state);
+    from then on its own vehicles move."""
 
     name = "idm"
     reactive = True
@@ -117,7 +119,8 @@ class IdmWorld:
 
     def __init__(self, scene: RecordingScene, ev_size: tuple[float, float], params: IdmParams | None = None,
                  table: TrackTable | None = None) -> None:
-        self.scene, self.params = scene, params or IdmParams()
+        super().__init__(scene)
+        self.params = params or IdmParams()
         self.table = table or TrackTable.of_scene(scene)
         self.ev_length, self.ev_width = ev_size
         u = len(self.table.track_id)
@@ -126,8 +129,6 @@ class IdmWorld:
         self.length, self.width = scene.length[size_row], scene.width[size_row]
         finite = np.isfinite(self.table.s)
         self.path_end = np.where(finite.any(axis=0), np.nanmax(np.where(finite, self.table.s, -np.inf), axis=0), 0.0)
-        self._scenario: Scenario | None = None
-        self.step = 0
         self._live = False
         self.s, self.v, self.a = np.zeros(u), np.zeros(u), np.zeros(u)
         self.active, self.attached, self.left = (np.zeros(u, bool) for _ in range(3))
@@ -135,27 +136,15 @@ class IdmWorld:
         self._ev: NDArray[np.float64] | None = None
 
     def reset(self, scenario: Scenario, history: int) -> None:
-        self._scenario = scenario
-        self.step = scenario.start_step - history
+        super().reset(scenario, history)
         self._live = False
         self._ev = None
         self._replaced = int(np.searchsorted(self.table.track_id, scenario.track_id))
 
     def others(self) -> Snapshot:
-        rows = self.scene.rows_at(self.step)
-        if not self._live:
-            seen = Snapshot.of_rows(self.scene, rows[self.scene.track_id[rows] != self._current().track_id])
-        else:
-            seen = self._snapshot()
+        seen = self._snapshot() if self._live else super().others()
         # a reactive world: no vehicle's recorded future is its future (no ground truth)
         return replace(seen, rows=np.full(len(seen), NO_ROW, np.int64))
-
-    def replaced(self) -> NDArray[np.float64]:
-        scenario = self._current()
-        return self.scene.kinematics[scenario.start_row - (scenario.start_step - self.step)]
-
-    def ev_start(self) -> NDArray[np.float64]:
-        return initial_state(self.scene, self._current().start_row)
 
     def advance(self, ev_states: NDArray[np.float64] | None, signal: int = 0) -> None:
         if ev_states is None:
@@ -171,20 +160,6 @@ class IdmWorld:
             self._substep(ev, self.scene.dt / n, self._index(self.step) + (j + 1) / n)
         self.step += 1
         self._enter(self._index(self.step))
-
-    def close(self) -> None:
-        pass
-
-    def carried(self) -> dict[str, Any]:
-        return {}
-
-    def carry(self, carried: dict[str, Any]) -> None:
-        pass
-
-    def _current(self) -> Scenario:
-        if self._scenario is None:
-            raise RuntimeError("reset() the world before stepping it")
-        return self._scenario
 
     def _index(self, step: int) -> int:
         return step - self.table.first_step
