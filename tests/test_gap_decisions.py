@@ -91,7 +91,7 @@ def test_the_scenario_table_counts_decisions_and_conflict_times(scene: Recording
     traces = [trace_of(log, scene, params) for log in gt_logs]
     for t in traces:
         assert (t.conflict_ttc >= t.ttc).all(), "the conflict TTC looks at a subset of the nearby vehicles"
-    table = scenario_table([summarise_trace(t, 0.2, 5.0) for t in traces])
+    table = scenario_table([summarise_trace(t, 0.2, 5.0, False) for t in traces])
     assert (table["unsafe_accepts"] == 0).all() and (table["lost_chances"] == 0).all()
     assert (table["gap_checks"] > 0).any()
     assert ((table["tet_s"] >= 0) & (table["tit_s2"] >= 0) & (table["tit_s2"] <= 3.0 * table["tet_s"] + 1e-9)).all()

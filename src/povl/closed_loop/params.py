@@ -23,7 +23,9 @@ class ClosedLoopParams:
         ittc_range: centre distance [m] within which a vehicle is nearby: it counts for the step's iTTC,
             TTC and distance to the planned trajectory.
         ttc_horizon_s: how far ahead [s] a time to collision is looked for.
-        recent_s: a relevant vehicle observed for less than this [s] at the EV's commit is recent.
+        recent_s, recent_within_m: a scenario is recently observed when, in the replaced vehicle's
+            recorded decision window, a relevant vehicle within ``recent_within_m`` [m] had been
+            perceived for less than ``recent_s`` [s] (:mod:`povl.closed_loop.recency`).
         occlusion: the EV does not perceive vehicles hidden behind others (:mod:`povl.closed_loop.occlusion`).
         gap: gap acceptance and target speed; fault: the collision fault rule (its ``cut_in_s`` is
             also how long after entering the target lane the planner keeps the lag limit).
@@ -35,7 +37,8 @@ class ClosedLoopParams:
     obstacle_range: float = 80.0
     ittc_range: float = 50.0
     ttc_horizon_s: float = 5.0
-    recent_s: float = 2.0
+    recent_s: float = 3.0
+    recent_within_m: float = 40.0
     occlusion: bool = False
     gap: GapRule = field(default_factory=GapRule)
     fault: FaultRule = field(default_factory=FaultRule)

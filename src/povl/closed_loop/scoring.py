@@ -6,7 +6,7 @@ time to collision over the vehicles within ``ittc_range`` (and over those of the
 in the target lane, for TET and TIT), the nearest such vehicle's distance to the step's planned
 trajectory, whether the EV's centre left the road, and the step's gap decision beside an oracle's
 given the true futures (:mod:`povl.closed_loop.decisions`). Per scenario: the merge and
-its step, the commit step and whether a relevant vehicle had been observed only recently then, the
+its step, the commit step, the
 lag vehicle's time gap at the start, what the recorded driver did in the same steps, and the lag
 vehicle's side of the merge (:mod:`povl.closed_loop.merge_interaction`), and the paper's objective
 of the executed run (:mod:`povl.closed_loop.executed_cost`).
@@ -61,8 +61,6 @@ class ScenarioTrace:
         plan_distance: ``(K,)`` distance [m] of the nearest nearby vehicle to the step's planned trajectory.
         plan_distance_max: ``(K,)`` that of the farthest nearby vehicle (the paper's binning; inf: none).
         commit_step: the step at which the EV committed to the target lane (-1: never).
-        recently_observed: at that step a relevant vehicle (own-lane leader, target-lane leader or lag
-            vehicle) had been observed for less than ``recent_s``.
         lag_gap_s: time gap [s] of main lane 1's nearest vehicle behind the EV at the start (inf: none).
         world: the world's name (``replay``, ``sumo``).
         committed: ``(K,)`` the EV was committed to the target lane at the step.
@@ -102,7 +100,6 @@ class ScenarioTrace:
     ttc: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     plan_distance: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     commit_step: int = -1
-    recently_observed: bool = False
     lag_gap_s: float = np.inf
     world: str = "replay"
     committed: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
@@ -155,7 +152,6 @@ def trace_of(log: ScenarioLog, scene: RecordingScene, params: ClosedLoopParams, 
     in_main = slots[1:] > MERGE_SLOT
     committed = [k for k, r in enumerate(log.steps) if r.planned.committed]
     commit_step = committed[0] if committed else -1
-    recent = commit_step >= 0 and _recently_observed(params, road, log, commit_step)
     first = log.steps[0] if log.steps else None
     lag_gap = np.inf if first is None else _lag_gap_s(road, first.perceived, float(states[0, 0]),
                                                       params.mpc.vehicle.length)
@@ -172,7 +168,7 @@ def trace_of(log: ScenarioLog, scene: RecordingScene, params: ClosedLoopParams, 
         [r.planned.result.states for r in log.steps] if record else [],
         [r.forecast for r in log.steps] if record else [],
         [r.perceived for r in log.steps] if record else [],
-        np.array(ttc), np.array([d[0] for d in distance]), commit_step, bool(recent), lag_gap, log.world,
+        np.array(ttc), np.array([d[0] for d in distance]), commit_step, lag_gap, log.world,
         np.array([r.planned.committed for r in log.steps], bool), decisions.checked, decisions.accepted,
         decisions.oracle_known, decisions.oracle_accepted, np.array(conflict_ttc),
         np.array([d[1] for d in distance]), interaction.lag_decel_max, interaction.lag_drac_max, interaction.pet_s,
@@ -235,22 +231,6 @@ def _plan_distances(close: Snapshot, x: NDArray[np.float64], plan: NDArray[np.fl
     path = path[(np.abs(path) < PLAN_SANE_M).all(axis=1)]  # a diverged solve's plan is no trajectory
     distance = distance_to_polyline(points, path if len(path) else x[None, [0, 2]])
     return float(distance.min()), float(distance.max())
-
-
-def _recently_observed(params: ClosedLoopParams, road: RoadModel, log: ScenarioLog, step: int) -> bool:
-    """Whether at ``step`` the own-lane leader, the target lane's leader or its lag vehicle had been
-    observed for less than ``recent_s`` [s]."""
-    record, s_ev = log.steps[step], float(log.states[step][0])
-    seen = record.perceived
-    slot = road.slot_of(seen.s, seen.d)
-    recent = record.observed_steps < round(params.recent_s / params.mpc.dt)
-    ahead, behind = seen.s > s_ev, seen.s <= s_ev
-    picks = []
-    for lane, side in ((record.planned.ev_slot, ahead), (MERGE_SLOT + 1, ahead), (MERGE_SLOT + 1, behind)):
-        rows = np.flatnonzero((slot == lane) & side)
-        if len(rows):
-            picks.append(rows[np.argmin(np.abs(seen.s[rows] - s_ev))])
-    return bool(len(picks) and recent[picks].any())
 
 
 def _lag_gap_s(road: RoadModel, seen: Snapshot, s_ev: float, ev_length: float) -> float:

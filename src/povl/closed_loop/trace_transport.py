@@ -15,7 +15,7 @@ from povl.closed_loop.scoring import ScenarioTrace
 from povl.closed_loop.world import Snapshot
 from povl.data.vehicle_states import VehicleStates
 
-SCALARS = ("forecaster", "merged", "merge_step", "recorded_merged", "density", "commit_step", "recently_observed",
+SCALARS = ("forecaster", "merged", "merge_step", "recorded_merged", "density", "commit_step",
            "lag_gap_s", "world", "lag_decel_max", "lag_drac_max", "merge_pet_s",
            "executed_cost")
 PER_STEP_LISTS = ("plans", "predictions", "perceived")

@@ -110,8 +110,9 @@ def clustered_interval(values: np.ndarray, clusters: np.ndarray, seed: int = 0) 
 
 
 def strata(outcomes: pd.DataFrame, first: str, second: str) -> dict[str, pd.Index]:
-    """The scenario keys of every stratum: all, recently observed (in either forecaster's run), not
-    recently observed, main lane 1's density, the lag vehicle's time gap."""
+    """The scenario keys of every stratum: all, recently observed (from perception alone,
+    :mod:`povl.closed_loop.recency`), not recently observed, main lane 1's density, the lag vehicle's
+    time gap."""
     keyed = outcomes.assign(key=scenario_key(outcomes))
     pair = keyed[keyed["forecaster"].isin([first, second])]
     recent = pd.Index(pair.loc[pair["recently_observed"].astype(bool), "key"].unique())

@@ -35,6 +35,7 @@ from povl.closed_loop.forked_runs import run_forecasters
 from povl.closed_loop.idm_world import IdmWorld, TrackTable
 from povl.closed_loop.margins import MarginTable, fit_margin_tables
 from povl.closed_loop.matched_noise import error_profile
+from povl.closed_loop.recency import recently_observed
 from povl.closed_loop.scenario_log import log_name
 from povl.closed_loop.scenario_runner import ClosedLoop, ClosedLoopParams
 from povl.closed_loop.scenarios import (
@@ -176,7 +177,8 @@ def _run_scenario(scenario: Scenario) -> list[dict[str, Any]]:
 
         vehicle = loop.params.mpc.vehicle
         write_log(log_dir, scene, scenario, traces, (vehicle.length, vehicle.width))
-    return [summarise_trace(trace, _WORKER["dt"], loop.params.ttc_horizon_s) for trace in traces]
+    recent = recently_observed(loop.params, loop.features, scene, scenario)
+    return [summarise_trace(trace, _WORKER["dt"], loop.params.ttc_horizon_s, recent) for trace in traces]
 
 
 def scenarios_of(prepared_dir: Path, start_offsets: Sequence[int] | None, max_scenarios: int | None,

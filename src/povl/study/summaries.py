@@ -20,9 +20,11 @@ METRICS = (("ittc", "iTTC [1/s]"), ("jerk", "jerk [m/s³]"), ("force_kN", "force
 PAPER_IMPROVEMENT_PERCENT = {"ittc": (9.15, 19.18), "jerk": (1.02, 19.78), "force_kN": (4.80, 13.20)}
 
 
-def summarise_trace(trace: ScenarioTrace, dt: float, ttc_horizon_s: float) -> dict[str, Any]:
+def summarise_trace(trace: ScenarioTrace, dt: float, ttc_horizon_s: float, recently_observed: bool
+                    ) -> dict[str, Any]:
     """The per-step metrics and the outcome of one trace (control steps of ``dt`` [s], times to collision
-    looked for up to ``ttc_horizon_s``), as plain arrays."""
+    looked for up to ``ttc_horizon_s``; ``recently_observed``: its scenario's stratum,
+    :mod:`povl.closed_loop.recency`), as plain arrays."""
     s = trace.scenario
     return {
         "forecaster": trace.forecaster, "recording_id": s.recording_id, "track_id": s.track_id,
@@ -34,7 +36,7 @@ def summarise_trace(trace: ScenarioTrace, dt: float, ttc_horizon_s: float) -> di
         "collision": trace.collision, "at_fault": trace.at_fault, "off_road": trace.off_road,
         "merged": trace.merged, "merge_step": trace.merge_step, "recorded_merged": trace.recorded_merged,
         "density": trace.density, "ttc_s": trace.ttc, "plan_distance_m": trace.plan_distance,
-        "commit_step": trace.commit_step, "recently_observed": trace.recently_observed, "lag_gap_s": trace.lag_gap_s,
+        "commit_step": trace.commit_step, "recently_observed": recently_observed, "lag_gap_s": trace.lag_gap_s,
         "recorded_merge_step": s.recorded_merge_step, "accel": np.diff(trace.states[:, 1]) / dt,
         "distance_m": float(trace.states[-1, 0] - trace.states[0, 0]), "dt": dt, "ttc_horizon_s": ttc_horizon_s,
         "speed": trace.states[1:, 1], "committed": trace.committed, "gap_checked": trace.gap_checked,
