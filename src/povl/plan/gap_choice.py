@@ -7,28 +7,38 @@ for ``c`` steps, then commit and move the speed towards the target lane's at ``m
 EV is behind at the commit are its leaders and the others its lag vehicles, so each manoeuvre picks
 one gap; it is feasible when, from the commit on, every target-lane vehicle leaves the gap
 acceptance's leader and lag gaps (widened by ``kappa sigma``), and, until its centre has crossed into
-the target lane (``cross_s`` after the commit), the EV keeps the headway to its own lane's leader and
-stops short of the lane's end. Of the feasible ones the cheapest is chosen: ``t_c + accel_cost a^2``
+the target lane (``cross_s`` after the commit), the EV keeps the headway to its own lane's leader,
+stops short of the lane's end and leaves its own lane's followers the lag gap (an approach that
+brakes in front of a car on the acceleration lane is no way to a gap: planner version 12 braked to
+3 m/s there and a replayed car ran into it). Of the feasible ones the cheapest is chosen: ``t_c + accel_cost a^2``
 [s] — the earliest commit, a hard speed change costing like a wait.
 
 * ``c = 0`` feasible is exactly the gap acceptance (:func:`~povl.plan.merge_planner.accepts_gap`):
   the EV commits now, and the oracle of :mod:`povl.closed_loop.decisions` stays the planner's rule;
-* otherwise the chosen manoeuvre's speed at its commit becomes the MPC's target speed, so that the
-  EV drops back behind a vehicle beside it or moves ahead of one, towards the gap the forecasts say
-  will open, instead of holding the lane's speed alongside a closed one;
+* otherwise the MPC follows the chosen manoeuvre's speeds over the horizon (its approach, then the
+  merge's speed change), so that the EV drops back behind a vehicle beside it or moves ahead of one,
+  towards the gap the forecasts say will open, instead of holding the lane's speed alongside a
+  closed one (planner version 12 gave the MPC the speed at the commit alone, which it approached
+  at its own pace: the EV missed the state the commit was checked for);
 * no feasible manoeuvre: the EV keeps the target speed it has without the gap choice (the mean
   speed of its own lane's vehicles nearby, ``free_speed`` with none, capped by its leader and the
   lane's end) and waits.
 
-The candidates' commit steps stop where less than ``cross_s`` of the horizon would be left to check
-them; a commit planned later is re-chosen as the horizon moves on.
+Every candidate's gap is checked for the gap acceptance's ``check_steps`` from its commit, as the
+commit itself will be: beyond the forecasts' horizon they are continued at their last step's velocity
+(σ growing at its last step's rate, :func:`continued`). Checked only to the horizon's end, a late
+commit looked feasible because the lag vehicle closing in after it was never looked at; the EV
+braked towards it, the commit receded as the horizon moved on, and it ended standing at the lane's
+end (planner version 12). The candidates' commit steps stop where less than ``cross_s`` of the
+horizon would be left for the own-lane check; a commit planned later is re-chosen as the horizon
+moves on.
 
 All in the main carriageway's Frenet frame (``s`` along the road [m]).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,12 +56,15 @@ class GapPlan:
         accel: [m/s^2] its acceleration until the commit.
         speed: [m/s] its speed at the commit (the approach's target speed).
         cost: ``t_c + accel_cost a^2`` [s] (inf when none is feasible).
+        profile: ``(H,)`` [m/s] its speeds at horizon steps 1..H (the approach, then the merge's speed
+            change), which the MPC follows; empty when none is feasible.
     """
 
     commit_step: int
     accel: float
     speed: float
     cost: float
+    profile: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
     @property
     def feasible(self) -> bool:
@@ -75,6 +88,23 @@ def approach_profiles(ev_s: float, ev_speed: float, lane_speed: float, accels: N
     return ev_s + np.cumsum(speeds, axis=1) * dt, speeds
 
 
+def continued(others: Others, steps: int) -> Others:
+    """``others`` with their forecasts ``(M, H, ...)`` continued for ``steps`` more steps: positions at
+    the last step's velocity, speeds and lane slots held, σ growing at its last step's rate."""
+    if steps <= 0 or others.positions.shape[1] < 2:
+        return others
+    j = np.arange(1, steps + 1)[None, :, None]
+    last, before = others.positions[:, -1:], others.positions[:, -2:-1]
+    sigma_last = others.sigma[:, -1:]
+    growth = np.maximum(sigma_last - others.sigma[:, -2:-1], 0.0)
+    return Others(others.s_now, others.d_now,
+                  np.concatenate([others.positions, last + (last - before) * j], axis=1),
+                  np.concatenate([others.sigma, sigma_last + growth * j], axis=1),
+                  np.concatenate([others.speed, np.repeat(others.speed[:, -1:], steps, axis=1)], axis=1),
+                  others.length, others.width,
+                  np.concatenate([others.slot, np.repeat(others.slot[:, -1:], steps, axis=1)], axis=1))
+
+
 def later_commits(others: Others, state: NDArray[np.float64], lane_speed: float, lead: NDArray[np.float64],
                   rule: GapRule, mpc: MPCParams, sigma_factor: float, target_slot: int,
                   band: tuple[float, float] | None) -> GapPlan:
@@ -87,30 +117,37 @@ def later_commits(others: Others, state: NDArray[np.float64], lane_speed: float,
     accels = np.asarray(rule.approach_accels, float)
     a = np.repeat(accels, len(steps))
     c = np.tile(steps, len(accels))
+    checked_to = max(int(steps[-1]) + rule.check_steps, horizon)  # the last candidate's gap checked as a commit's
     s_ev, v_ev = approach_profiles(float(state[0]), float(state[1]), lane_speed, a, c, rule.merge_accel,
-                                   rule.max_approach_speed, dt, horizon)
-    k = np.arange(horizon)[None, :]
+                                   rule.max_approach_speed, dt, checked_to)
+    k = np.arange(checked_to)[None, :]
     cols = np.arange(len(c))
-    # until the centre has crossed: the own lane's leader and the lane's end
-    before_cross = k < (c + cross)[:, None]
-    own_lane_ok = ~(before_cross & (s_ev + safety.time_headway * v_ev > lead[None, :])).any(axis=1)
-    ok = own_lane_ok
+    # until the centre has crossed (within the horizon): the own lane's leader and the lane's end
+    before_cross = k[:, :horizon] < (c + cross)[:, None]
+    too_close = s_ev[:, :horizon] + safety.time_headway * v_ev[:, :horizon] > lead[None, :]
+    ok = ~(before_cross & too_close).any(axis=1)
     if len(others.s_now):
-        inside = in_lane(others, target_slot, band, rule.corridor_margin)  # (M, H)
+        others = continued(others, checked_to - others.positions.shape[1])
+        inside = in_lane(others, target_slot, band, rule.corridor_margin)  # (M, checked_to)
         s_other = others.positions[..., 0]
-        ahead = s_other[:, c - 1] > s_ev[cols, c - 1][None, :]  # (M, N): leaders of each candidate's gap
         half = 0.5 * (others.length[:, None] + length)
         margin = sigma_factor * others.sigma[..., 0]
-        gap_ahead = (s_other - margin - half)[:, None, :] - s_ev[None]  # (M, N, H)
+        need_behind = (safety.standstill_gap + safety.lag_time_gap * np.maximum(others.speed, 0.0))[:, None, :]
+        # until the centre has crossed: the own lane's followers keep the lag gap behind the EV
+        follower = ((others.slot == target_slot - 1) & (others.s_now < float(state[0]))[:, None])[:, :horizon]
+        gap_follower = s_ev[None, :, :horizon] - (s_other + margin + half)[:, None, :horizon]
+        tailgated = (gap_follower < need_behind[..., :horizon]) & follower[:, None, :] & before_cross[None]
+        ok = ok & ~tailgated.any(axis=(0, 2))
+        ahead = s_other[:, c - 1] > s_ev[cols, c - 1][None, :]  # (M, N): leaders of each candidate's gap
+        gap_ahead = (s_other - margin - half)[:, None, :] - s_ev[None]  # (M, N, checked_to)
         gap_behind = s_ev[None] - (s_other + margin + half)[:, None, :]
         need_ahead = (safety.standstill_gap + safety.time_headway * v_ev)[None]
-        need_behind = (safety.standstill_gap + safety.lag_time_gap * np.maximum(others.speed, 0.0))[:, None, :]
         short = np.where(ahead[..., None], gap_ahead < need_ahead, gap_behind < need_behind)
-        checked = (k >= c[:, None]) & (k < (c + rule.check_steps)[:, None])  # (N, H)
+        checked = (k >= c[:, None]) & (k < (c + rule.check_steps)[:, None])  # (N, checked_to)
         ok = ok & ~(short & inside[:, None, :] & checked[None]).any(axis=(0, 2))
     cost = c * dt + rule.accel_cost * a**2
     if not ok.any():
         return GapPlan(-1, 0.0, float(state[1]), np.inf)
     best = int(np.flatnonzero(ok)[np.argmin(cost[ok])])
     speed = float(np.clip(state[1] + a[best] * c[best] * dt, 0.0, rule.max_approach_speed))
-    return GapPlan(int(c[best]), float(a[best]), speed, float(cost[best]))
+    return GapPlan(int(c[best]), float(a[best]), speed, float(cost[best]), v_ev[best, :horizon].copy())

@@ -223,8 +223,14 @@ class MergePlanner:
         if gap_checked and not committed and p.gap.choose_gap:
             approach = later_commits(others, x, self._lane_speed(others, x), lead, p.gap, mpc, mpc.sigma_factor,
                                      MERGE_SLOT + 1, band)
-        speed = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, target_slot, before_end, p.gap,
-                             approach.speed if approach is not None and approach.feasible else None)
+        speed: float | NDArray[np.float64]
+        if approach is not None and approach.feasible:  # follow the approach, capped by the leader and the lane's end
+            cap = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, target_slot, before_end, p.gap,
+                               np.inf)
+            speed = np.minimum(approach.profile, cap)
+        else:
+            speed = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, target_slot, before_end,
+                                 p.gap)
         commit_in_s = (0.0 if committed else approach.commit_step * mpc.dt
                        if approach is not None and approach.feasible else np.nan) if gap_checked else np.nan
         near = np.hypot(others.s_now - x[0], others.d_now - x[2]) <= p.obstacle_range

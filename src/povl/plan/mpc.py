@@ -39,7 +39,7 @@ from povl.plan.field import FieldParams, lane_field, obstacle_scales, road_field
 from povl.plan.vehicle import VehicleParams, linearised, rk4_step
 
 FAR = 1.0e4  # position of an absent obstacle or constraint [m]
-PLANNER_VERSION = 12  # raised when the planner's behaviour changes, so that cached plans are redone
+PLANNER_VERSION = 13  # raised when the planner's behaviour changes, so that cached plans are redone
 MODES = ("safe", "paper")
 SOLVERS = ("ipopt", "sqp")
 
@@ -167,7 +167,8 @@ class PlanResult:
 def paper_objective(p: MPCParams, states: NDArray[np.float64], inputs: NDArray[np.float64],
                     previous_input: NDArray[np.float64], obstacles: NDArray[np.float64],
                     obstacle_sizes: NDArray[np.float64], markings: NDArray[np.float64],
-                    road_bounds: NDArray[np.float64], target_y: float, target_speed: float) -> float:
+                    road_bounds: NDArray[np.float64], target_y: float,
+                    target_speed: float | NDArray[np.float64]) -> float:
     """The paper's cost of a plan, in numpy: ``sum_k Q1 u_k^2 + Q2 du_k^2 + V(x_{k+1}) + Q3 (y - y_des,
     u - u_des)^2`` with the field ``V`` of the road, the markings and the obstacles (their reach from
     their size only), forces in kN.
@@ -229,7 +230,8 @@ class MPCPlanner:
         self._obs_sy = opti.parameter(p.max_obstacles, n)
         self._markings = opti.parameter(p.max_markings)
         self._bounds = opti.parameter(2, n)  # right and left road boundary y [m] at each horizon step
-        self._ref = opti.parameter(2)  # y_des [m], u_des [m/s]
+        self._ref_y = opti.parameter()  # y_des [m]
+        self._ref_u = opti.parameter(n)  # u_des [m/s] per horizon step
         self._q_lateral = opti.parameter()  # Q3's lateral weight of this plan
         scale = ca.diag(ca.vertcat(1000.0, 1.0))
         cost = 0
@@ -257,7 +259,7 @@ class MPCPlanner:
             for j in range(p.max_obstacles):
                 env += scaled_vehicle_field(p.field, px, py, self._obs_x[j, k], self._obs_y[j, k],
                                             self._obs_sx[j, k], self._obs_sy[j, k])
-            cost += env + self._q_lateral * (py - self._ref[0]) ** 2 + p.q_speed * (speed - self._ref[1]) ** 2
+            cost += env + self._q_lateral * (py - self._ref_y) ** 2 + p.q_speed * (speed - self._ref_u[k]) ** 2
         if p.safe:
             self._lead = opti.parameter(n)  # s_k + h u_k may not exceed this [m]
             self._lag = opti.parameter(n)  # s_k may not fall below this [m]
@@ -312,7 +314,7 @@ class MPCPlanner:
         markings: NDArray[np.float64],
         road_bounds: tuple[float, float] | NDArray[np.float64],
         target_y: float,
-        target_speed: float,
+        target_speed: float | NDArray[np.float64],
         obstacle_sizes: NDArray[np.float64] | None = None,
         obstacle_sigma: NDArray[np.float64] | None = None,
         curvature: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
@@ -330,7 +332,8 @@ class MPCPlanner:
             markings: lateral positions [m] of the lane markings.
             road_bounds: ``(y_right, y_left)`` [m], or ``(horizon, 2)`` of them, one per horizon step
                 (a lane that ends within the horizon moves the right boundary there).
-            target_y, target_speed: lane-centre position [m] and speed [m/s] to hold.
+            target_y, target_speed: lane-centre position [m] and speed [m/s] to hold (the speed one
+                for the whole horizon, or ``(horizon,)`` of them: a speed profile to follow).
             obstacle_sizes: ``(M, 2)`` length and width [m] of the obstacles (default: a car's).
             obstacle_sigma: ``(M, horizon, 2)`` the forecasts' standard deviations [m] (default 0).
             curvature: the reference path's curvature [1/m] as a function of ``s`` (default: straight).
@@ -349,7 +352,7 @@ class MPCPlanner:
         opti = self._opti
         state = np.asarray(state, dtype=np.float64)
         u_prev_si = np.asarray(previous_input, dtype=np.float64)
-        given = [obstacles, markings, road_bounds, [target_y, target_speed]]
+        given = [obstacles, markings, road_bounds, [target_y], np.atleast_1d(target_speed)]
         given += [a for a in (obstacle_sigma, leader_limit, lag_limit, lane_bounds) if a is not None]
         if not all(np.isfinite(np.asarray(a, np.float64)).all() for a in given if np.size(a)):
             self.failures += 1  # nothing to plan with: brake
@@ -377,7 +380,8 @@ class MPCPlanner:
         opti.set_value(self._markings, marks)
         bounds = np.asarray(road_bounds, dtype=np.float64)
         opti.set_value(self._bounds, np.broadcast_to(bounds.reshape(-1, 2), (n, 2)).T)
-        opti.set_value(self._ref, [target_y, target_speed])
+        opti.set_value(self._ref_y, target_y)
+        opti.set_value(self._ref_u, np.broadcast_to(np.asarray(target_speed, np.float64), (n,)))
         lane_change = p.safe and changing_lane
         opti.set_value(self._q_lateral, p.safety.lane_change_lateral_weight if lane_change else p.q_lateral)
         if p.safe:
