@@ -96,8 +96,9 @@ def test_forecasts_are_continued_on_their_last_velocity_with_a_growing_sigma() -
 def test_a_later_commit_is_accepted_when_it_comes_if_the_forecasts_were_right() -> None:
     """A slow EV beside a faster platoon: a commit planned for later must pass the gap acceptance when
     the EV and the platoon have driven to it as forecast (the lag vehicle's closing in after the
-    horizon's end included), or the EV brakes for a commit that recedes as the horizon moves on
-    (planner version 12's did, in 91 of 220 such cases). Values off round numbers: no exact ties."""
+    horizon's end included), or the EV brakes for a commit that recedes as the horizon moves on (on
+    this grid planner version 12 planned 71 later commits and 41 were refused on arrival). Values off
+    round numbers: no exact ties."""
     dt, gap = PARAMS.mpc.dt, PARAMS.gap
     later = 0
     for ev_speed, lane_speed in ((4.113, 13.427), (6.313, 15.219), (9.137, 17.843)):

@@ -8,8 +8,8 @@ import numpy as np
 
 from povl.closed_loop.params import ClosedLoopParams
 from povl.closed_loop.recency import decision_window, recently_observed, relevant_rows
+from povl.closed_loop.scenario_runner import ClosedLoop
 from povl.closed_loop.scenarios import find_merge_scenarios
-from povl.features.config import FeatureConfig
 from povl.road import MERGE_SLOT
 
 
@@ -25,10 +25,9 @@ def test_the_relevant_vehicles_are_the_own_leader_and_lane_1s_leader_and_lag() -
 def test_a_shorter_perception_range_makes_more_scenarios_recently_observed(test_scene) -> None:
     scenarios = find_merge_scenarios(test_scene)
     assert scenarios
-    features = FeatureConfig()
-    far, near = ClosedLoopParams(), ClosedLoopParams(perception_range=20.0)
-    late_far = [recently_observed(far, features, test_scene, s) for s in scenarios]
-    late_near = [recently_observed(near, features, test_scene, s) for s in scenarios]
+    far, near = ClosedLoop(ClosedLoopParams()), ClosedLoop(ClosedLoopParams(perception_range=20.0))
+    late_far = [recently_observed(far, test_scene, s) for s in scenarios]
+    late_near = [recently_observed(near, test_scene, s) for s in scenarios]
     # a shorter range starts every vehicle's observation later (or again after a gap): it keeps every
     # scenario the 150-m range had and adds those whose relevant vehicles come within 20 m late
     # (in this dense 60-s recording they stay near for long: only a 20-m range finds some)
@@ -39,5 +38,5 @@ def test_a_shorter_perception_range_makes_more_scenarios_recently_observed(test_
         window = decision_window(test_scene, s)
         assert 0 <= window <= s.recorded_merge_step - s.start_step
     # nothing is recent when no relevant vehicle can be near enough to count
-    none_near = replace(near, recent_within_m=0.0)
-    assert not any(recently_observed(none_near, features, test_scene, s) for s in scenarios[:5])
+    none_near = ClosedLoop(replace(near.params, recent_within_m=0.0))
+    assert not any(recently_observed(none_near, test_scene, s) for s in scenarios[:5])

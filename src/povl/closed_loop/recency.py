@@ -14,11 +14,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from povl.closed_loop.params import ClosedLoopParams
-from povl.closed_loop.perception import Perception, kinematics_of
+from povl.closed_loop.perception import kinematics_of
+from povl.closed_loop.scenario_runner import ClosedLoop
 from povl.closed_loop.scenarios import RecordingScene, Scenario
 from povl.closed_loop.world import ReplayWorld, Snapshot
-from povl.features.config import FeatureConfig
 from povl.road import MERGE_SLOT
 
 
@@ -47,22 +46,19 @@ def decision_window(scene: RecordingScene, scenario: Scenario) -> int:
     return (len(rows) if same.all() else int(np.argmin(same))) - 1
 
 
-def recently_observed(params: ClosedLoopParams, features: FeatureConfig, scene: RecordingScene,
-                      scenario: Scenario) -> bool:
-    """Whether ``scenario`` is recently observed (module docstring): the perception follows the
-    replaced vehicle's recording through the same warm-up as the closed loop, then its decision window."""
-    vehicle = params.mpc.vehicle
-    perception = Perception(scene, features, scenario.track_id, (vehicle.length, vehicle.width),
-                            params.perception_range, params.occlusion)
-    history = min(features.max_observation - 1, int(scene.segment_position[scenario.start_row]))
+def recently_observed(loop: ClosedLoop, scene: RecordingScene, scenario: Scenario) -> bool:
+    """Whether ``scenario`` is recently observed (module docstring) with ``loop``'s perception settings:
+    its perception follows the replaced vehicle's recording through the closed loop's own warm-up
+    (:meth:`~povl.closed_loop.scenario_runner.ClosedLoop.warm_perception`), then its decision window."""
+    params = loop.params
     world = ReplayWorld(scene)
-    world.reset(scenario, history)
+    perception = loop.warm_perception(scene, scenario, world)
     recent_steps = round(params.recent_s / params.mpc.dt)
-    for k in range(-history, decision_window(scene, scenario) + 1):
+    for k in range(decision_window(scene, scenario) + 1):
         ego = world.replaced()
         seen = perception.observe(scenario.start_step + k, world.others(), kinematics_of(ego))
-        if k >= 0 and _has_recent(scene, seen.vehicles, seen.lengths, scene.s[scenario.start_row + k],
-                                  scene.d[scenario.start_row + k], ego, recent_steps, params.recent_within_m):
+        if _has_recent(scene, seen.vehicles, seen.lengths, scene.s[scenario.start_row + k],
+                       scene.d[scenario.start_row + k], ego, recent_steps, params.recent_within_m):
             return True
         world.advance(None)
     return False

@@ -75,7 +75,7 @@ class ClosedLoop:
         planner = self.merge_planner
         planner.reset(road, scenario.ramp)
         forecaster.begin(scenario)
-        perception = self._warm_perception(scene, scenario, world)
+        perception = self.warm_perception(scene, scenario, world)
         ego = kinematics_of(world.replaced())
         x = world.ev_start()
         u = np.zeros(2)
@@ -109,7 +109,7 @@ class ClosedLoop:
         prediction uses, or since the replaced vehicle appeared)."""
         return min(self.features.max_observation - 1, int(scene.segment_position[scenario.start_row]))
 
-    def _warm_perception(self, scene: RecordingScene, scenario: Scenario, world: World) -> Perception:
+    def warm_perception(self, scene: RecordingScene, scenario: Scenario, world: World) -> Perception:
         """The EV's perception, fed the replaced vehicle's view of the world in the :meth:`warm_up_steps`
         before the start; leaves ``world`` at the start."""
         vehicle = self.params.mpc.vehicle

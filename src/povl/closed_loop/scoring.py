@@ -6,10 +6,9 @@ time to collision over the vehicles within ``ittc_range`` (and over those of the
 in the target lane, for TET and TIT), the nearest such vehicle's distance to the step's planned
 trajectory, whether the EV's centre left the road, and the step's gap decision beside an oracle's
 given the true futures (:mod:`povl.closed_loop.decisions`). Per scenario: the merge and
-its step, the commit step, the
-lag vehicle's time gap at the start, what the recorded driver did in the same steps, and the lag
-vehicle's side of the merge (:mod:`povl.closed_loop.merge_interaction`), and the paper's objective
-of the executed run (:mod:`povl.closed_loop.executed_cost`).
+its step, the commit step, the lag vehicle's time gap at the start, what the recorded driver did
+in the same steps, the lag vehicle's side of the merge (:mod:`povl.closed_loop.merge_interaction`)
+and the paper's objective of the executed run (:mod:`povl.closed_loop.executed_cost`).
 """
 
 from __future__ import annotations

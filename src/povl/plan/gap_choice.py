@@ -38,7 +38,7 @@ All in the main carriageway's Frenet frame (``s`` along the road [m]).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -97,20 +97,18 @@ def continued(others: Others, steps: int) -> Others:
     last, before = others.positions[:, -1:], others.positions[:, -2:-1]
     sigma_last = others.sigma[:, -1:]
     growth = np.maximum(sigma_last - others.sigma[:, -2:-1], 0.0)
-    return Others(others.s_now, others.d_now,
-                  np.concatenate([others.positions, last + (last - before) * j], axis=1),
-                  np.concatenate([others.sigma, sigma_last + growth * j], axis=1),
-                  np.concatenate([others.speed, np.repeat(others.speed[:, -1:], steps, axis=1)], axis=1),
-                  others.length, others.width,
-                  np.concatenate([others.slot, np.repeat(others.slot[:, -1:], steps, axis=1)], axis=1))
+    return replace(others, positions=np.concatenate([others.positions, last + (last - before) * j], axis=1),
+                   sigma=np.concatenate([others.sigma, sigma_last + growth * j], axis=1),
+                   speed=np.concatenate([others.speed, np.repeat(others.speed[:, -1:], steps, axis=1)], axis=1),
+                   slot=np.concatenate([others.slot, np.repeat(others.slot[:, -1:], steps, axis=1)], axis=1))
 
 
 def later_commits(others: Others, state: NDArray[np.float64], lane_speed: float, lead: NDArray[np.float64],
                   rule: GapRule, mpc: MPCParams, sigma_factor: float, target_slot: int,
                   band: tuple[float, float] | None) -> GapPlan:
     """The cheapest feasible manoeuvre that commits 1 or more steps from now (module docstring), for an
-    EV in ``state`` ``(6,)``; ``lead`` ``(H,)`` bounds ``s_k + h u_k`` in its own lane (its leader and the
-    lane's end, :func:`~povl.plan.safety.leader_limit`)."""
+    EV in ``state`` ``(6,)`` on the lane right of ``target_slot``; ``lead`` ``(H,)`` bounds ``s_k + h u_k``
+    in that lane (its leader and the lane's end, :func:`~povl.plan.safety.leader_limit`)."""
     dt, horizon, safety, length = mpc.dt, mpc.horizon, mpc.safety, mpc.vehicle.length
     cross = round(rule.cross_s / dt)
     steps = np.arange(1, max(horizon - cross, 1) + 1)

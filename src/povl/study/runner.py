@@ -177,7 +177,7 @@ def _run_scenario(scenario: Scenario) -> list[dict[str, Any]]:
 
         vehicle = loop.params.mpc.vehicle
         write_log(log_dir, scene, scenario, traces, (vehicle.length, vehicle.width))
-    recent = recently_observed(loop.params, loop.features, scene, scenario)
+    recent = recently_observed(loop, scene, scenario)
     return [summarise_trace(trace, _WORKER["dt"], loop.params.ttc_horizon_s, recent) for trace in traces]
 
 
