@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from povl.plan import MergePlanner, MergePlannerParams
@@ -112,9 +114,29 @@ def test_a_later_commit_is_accepted_when_it_comes_if_the_forecasts_were_right() 
                 later += 1
                 c = plan.commit_step
                 s, v = approach_profiles(60.0, ev_speed, lane_speed, np.array([plan.accel]), np.array([c]),
-                                         gap.merge_accel, gap.max_approach_speed, dt, c)
+                                         gap.merge_accel, gap.max_approach_speed, dt, c,
+                                         np.array([plan.follows_lane]))
                 at_commit = np.array([s[0, -1], v[0, -1], -LANE / 2, 0.0, 0.0, 0.0])
                 moved = [x + lane_speed * c * dt for x in cars]
                 others = others_of(ROAD, planner_input(at_commit, moved, [LANE / 2] * len(moved), lane_speed), dt)
                 assert accepts_gap(others, at_commit, PARAMS, 1.0, ROAD), (ev_speed, spacing, offset, plan)
     assert later >= 20, "most platoons leave a gap for a later commit"
+
+
+def test_where_keeping_the_lane_s_speed_reaches_a_gap_first_the_ev_plans_as_without_the_gap_choice() -> None:
+    """A slow EV beside a faster platoon whose gap it reaches soonest at the lane's speed: the gap choice
+    keeps that speed (the fixed rule's plan, control for control) instead of an approach that the MPC
+    follows only loosely (planner version 13 had no such candidate and accelerated at its own rate)."""
+    state = np.array([60.0, 4.113, -LANE / 2, 0.0, 0.0, 0.0])
+    cars = [60.0 + 32.43 + 38.971 * i for i in range(-10, 10)]
+    plan = choose(state, cars, 13.427)
+    assert plan.feasible and plan.follows_lane and plan.commit_step > 0
+    controls = []
+    for choose_gap in (True, False):
+        params = replace(PARAMS, gap=replace(PARAMS.gap, choose_gap=choose_gap))
+        planner = MergePlanner(params)
+        planner.reset(ROAD, "entry-1")
+        out = planner.plan(planner_input(state, cars, [LANE / 2] * len(cars), 13.427))
+        assert out.gap_checked and not out.committed
+        controls.append(out.result.control)
+    np.testing.assert_allclose(controls[0], controls[1])

@@ -3,18 +3,25 @@
 While the EV is on its own lane and not committed, every candidate manoeuvre is checked against the
 forecasts over the horizon: keep a constant acceleration ``a`` (one of ``GapRule.approach_accels``)
 for ``c`` steps, then commit and move the speed towards the target lane's at ``merge_accel`` (for
-``c = 0`` that is the 5-s merge profile of the gap acceptance). The vehicles of the target lane the
-EV is behind at the commit are its leaders and the others its lag vehicles, so each manoeuvre picks
-one gap; it is feasible when, from the commit on, every target-lane vehicle leaves the gap
-acceptance's leader and lag gaps (widened by ``kappa sigma``), and, until its centre has crossed into
-the target lane (``cross_s`` after the commit), the EV keeps the headway to its own lane's leader,
-stops short of the lane's end and leaves its own lane's followers the lag gap (an approach that
-brakes in front of a car on the acceleration lane is no way to a gap: planner version 12 braked to
-3 m/s there and a replayed car ran into it). Of the feasible ones the cheapest is chosen: ``t_c + accel_cost a^2``
-[s] — the earliest commit, a hard speed change costing like a wait.
+``c = 0`` that is the 5-s merge profile of the gap acceptance); or keep to the target speed the EV
+has without the gap choice (moving towards it at ``merge_accel``) and commit after ``c`` steps. The
+vehicles of the target lane the EV is behind at the commit are its leaders and the others its lag
+vehicles, so each manoeuvre picks one gap; it is feasible when, from the commit on, every
+target-lane vehicle leaves the gap acceptance's leader and lag gaps (widened by ``kappa sigma``),
+and, until its centre has crossed into the target lane (``cross_s`` after the commit), the EV keeps
+the headway to its own lane's leader, stops short of the lane's end and leaves its own lane's
+followers the lag gap (an approach that brakes in front of a car on the acceleration lane is no way
+to a gap: planner version 12 braked to 3 m/s there and a replayed car ran into it). Of the feasible
+ones the cheapest is chosen: ``t_c + accel_cost a^2`` [s] — the earliest commit, a hard speed change
+costing like a wait; keeping to the speed it has without the gap choice costs its wait alone and
+wins a tie, so the EV leaves that speed only for a commit that is earlier by more than the speed
+change costs (planner version 13 had no such candidate: its approaches left that speed for commits
+that the MPC, following their profiles loosely, did not reach, and on the default scenarios it
+merged less than the fixed rule with every forecaster).
 
 * ``c = 0`` feasible is exactly the gap acceptance (:func:`~povl.plan.merge_planner.accepts_gap`):
   the EV commits now, and the oracle of :mod:`povl.closed_loop.decisions` stays the planner's rule;
+* keeping to that speed: the MPC is given the target speed it has without the gap choice;
 * otherwise the MPC follows the chosen manoeuvre's speeds over the horizon (its approach, then the
   merge's speed change), so that the EV drops back behind a vehicle beside it or moves ahead of one,
   towards the gap the forecasts say will open, instead of holding the lane's speed alongside a
@@ -58,6 +65,8 @@ class GapPlan:
         cost: ``t_c + accel_cost a^2`` [s] (inf when none is feasible).
         profile: ``(H,)`` [m/s] its speeds at horizon steps 1..H (the approach, then the merge's speed
             change), which the MPC follows; empty when none is feasible.
+        follows_lane: the EV keeps to the target speed it has without the gap choice until the commit
+            (``accel`` unused): it plans as without the gap choice.
     """
 
     commit_step: int
@@ -65,6 +74,7 @@ class GapPlan:
     speed: float
     cost: float
     profile: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    follows_lane: bool = False
 
     @property
     def feasible(self) -> bool:
@@ -74,14 +84,25 @@ class GapPlan:
 
 def approach_profiles(ev_s: float, ev_speed: float, lane_speed: float, accels: NDArray[np.float64],
                       commit_steps: NDArray[np.int64], merge_accel: float, max_speed: float, dt: float,
-                      horizon: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+                      horizon: int, follows: NDArray[np.bool_] | None = None, hold_speed: float | None = None
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``(N, horizon)`` positions [m] and speeds [m/s] of the ``N`` candidates (``accels`` and
     ``commit_steps``, both ``(N,)``) at horizon steps 1..``horizon``: acceleration ``a`` (speed within
-    ``[0, max_speed]``) until step ``c``, then the speed moves towards ``lane_speed`` at ``merge_accel``."""
+    ``[0, max_speed]``) until step ``c``, then the speed moves towards ``lane_speed`` at ``merge_accel``.
+    A candidate with ``follows`` ``(N,)`` set moves its speed towards ``hold_speed`` (default
+    ``lane_speed``) at ``merge_accel`` until it commits (its ``a`` unused), then as the others."""
     t = dt * np.arange(1, horizon + 1)[None, :]
     t_commit = dt * commit_steps[:, None]
     approach = np.clip(ev_speed + accels[:, None] * np.minimum(t, t_commit), 0.0, max_speed)
     at_commit = np.clip(ev_speed + accels[:, None] * t_commit, 0.0, max_speed)
+    if follows is not None and follows.any():
+        hold = lane_speed if hold_speed is None else hold_speed
+
+        def held(until: NDArray[np.float64]) -> NDArray[np.float64]:
+            return np.maximum(ev_speed + np.clip(hold - ev_speed, -merge_accel * until, merge_accel * until), 0.0)
+
+        approach = np.where(follows[:, None], held(np.minimum(t, t_commit)), approach)
+        at_commit = np.where(follows[:, None], held(t_commit), at_commit)
     after = np.maximum(t - t_commit, 0.0)
     change = np.clip(lane_speed - at_commit, -merge_accel * after, merge_accel * after)
     speeds = np.where(t <= t_commit, approach, np.maximum(at_commit + change, 0.0))
@@ -105,19 +126,24 @@ def continued(others: Others, steps: int) -> Others:
 
 def later_commits(others: Others, state: NDArray[np.float64], lane_speed: float, lead: NDArray[np.float64],
                   rule: GapRule, mpc: MPCParams, sigma_factor: float, target_slot: int,
-                  band: tuple[float, float] | None) -> GapPlan:
+                  band: tuple[float, float] | None, hold_speed: float | None = None) -> GapPlan:
     """The cheapest feasible manoeuvre that commits 1 or more steps from now (module docstring), for an
     EV in ``state`` ``(6,)`` on the lane right of ``target_slot``; ``lead`` ``(H,)`` bounds ``s_k + h u_k``
-    in that lane (its leader and the lane's end, :func:`~povl.plan.safety.leader_limit`)."""
+    in that lane (its leader and the lane's end, :func:`~povl.plan.safety.leader_limit`); ``hold_speed``
+    [m/s] is the target speed the EV keeps without the gap choice (default ``lane_speed``), which the
+    first candidates keep to until their commit."""
     dt, horizon, safety, length = mpc.dt, mpc.horizon, mpc.safety, mpc.vehicle.length
     cross = round(rule.cross_s / dt)
     steps = np.arange(1, max(horizon - cross, 1) + 1)
-    accels = np.asarray(rule.approach_accels, float)
+    # the first candidates keep to the speed the EV keeps without the gap choice: on an equal cost
+    # they win, so that the EV leaves that speed only for an earlier commit
+    accels = np.concatenate([[0.0], np.asarray(rule.approach_accels, float)])
     a = np.repeat(accels, len(steps))
     c = np.tile(steps, len(accels))
+    follows = np.arange(len(c)) < len(steps)
     checked_to = max(int(steps[-1]) + rule.check_steps, horizon)  # the last candidate's gap checked as a commit's
     s_ev, v_ev = approach_profiles(float(state[0]), float(state[1]), lane_speed, a, c, rule.merge_accel,
-                                   rule.max_approach_speed, dt, checked_to)
+                                   rule.max_approach_speed, dt, checked_to, follows, hold_speed)
     k = np.arange(checked_to)[None, :]
     cols = np.arange(len(c))
     # until the centre has crossed (within the horizon): the own lane's leader and the lane's end
@@ -147,5 +173,6 @@ def later_commits(others: Others, state: NDArray[np.float64], lane_speed: float,
     if not ok.any():
         return GapPlan(-1, 0.0, float(state[1]), np.inf)
     best = int(np.flatnonzero(ok)[np.argmin(cost[ok])])
-    speed = float(np.clip(state[1] + a[best] * c[best] * dt, 0.0, rule.max_approach_speed))
-    return GapPlan(int(c[best]), float(a[best]), speed, float(cost[best]), v_ev[best, :horizon].copy())
+    speed = float(v_ev[best, c[best] - 1])
+    return GapPlan(int(c[best]), float(a[best]), speed, float(cost[best]), v_ev[best, :horizon].copy(),
+                   bool(follows[best]))

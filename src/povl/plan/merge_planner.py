@@ -219,18 +219,17 @@ class MergePlanner:
             reach = reachable_s(x, given.previous_control, mpc)
             lag_short = float(np.max(lag - reach, initial=0.0))
             lag = np.minimum(lag, reach)
+        held_speed = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, target_slot, before_end, p.gap)
         approach: GapPlan | None = None
         if gap_checked and not committed and p.gap.choose_gap:
             approach = later_commits(others, x, self._lane_speed(others, x), lead, p.gap, mpc, mpc.sigma_factor,
-                                     MERGE_SLOT + 1, band)
-        speed: float | NDArray[np.float64]
-        if approach is not None and approach.feasible:  # follow the approach, capped by the leader and the lane's end
+                                     MERGE_SLOT + 1, band, held_speed)
+        speed: float | NDArray[np.float64] = held_speed
+        if approach is not None and approach.feasible and not approach.follows_lane:
+            # follow the approach, capped by the leader and the lane's end
             cap = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, target_slot, before_end, p.gap,
                                np.inf)
             speed = np.minimum(approach.profile, cap)
-        else:
-            speed = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, target_slot, before_end,
-                                 p.gap)
         commit_in_s = (0.0 if committed else approach.commit_step * mpc.dt
                        if approach is not None and approach.feasible else np.nan) if gap_checked else np.nan
         near = np.hypot(others.s_now - x[0], others.d_now - x[2]) <= p.obstacle_range
