@@ -115,7 +115,7 @@ def test_a_later_commit_is_accepted_when_it_comes_if_the_forecasts_were_right() 
                 c = plan.commit_step
                 s, v = approach_profiles(60.0, ev_speed, lane_speed, np.array([plan.accel]), np.array([c]),
                                          gap.merge_accel, gap.max_approach_speed, dt, c,
-                                         np.array([plan.follows_lane]))
+                                         np.array([plan.holds_speed]))
                 at_commit = np.array([s[0, -1], v[0, -1], -LANE / 2, 0.0, 0.0, 0.0])
                 moved = [x + lane_speed * c * dt for x in cars]
                 others = others_of(ROAD, planner_input(at_commit, moved, [LANE / 2] * len(moved), lane_speed), dt)
@@ -123,14 +123,14 @@ def test_a_later_commit_is_accepted_when_it_comes_if_the_forecasts_were_right() 
     assert later >= 20, "most platoons leave a gap for a later commit"
 
 
-def test_where_keeping_the_lane_s_speed_reaches_a_gap_first_the_ev_plans_as_without_the_gap_choice() -> None:
-    """A slow EV beside a faster platoon whose gap it reaches soonest at the lane's speed: the gap choice
-    keeps that speed (the fixed rule's plan, control for control) instead of an approach that the MPC
-    follows only loosely (planner version 13 had no such candidate and accelerated at its own rate)."""
+def test_where_keeping_its_speed_reaches_a_gap_first_the_ev_plans_as_without_the_gap_choice() -> None:
+    """A slow EV beside a faster platoon whose gap it reaches soonest at the speed it keeps without the
+    gap choice: the gap choice keeps that speed (the fixed rule's plan, control for control) instead of
+    an approach that the MPC follows only loosely (planner version 13 had no such candidate)."""
     state = np.array([60.0, 4.113, -LANE / 2, 0.0, 0.0, 0.0])
     cars = [60.0 + 32.43 + 38.971 * i for i in range(-10, 10)]
     plan = choose(state, cars, 13.427)
-    assert plan.feasible and plan.follows_lane and plan.commit_step > 0
+    assert plan.feasible and plan.holds_speed and plan.commit_step > 0
     controls = []
     for choose_gap in (True, False):
         params = replace(PARAMS, gap=replace(PARAMS.gap, choose_gap=choose_gap))

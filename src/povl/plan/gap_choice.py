@@ -65,7 +65,7 @@ class GapPlan:
         cost: ``t_c + accel_cost a^2`` [s] (inf when none is feasible).
         profile: ``(H,)`` [m/s] its speeds at horizon steps 1..H (the approach, then the merge's speed
             change), which the MPC follows; empty when none is feasible.
-        follows_lane: the EV keeps to the target speed it has without the gap choice until the commit
+        holds_speed: the EV keeps to the target speed it has without the gap choice until the commit
             (``accel`` unused): it plans as without the gap choice.
     """
 
@@ -74,7 +74,7 @@ class GapPlan:
     speed: float
     cost: float
     profile: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
-    follows_lane: bool = False
+    holds_speed: bool = False
 
     @property
     def feasible(self) -> bool:

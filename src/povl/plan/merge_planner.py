@@ -225,7 +225,7 @@ class MergePlanner:
             approach = later_commits(others, x, self._lane_speed(others, x), lead, p.gap, mpc, mpc.sigma_factor,
                                      MERGE_SLOT + 1, band, held_speed)
         speed: float | NDArray[np.float64] = held_speed
-        if approach is not None and approach.feasible and not approach.follows_lane:
+        if approach is not None and approach.feasible and not approach.holds_speed:
             # follow the approach, capped by the leader and the lane's end
             cap = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, target_slot, before_end, p.gap,
                                np.inf)
