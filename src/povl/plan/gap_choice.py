@@ -51,7 +51,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from povl.plan.mpc import MPCParams
-from povl.plan.safety import GapRule, Others, in_lane
+from povl.plan.safety import GapRule, Others, in_lane, speed_towards
 
 
 @dataclass(frozen=True)
@@ -93,19 +93,17 @@ def approach_profiles(ev_s: float, ev_speed: float, lane_speed: float, accels: N
     ``lane_speed``) at ``merge_accel`` until it commits (its ``a`` unused), then as the others."""
     t = dt * np.arange(1, horizon + 1)[None, :]
     t_commit = dt * commit_steps[:, None]
-    approach = np.clip(ev_speed + accels[:, None] * np.minimum(t, t_commit), 0.0, max_speed)
-    at_commit = np.clip(ev_speed + accels[:, None] * t_commit, 0.0, max_speed)
-    if follows is not None and follows.any():
-        hold = lane_speed if hold_speed is None else hold_speed
-
-        def held(until: NDArray[np.float64]) -> NDArray[np.float64]:
-            return np.maximum(ev_speed + np.clip(hold - ev_speed, -merge_accel * until, merge_accel * until), 0.0)
-
-        approach = np.where(follows[:, None], held(np.minimum(t, t_commit)), approach)
-        at_commit = np.where(follows[:, None], held(t_commit), at_commit)
-    after = np.maximum(t - t_commit, 0.0)
-    change = np.clip(lane_speed - at_commit, -merge_accel * after, merge_accel * after)
-    speeds = np.where(t <= t_commit, approach, np.maximum(at_commit + change, 0.0))
+    # a constant acceleration a kept within [0, max_speed] is a speed change at |a| towards max_speed or 0
+    target = np.where(accels > 0.0, max_speed, 0.0)
+    rate = np.abs(accels)
+    if follows is not None:
+        target = np.where(follows, lane_speed if hold_speed is None else hold_speed, target)
+        rate = np.where(follows, merge_accel, rate)
+    target, rate = target[:, None], rate[:, None]
+    approach = speed_towards(ev_speed, target, rate, np.minimum(t, t_commit))
+    at_commit = speed_towards(ev_speed, target, rate, t_commit)
+    after = speed_towards(at_commit, lane_speed, merge_accel, np.maximum(t - t_commit, 0.0))
+    speeds = np.where(t <= t_commit, approach, after)
     return ev_s + np.cumsum(speeds, axis=1) * dt, speeds
 
 

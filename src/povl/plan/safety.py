@@ -190,13 +190,18 @@ def _stopping_speed(ev_s: float, ev_length: float, lane_end: float, rule: GapRul
     return float(np.sqrt(2.0 * rule.end_decel * room))
 
 
+def speed_towards(speed: float | NDArray[np.float64], target: float | NDArray[np.float64],
+                  rate: float | NDArray[np.float64], t: float | NDArray[np.float64]) -> NDArray[np.float64]:
+    """[m/s] ``speed`` moved towards ``target`` at ``rate`` [m/s^2] for ``t`` [s], never below 0
+    (broadcast over all four)."""
+    return np.maximum(speed + np.clip(np.subtract(target, speed), -np.multiply(rate, t), np.multiply(rate, t)), 0.0)
+
+
 def merge_profile(ev_s: float, ev_speed: float, lane_speed: float, accel: float, dt: float,
                   horizon: int) -> NDArray[np.float64]:
     """``(horizon,)`` positions [m] of a merge that moves the EV's speed towards ``lane_speed`` at
     ``accel`` [m/s^2] (the manoeuvre the gap is checked for)."""
-    t = dt * np.arange(1, horizon + 1)
-    change = np.clip(lane_speed - ev_speed, -accel * t, accel * t)
-    speeds = np.maximum(ev_speed + change, 0.0)
+    speeds = speed_towards(ev_speed, lane_speed, accel, dt * np.arange(1, horizon + 1))
     return ev_s + np.cumsum(speeds) * dt
 
 
