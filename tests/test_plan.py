@@ -186,10 +186,10 @@ def test_a_solver_failure_or_unusable_input_yields_the_failsafe(monkeypatch: pyt
     planner = MPCPlanner()
     x = np.array([0.0, 20.0, 1.75, 0.0, 0.01, 0.0])
 
-    def fail() -> None:
+    def fail(*_: object) -> None:
         raise RuntimeError("Infeasible_Problem_Detected")
 
-    monkeypatch.setattr(planner._opti, "solve", fail)
+    monkeypatch.setattr(planner, "_solve", fail)
     result = planner.plan(x, np.zeros(2), np.zeros((0, 25, 2)), [0.0, 3.5], (-1.75, 5.25), 1.75, 20.0)
     assert not result.solved and result.failsafe
     np.testing.assert_array_equal(result.control, planner.failsafe_control(x, 0.0))
@@ -198,6 +198,27 @@ def test_a_solver_failure_or_unusable_input_yields_the_failsafe(monkeypatch: pyt
     monkeypatch.undo()
     broken = planner.plan(x, np.zeros(2), np.full((1, 25, 2), np.nan), [0.0, 3.5], (-1.75, 5.25), 1.75, 20.0)
     assert broken.failsafe and np.isfinite(broken.control).all()
+
+
+def test_a_solve_that_stops_short_of_convergence_yields_the_failsafe(monkeypatch: pytest.MonkeyPatch) -> None:
+    """IPOPT stopped by its iteration limit reports no success (no exception): the plan is not used."""
+    from povl.plan import mpc
+
+    options = mpc._solver_options
+
+    def one_iteration(solver: str) -> tuple[str, dict]:
+        name, opts = options(solver)
+        return name, {**opts, "ipopt.max_iter": 1}
+
+    monkeypatch.setattr(mpc, "_solver_options", one_iteration)
+    planner = MPCPlanner()
+    x = np.array([0.0, 20.0, 1.75, 0.0, 0.01, 0.0])
+    result = planner.plan(x, np.zeros(2), np.zeros((0, 25, 2)), [0.0, 3.5], (-1.75, 5.25), 1.75, 25.0)
+    assert not result.solved and result.failsafe and planner.failures == 1
+    assert np.isnan(result.cost) and np.isnan(result.slack_m).all()
+    monkeypatch.undo()
+    converged = MPCPlanner().plan(x, np.zeros(2), np.zeros((0, 25, 2)), [0.0, 3.5], (-1.75, 5.25), 1.75, 25.0)
+    assert converged.solved and not converged.failsafe
 
 
 def test_paper_mode_minimises_the_papers_cost() -> None:

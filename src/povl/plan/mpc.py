@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from povl.plan.field import FieldParams, lane_field, obstacle_scales, road_field, scaled_vehicle_field
 from povl.plan.vehicle import VehicleParams, linearised, rk4_step
@@ -44,6 +44,10 @@ MODES = ("safe", "paper")
 SOLVERS = ("ipopt", "sqp")
 
 
+# the NLP's parameters in declaration order (MPCPlanner._<name>), the safe mode's after the others
+PARAMETERS = ("x0", "u_prev", "first_rate", "a", "b", "c", "obs_x", "obs_y", "obs_sx", "obs_sy", "markings",
+              "bounds", "ref_y", "ref_u", "q_lateral")
+SAFE_PARAMETERS = ("lead", "lag", "lanes")
 ROLLOUT_STANDSTILL_SPEED = 0.5  # [m/s] below which the fail-safe's braking rollout stands
 
 
@@ -275,10 +279,16 @@ class MPCPlanner:
                 opti.subject_to(xk[2] + half_width - self._lanes[1, k] <= self._slack[2, k])
                 opti.subject_to(xk[1] >= 0)
             cost += p.safety.slack_weight * (ca.sum1(ca.vec(self._slack)) + ca.sumsqr(self._slack))
-        opti.minimize(cost)
-        opti.solver(*_solver_options(p.solver))
-        self._cost = cost
-        self._opti = opti
+        # Opti only collects the problem: each plan calls the NLP solver directly with one parameter
+        # and one initial-guess vector (Opti's per-call bookkeeping took ~3 ms a plan)
+        names = [*PARAMETERS, *(SAFE_PARAMETERS if p.safe else ())]
+        self._parameter_sizes = {name: getattr(self, f"_{name}").numel() for name in names}
+        decisions = [self._x, self._u, *([self._slack] if p.safe else [])]
+        parameters = ca.veccat(*(getattr(self, f"_{name}") for name in names))
+        nlp = {"x": ca.veccat(*decisions), "p": parameters, "f": cost, "g": opti.g}
+        plugin, options = _solver_options(p.solver)
+        self._solver = ca.nlpsol("mpc", plugin, nlp, options)
+        self._constraint_bounds = ca.Function("constraint_bounds", [parameters], [opti.lbg, opti.ubg])
         self._warm_x: NDArray[np.float64] | None = None
         self._warm_u: NDArray[np.float64] | None = None
         self.failures = 0
@@ -349,7 +359,6 @@ class MPCPlanner:
         started = time.perf_counter()
         p = self.params
         n = p.horizon
-        opti = self._opti
         state = np.asarray(state, dtype=np.float64)
         u_prev_si = np.asarray(previous_input, dtype=np.float64)
         given = [obstacles, markings, road_bounds, [target_y], np.atleast_1d(target_speed)]
@@ -368,47 +377,40 @@ class MPCPlanner:
         xs_lin, us_lin = self.linearisation_points(state, u_prev_si)
         kappas = np.zeros(n) if curvature is None else np.asarray(curvature(xs_lin[:, 0]), np.float64)
         a, b, c = self._lin.along(xs_lin, us_lin, kappas)
-        opti.set_value(self._x0, state)
-        opti.set_value(self._u_prev, [u_prev_si[0] / 1000.0, u_prev_si[1]])
-        opti.set_value(self._first_rate, first_rate)
-        opti.set_value(self._a, np.concatenate(list(a), axis=1))
-        opti.set_value(self._b, np.concatenate(list(b), axis=1))
-        opti.set_value(self._c, c.T)
-        self._set_obstacles(obstacles, obstacle_sizes, obstacle_sigma)
         marks = np.full(p.max_markings, FAR)
         marks[: min(len(markings), p.max_markings)] = np.asarray(markings, dtype=np.float64)[: p.max_markings]
-        opti.set_value(self._markings, marks)
         bounds = np.asarray(road_bounds, dtype=np.float64)
-        opti.set_value(self._bounds, np.broadcast_to(bounds.reshape(-1, 2), (n, 2)).T)
-        opti.set_value(self._ref_y, target_y)
-        opti.set_value(self._ref_u, np.broadcast_to(np.asarray(target_speed, np.float64), (n,)))
         lane_change = p.safe and changing_lane
-        opti.set_value(self._q_lateral, p.safety.lane_change_lateral_weight if lane_change else p.q_lateral)
+        values: dict[str, ArrayLike] = {
+            "x0": state, "u_prev": [u_prev_si[0] / 1000.0, u_prev_si[1]], "first_rate": first_rate,
+            "a": np.concatenate(list(a), axis=1), "b": np.concatenate(list(b), axis=1), "c": c.T,
+            **self._obstacle_values(obstacles, obstacle_sizes, obstacle_sigma),
+            "markings": marks, "bounds": np.broadcast_to(bounds.reshape(-1, 2), (n, 2)).T,
+            "ref_y": target_y, "ref_u": np.broadcast_to(np.asarray(target_speed, np.float64), (n,)),
+            "q_lateral": p.safety.lane_change_lateral_weight if lane_change else p.q_lateral,
+        }
         if p.safe:
-            opti.set_value(self._lead, np.full(n, FAR) if leader_limit is None else np.minimum(leader_limit, FAR))
-            opti.set_value(self._lag, np.full(n, -FAR) if lag_limit is None else np.maximum(lag_limit, -FAR))
             lanes = bounds if lane_bounds is None else np.asarray(lane_bounds, dtype=np.float64)
-            opti.set_value(self._lanes, np.broadcast_to(lanes.reshape(-1, 2), (n, 2)).T)
+            values |= {"lead": np.full(n, FAR) if leader_limit is None else np.minimum(leader_limit, FAR),
+                       "lag": np.full(n, -FAR) if lag_limit is None else np.maximum(lag_limit, -FAR),
+                       "lanes": np.broadcast_to(lanes.reshape(-1, 2), (n, 2)).T}
         if self._warm_x is not None and self._warm_u is not None:
-            opti.set_initial(self._x, np.hstack([self._warm_x[:, 1:], self._warm_x[:, -1:]]))
-            opti.set_initial(self._u, np.hstack([self._warm_u[:, 1:], self._warm_u[:, -1:]]))
+            guess = [np.hstack([self._warm_x[:, 1:], self._warm_x[:, -1:]]),
+                     np.hstack([self._warm_u[:, 1:], self._warm_u[:, -1:]])]
         else:
-            opti.set_initial(self._x, np.tile(state[:, None], (1, n + 1)))  # not through what lies ahead
-            opti.set_initial(self._u, np.zeros((2, n)))
+            guess = [np.tile(state[:, None], (1, n + 1)), np.zeros((2, n))]  # not through what lies ahead
         if p.safe:
-            opti.set_initial(self._slack, np.zeros((3, n)))
+            guess.append(np.zeros((3, n)))
         start = time.perf_counter()
         try:
-            solution = opti.solve()
-            xs, us = np.asarray(solution.value(self._x)), np.asarray(solution.value(self._u)).reshape(2, n)
-            slack_k = np.asarray(solution.value(self._slack)).reshape(3, n) if p.safe else np.zeros((3, n))
+            xs, us, slack_k, cost = self._solve(self._pack(values), np.concatenate([g.ravel(order="F") for g in guess]))
             slack = slack_k.max(axis=1)
-            cost = float(solution.value(self._cost))
-            solved = bool(opti.stats().get("success", False)) and bool(np.isfinite(us).all())
+            solved = bool(self._solver.stats().get("success", False)) and bool(np.isfinite(us).all())
         except RuntimeError:
+            solved = False
+        if not solved:
             xs = us = None
-            slack, cost, solved = np.full(3, np.nan), np.nan, False
-            slack_k = np.full((3, n), np.nan)
+            slack, cost, slack_k = np.full(3, np.nan), np.nan, np.full((3, n), np.nan)
         elapsed = time.perf_counter() - start
         if not solved or xs is None or us is None:
             self.failures += 1
@@ -421,9 +423,10 @@ class MPCPlanner:
         return PlanResult(inputs[0].copy(), xs.T.copy(), inputs, True, False, np.maximum(slack, 0.0), cost, elapsed,
                           time.perf_counter() - started)
 
-    def _set_obstacles(self, obstacles: NDArray[np.float64], sizes: NDArray[np.float64] | None,
-                       sigma: NDArray[np.float64] | None) -> None:
-        """Positions and field reach of the first ``max_obstacles`` obstacles; the rest sit far away."""
+    def _obstacle_values(self, obstacles: NDArray[np.float64], sizes: NDArray[np.float64] | None,
+                         sigma: NDArray[np.float64] | None) -> dict[str, NDArray[np.float64]]:
+        """``(max_obstacles, horizon)`` positions and field reach of the first ``max_obstacles``
+        obstacles, by parameter name; the rest sit far away."""
         p = self.params
         n, m = p.horizon, p.max_obstacles
         obstacles = np.asarray(obstacles, dtype=np.float64).reshape(-1, n, 2)[:m]
@@ -437,10 +440,30 @@ class MPCPlanner:
         if sigma is not None and count:
             spread[:count] = np.asarray(sigma, dtype=np.float64).reshape(-1, n, 2)[:count]
         sx, sy = obstacle_scales(p.field, size[:, :1], size[:, 1:], spread[..., 0], spread[..., 1], p.sigma_factor)
-        self._opti.set_value(self._obs_x, ox)
-        self._opti.set_value(self._obs_y, oy)
-        self._opti.set_value(self._obs_sx, sx)
-        self._opti.set_value(self._obs_sy, sy)
+        return {"obs_x": ox, "obs_y": oy, "obs_sx": sx, "obs_sy": sy}
+
+    def _pack(self, values: dict[str, ArrayLike]) -> NDArray[np.float64]:
+        """The NLP's parameter vector: each parameter column-major, in declaration order."""
+        parts = []
+        for name, size in self._parameter_sizes.items():
+            part = np.asarray(values[name], dtype=np.float64).ravel(order="F")
+            if part.size != size:
+                raise ValueError(f"MPC parameter {name}: {part.size} values, expected {size}")
+            parts.append(part)
+        return np.concatenate(parts)
+
+    def _solve(self, parameters: NDArray[np.float64], guess: NDArray[np.float64]
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float]:
+        """Solve from the initial ``guess``: states ``(6, horizon + 1)``, inputs ``(2, horizon)`` [kN, rad],
+        slacks ``(3, horizon)`` [m] (zeros in paper mode) and the cost."""
+        n = self.params.horizon
+        lbg, ubg = self._constraint_bounds(parameters)
+        solution = self._solver(x0=guess, p=parameters, lbg=lbg, ubg=ubg)
+        optimum = np.asarray(solution["x"], dtype=np.float64).ravel()
+        xs = optimum[: 6 * (n + 1)].reshape((6, n + 1), order="F")
+        us = optimum[6 * (n + 1): 6 * (n + 1) + 2 * n].reshape((2, n), order="F")
+        slack = optimum[6 * (n + 1) + 2 * n:].reshape((3, n), order="F") if self.params.safe else np.zeros((3, n))
+        return xs, us, slack, float(solution["f"])
 
     def expected_longitudinal(self, state: NDArray[np.float64]) -> NDArray[np.float64]:
         """``(horizon,)`` longitudinal positions [m] the next plan will likely reach at steps 1..horizon.
