@@ -207,6 +207,20 @@ def test_merge_scenarios_contain_the_merge_and_the_study_resumes(short_prepared:
     assert "mean |jerk| [m/s³]" in split_row(paired[0])
 
 
+def test_povl_plan_no_gap_choice_runs_the_fixed_rule(short_prepared: Path, tmp_path: Path) -> None:
+    """--no-gap-choice reaches the planner's settings (so its results are stored as their own) and plans."""
+    fixed, chosen = tmp_path / "fixed", tmp_path / "chosen"
+    for out, flags in ((fixed, ["--no-gap-choice"]), (chosen, [])):
+        result = run_povl("plan", "--data", str(short_prepared), "--no-model", "--max-scenarios", "1", "--workers", "1",
+                          "--out", str(out), *flags)
+        assert result.returncode == 0, result.stderr
+    study = {out: json.loads((out / "study.json").read_text()) for out in (fixed, chosen)}
+    assert study[fixed]["params"]["gap"]["choose_gap"] is False and study[chosen]["params"]["gap"]["choose_gap"]
+    for out in (fixed, chosen):
+        assert {r["forecaster"] for r in json.loads(next((out / "scenarios").glob("*.json")).read_text())["results"]} \
+            == {"GT", "CV"}
+
+
 def test_povl_plan_rejects_bad_flags(short_prepared: Path, tmp_path: Path) -> None:
     result = run_povl("plan", "--data", str(short_prepared), "--start-offsets", "0,x", "--out", str(tmp_path))
     assert result.returncode == 2 and "start-offsets" in result.stderr and "Traceback" not in result.stderr

@@ -415,12 +415,15 @@ def guard(checkpoint: Path, prepared_dir: Path, out_dir: Path, samples: int, see
               help="replay: the others replay their recording; sumo: SUMO's drivers, co-simulated with the EV, "
                    "react to it (recordings this project generated only); idm: the recorded vehicles follow "
                    "their paths and brake for the EV with the IDM (any recording). No GT in the reactive two.")
+@click.option("--no-gap-choice", is_flag=True,
+              help="Leave the merge decision to the fixed gap-acceptance rule alone: no candidate gaps or later "
+                   "commits are weighed against the forecasts (the gap choice's baseline).")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel processes (default: cores).")
 def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, kind: str, start_offsets: str,
          fixed_checkpoint: Path | None, sensitivity: bool, self_check: bool, log_steps: bool,
          max_scenarios: int | None, mode: str,
          solver: str, sigma_factor: float, margins: str, occlusion: bool, perception_range: float, world: str,
-         workers: int | None) -> None:
+         no_gap_choice: bool, workers: int | None) -> None:
     """Closed-loop merging study on the test recordings with the MPC: Table II, closed-loop outcomes, paired
     differences with intervals, figures. Resumes from the per-scenario results in OUT/scenarios."""
     from povl.study.config import SENSITIVITY_LEVELS_M, StudyConfig, parse_start_offsets, planner_settings
@@ -431,7 +434,8 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, ki
         prepared_dir, None if no_model else checkpoint, fixed_checkpoint, None if kind == "merge" else offsets,
         max_scenarios,
         SENSITIVITY_LEVELS_M if sensitivity else (), world, log_steps,
-        params=planner_settings(mode, solver, sigma_factor, occlusion, perception_range), margins=margins,
+        params=planner_settings(mode, solver, sigma_factor, occlusion, perception_range, not no_gap_choice),
+        margins=margins,
         self_check=self_check,
     )
     run(config, out_dir, workers)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -121,7 +121,10 @@ def parse_start_offsets(text: str) -> tuple[int, ...]:
 
 
 def planner_settings(mode: str = "safe", solver: str = "ipopt", sigma_factor: float = 1.0,
-                     occlusion: bool = False, perception_range: float = 150.0) -> ClosedLoopParams:
-    """The closed loop's settings for ``povl plan``'s options (the rest at their defaults)."""
-    return ClosedLoopParams(mpc=MPCParams(mode=mode, solver=solver, safety=SafetyParams(sigma_factor=sigma_factor)),
-                            occlusion=occlusion, perception_range=perception_range)
+                     occlusion: bool = False, perception_range: float = 150.0,
+                     choose_gap: bool = True) -> ClosedLoopParams:
+    """The closed loop's settings for ``povl plan``'s options (the rest at their defaults); ``choose_gap``
+    off leaves the merge decision to the fixed acceptance rule alone."""
+    params = ClosedLoopParams(mpc=MPCParams(mode=mode, solver=solver, safety=SafetyParams(sigma_factor=sigma_factor)),
+                              occlusion=occlusion, perception_range=perception_range)
+    return params if choose_gap else replace(params, gap=replace(params.gap, choose_gap=False))
