@@ -245,11 +245,15 @@ def prepare(
               help="With --init-from: standardise with the new training split's statistics, not the checkpoint's.")
 @click.option("--freeze-encoder", is_flag=True,
               help="With --init-from: train the decoder and head only.")
+@click.option("--modes", type=click.IntRange(min=1, max=16), default=1, show_default=True,
+              help="K whole-trajectory modes with probabilities (1: the unimodal model).")
+@click.option("--mode-loss", type=click.Choice(["wta", "mixture"]), default="wta", show_default=True,
+              help="With --modes > 1: winner takes all (the closest mode's NLL and probability) or the mixture's NLL.")
 def train(
     prepared_dir: Path, out_dir: Path | None, preset: str, decoder: str, fixed_length: bool,
     iterations: int | None, learning_rate: float | None, seed: int, schedule: str | None, prior: str,
     no_flags: bool, no_state_to_head: bool, resume: bool, init_from: Path | None, refit_normalisation: bool,
-    freeze_encoder: bool,
+    freeze_encoder: bool, modes: int, mode_loss: str,
 ) -> None:
     """Train POVL (NLL, Adam) with validation, best/last checkpoints and early stopping.
 
@@ -273,8 +277,8 @@ def train(
         raise PovlInputError("--refit-normalisation and --freeze-encoder need --init-from")
     else:
         model_config = replace(MODEL_PRESETS[preset], decoder=decoder, prior=prior, existence_flags=not no_flags,
-                               state_to_head=not no_state_to_head)
-    train_config = replace(TRAIN_PRESETS[preset], fixed_length=fixed_length, seed=seed)
+                               state_to_head=not no_state_to_head, modes=modes)
+    train_config = replace(TRAIN_PRESETS[preset], fixed_length=fixed_length, seed=seed, mode_loss=mode_loss)
     if schedule is not None:
         warmup = train_config.warmup_iterations or max(1, train_config.max_iterations // 25)
         train_config = replace(train_config, schedule=schedule, warmup_iterations=warmup)
@@ -283,7 +287,8 @@ def train(
     if learning_rate is not None:
         train_config = replace(train_config, learning_rate=learning_rate)
     if out_dir is None:
-        suffix = ("-fixed15" if fixed_length else "") + ("-ar" if decoder == "autoregressive" else "")
+        suffix = ("-fixed15" if fixed_length else "") + ("-ar" if decoder == "autoregressive" else "") \
+            + (f"-k{modes}" if modes > 1 else "")
         out_dir = Path("runs") / f"{preset}{suffix}"
     result = run_train(prepared_dir, out_dir, model_config, train_config, resume=resume, init=init)
     click.echo(json.dumps({"out": str(result.out_dir), "iterations": result.iterations,

@@ -8,7 +8,8 @@ from povl.models.baselines import constant_acceleration, constant_velocity
 from povl.models.checkpoint import load_checkpoint, require_matching_features, save_checkpoint
 from povl.models.config import MODEL_PRESETS, TRAIN_PRESETS, ModelConfig, TrainConfig
 from povl.models.fast import FastPOVL
-from povl.models.povl import POVL, bivariate_nll
+from povl.models.gaussian import bivariate_nll
+from povl.models.povl import POVL
 from povl.models.predictor import (
     EnsemblePredictor,
     KinematicPredictor,

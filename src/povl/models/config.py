@@ -11,6 +11,8 @@ from povl.errors import PovlInputError
 DECODERS = ("one_pass", "autoregressive")
 PRIORS = ("cv", "none")
 SCHEDULES = ("warmup_cosine", "constant")
+MODE_LOSSES = ("mixture", "wta")
+MAX_MODES = 16
 
 
 @dataclass(frozen=True)
@@ -38,6 +40,8 @@ class ModelConfig:
         state_to_head: the current step's normalised features reach the output head directly
             (added to every query's decoder output, then a two-layer head); the decoder queries
             stay input-independent.
+        modes: K whole-trajectory modes with probabilities (:mod:`povl.models.mixture`); 1 is the
+            unimodal model.
     """
 
     d_model: int = 512
@@ -54,8 +58,11 @@ class ModelConfig:
     prior: str = "cv"
     existence_flags: bool = True
     state_to_head: bool = True
+    modes: int = 1
 
     def __post_init__(self) -> None:
+        if not 1 <= self.modes <= MAX_MODES:
+            raise PovlInputError(f"modes must be 1..{MAX_MODES}, got {self.modes}")
         if self.decoder not in DECODERS:
             raise PovlInputError(f"decoder must be one of {DECODERS}, got {self.decoder!r}")
         if self.prior not in PRIORS:
@@ -95,6 +102,9 @@ class TrainConfig:
         fixed_length: train on 15-step observations only (the fixed-length baseline).
         grad_clip: gradient-norm clipping.
         seed: seed of sampling, initialisation and dropout.
+        mode_loss: with K > 1 modes, ``mixture`` (the mixture's NLL: modes weighted by their
+            posterior) or ``wta`` (winner takes all: the closest mode's NLL and probability), see
+            :mod:`povl.models.mixture`; K = 1 trains the same either way.
     """
 
     batch_size: int = 2000
@@ -109,10 +119,13 @@ class TrainConfig:
     fixed_length: bool = False
     grad_clip: float = 1.0
     seed: int = 0
+    mode_loss: str = "wta"
 
     def __post_init__(self) -> None:
         if self.schedule not in SCHEDULES:
             raise PovlInputError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
+        if self.mode_loss not in MODE_LOSSES:
+            raise PovlInputError(f"mode loss must be one of {MODE_LOSSES}, got {self.mode_loss!r}")
 
     def learning_rate_at(self, iteration: int) -> float:
         """Learning rate of optimiser step ``iteration`` (0-based); a pure function, so resuming is exact."""

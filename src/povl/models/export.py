@@ -229,6 +229,8 @@ def export_onnx(model: POVL, meta: dict[str, Any], path: Path, precision: str = 
     """
     if precision not in PRECISIONS:
         raise PovlInputError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if model.config.modes > 1:
+        raise PovlInputError(f"a {model.config.modes}-mode model does not export to ONNX yet (its modes would be lost)")
     path = Path(path)
     samples = None if calibration is None else _calibration_inputs(calibration)
     module = inference_module(model)

@@ -25,6 +25,7 @@ from torch import Tensor, nn
 from povl.errors import PovlInputError
 from povl.features.config import N_PAPER_FEATURES
 from povl.models.config import ModelConfig
+from povl.models.mixture import moment_match
 from povl.models.povl import POVL, evidence
 
 
@@ -220,6 +221,8 @@ class FastPOVL(nn.Module):
         hidden = self.decode(memory, bias)
         state = net.state_projection(x[:, -1]) if self.config.state_to_head else None
         params = net._params(hidden, state, net.prior(observation))
+        if self.config.modes > 1:  # the mixture's moment-matched Gaussian, as POVL.forward
+            params = moment_match(params, net._log_prob(memory.float(), None if state is None else state.float()))
         return net.guard(params, observation, evidence(x, memory.float()))
 
 
@@ -245,8 +248,11 @@ def multiply_adds(config: ModelConfig, batch: int, precomputed: bool = False) ->
     self_attention = h * 4 * d * d + 2 * h * h * d
     cross = h * 2 * d * d + t * 2 * d * d + 2 * h * t * d
     decoder_layer = self_attention + cross + h * 2 * d * f
-    head = h * (d * d + 5 * d) + d * n_in if config.state_to_head else h * 5 * d
+    outputs = 5 * config.modes
+    head = h * (d * d + outputs * d) + d * n_in if config.state_to_head else h * outputs * d
     total = t * n_in * d + config.encoder_layers * encoder + config.decoder_layers * decoder_layer + head
+    if config.modes > 1:
+        total += d * config.modes  # the mode probabilities
     if precomputed:
         total -= self_attention + h * d * d
     return batch * total

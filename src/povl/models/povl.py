@@ -8,6 +8,12 @@ head's mean outputs start at zero, so an untrained model predicts exactly the pr
 velocity). Ghost surrounding vehicles enter as zeros beside existence flags, and the current
 step's features reach the head directly. Each is a :class:`ModelConfig` switch, so the paper's
 model is one configuration away (``prior="none"``, ``existence_flags=False``, ``state_to_head=False``).
+
+With ``modes`` K > 1 the head outputs K whole-trajectory modes per sample from the same decoder
+states (:mod:`povl.models.mixture`), and a linear layer on the encoder's current-step state gives
+their probabilities; :meth:`POVL.forward_modes` returns them, :meth:`POVL.forward` the
+moment-matched single Gaussian per step, so every unimodal consumer works unchanged. The
+autoregressive decoder then feeds back the mixture's mean. K = 1 is the unimodal model exactly.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from torch import Tensor, nn
 from povl.features.config import EXISTS_COLUMNS, N_PAPER_FEATURES
 from povl.models.config import ModelConfig
 from povl.models.guard import EvidenceGuard, constant_velocity_prior
+from povl.models.mixture import moment_match
 
 N_PARAMS = 5  # mu_s, mu_d, sigma_s, sigma_d, rho
 MIN_SIGMA = 1e-3
@@ -75,16 +82,26 @@ class POVL(nn.Module):
         else:
             self.target_projection = nn.Linear(2, d)
             self.register_buffer("causal_mask", nn.Transformer.generate_square_subsequent_mask(config.horizon))
+        outputs = N_PARAMS * config.modes
         if config.state_to_head:
             self.state_projection = nn.Linear(self.n_inputs, d)
-            self.head: nn.Module = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, N_PARAMS))
+            self.head: nn.Module = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, outputs))
         else:
-            self.head = nn.Linear(d, N_PARAMS)
+            self.head = nn.Linear(d, outputs)
         if config.prior != "none":
             last = self.head[-1] if isinstance(self.head, nn.Sequential) else self.head
-            with torch.no_grad():  # the mean starts as the prior exactly
-                last.weight[:2].zero_()
-                last.bias[:2].zero_()
+            means = torch.arange(outputs).remainder(N_PARAMS) < 2
+            with torch.no_grad():
+                last.bias[means] = 0.0
+                if config.modes == 1:  # the mean starts as the prior exactly
+                    last.weight[means] = 0.0
+                else:  # small distinct residuals: identical modes would never part (one winner takes all)
+                    last.weight[means] *= 0.1
+        if config.modes > 1:
+            self.mode_logits = nn.Linear(d, config.modes)
+            with torch.no_grad():  # equal probabilities at the start
+                self.mode_logits.weight.zero_()
+                self.mode_logits.bias.zero_()
         # fitted after training (povl.train.guard); an unfitted guard leaves the forecast unchanged
         self.guard = EvidenceGuard(self.n_inputs, d, config.horizon, config.step_s)
 
@@ -118,15 +135,25 @@ class POVL(nn.Module):
         return self.encoder(self.input_projection(x) + self.obs_encoding, src_key_padding_mask=padding_mask)
 
     def _params(self, hidden: Tensor, state: Tensor | None, prior: Tensor, steps: slice = slice(None)) -> Tensor:
+        """``(B, S, 5)`` for the decoder's ``hidden`` ``(B, S, d)`` at ``steps``; ``(B, K, S, 5)`` with K > 1 modes."""
         if state is not None:
             hidden = hidden + state[:, None, :]
         raw = self.head(hidden)
-        scale = self.target_scale[steps]
-        mu = prior[:, steps] + raw[..., 0:2] * scale
+        scale, prior = self.target_scale[steps], prior[:, steps]
+        factor, floor = self.sigma_calibration[steps, None], self.sigma_floor[steps, None] * scale
+        if self.config.modes > 1:  # (B, S, K * 5) -> (B, K, S, 5)
+            raw = raw.unflatten(-1, (self.config.modes, N_PARAMS)).transpose(1, 2)
+            prior = prior[:, None]
+        mu = prior + raw[..., 0:2] * scale
         sigma = (nn.functional.softplus(raw[..., 2:4]) + MIN_SIGMA) * scale
         rho = torch.tanh(raw[..., 4:5]) * MAX_RHO
-        sigma, rho = calibrate(sigma, rho, self.sigma_calibration[steps, None], self.sigma_floor[steps, None] * scale)
+        sigma, rho = calibrate(sigma, rho, factor, floor)
         return torch.cat([mu, sigma, rho], dim=-1)
+
+    def _log_prob(self, memory: Tensor, state: Tensor | None) -> Tensor:
+        """``(B, K)`` the modes' log-probabilities from the encoder's current-step state."""
+        pooled = memory[:, -1] if state is None else memory[:, -1] + state
+        return torch.log_softmax(self.mode_logits(pooled), dim=-1)
 
     def reset_calibration(self) -> None:
         """The identity calibration (training runs without one)."""
@@ -134,7 +161,8 @@ class POVL(nn.Module):
         self.sigma_floor.fill_(0.0)
 
     def forward(self, observation: Tensor, padding_mask: Tensor, future: Tensor | None = None) -> Tensor:
-        """``(B, H, 5)`` Gaussian parameters (mu_s, mu_d [m], sigma_s, sigma_d [m], rho).
+        """``(B, H, 5)`` Gaussian parameters (mu_s, mu_d [m], sigma_s, sigma_d [m], rho); with K > 1 modes
+        the mixture's moment-matched Gaussian per step.
 
         With the autoregressive decoder, ``future`` ``(B, H, 2)`` [m] is the teacher-forcing
         input during training; without it the decoder feeds back its own means. The evidence
@@ -142,26 +170,46 @@ class POVL(nn.Module):
         """
         x = self.normalise(observation, padding_mask)
         memory = self.encode(x, padding_mask)
+        params, log_prob = self._decode(observation, x, memory, padding_mask, future)
+        if log_prob is not None:
+            params = moment_match(params, log_prob)
+        return self.guard(params, observation, evidence(x, memory))
+
+    def forward_modes(self, observation: Tensor, padding_mask: Tensor, future: Tensor | None = None
+                      ) -> tuple[Tensor, Tensor]:
+        """The modes ``(B, K, H, 5)`` and their log-probabilities ``(B, K)`` (K = 1: the forecast and 0),
+        before the evidence guard (which acts on the moment-matched forecast of :meth:`forward`)."""
+        x = self.normalise(observation, padding_mask)
+        memory = self.encode(x, padding_mask)
+        params, log_prob = self._decode(observation, x, memory, padding_mask, future)
+        if log_prob is None:
+            return params[:, None], params.new_zeros(params.shape[0], 1)
+        return params, log_prob
+
+    def _decode(self, observation: Tensor, x: Tensor, memory: Tensor, padding_mask: Tensor, future: Tensor | None
+                ) -> tuple[Tensor, Tensor | None]:
+        """The head's parameters (``(B, H, 5)``, or ``(B, K, H, 5)`` with their ``(B, K)`` log-probabilities)."""
         state = self.state_projection(x[:, -1]) if self.config.state_to_head else None
+        log_prob = self._log_prob(memory, state) if self.config.modes > 1 else None
         prior = self.prior(observation)
         batch = observation.shape[0]
         if self.config.decoder == "one_pass":
             queries = (self.queries + self.future_encoding).expand(batch, -1, -1)
             hidden = self.decoder(queries, memory, memory_key_padding_mask=padding_mask)
-            params = self._params(hidden, state, prior)
-        elif future is not None:  # teacher forcing: the previous steps' true residuals, scaled
+            return self._params(hidden, state, prior), log_prob
+        if future is not None:  # teacher forcing: the previous steps' true residuals, scaled
             residual = (future - prior) / self.target_scale
             previous = torch.cat([torch.zeros_like(residual[:, :1]), residual[:, :-1]], dim=1)
             tokens = self.target_projection(previous) + self.future_encoding
             hidden = self.decoder(tokens, memory, tgt_mask=self.causal_mask, tgt_is_causal=True,
                                   memory_key_padding_mask=padding_mask)
-            params = self._params(hidden, state, prior)
-        else:
-            params = self._generate(memory, padding_mask, state, prior)
-        return self.guard(params, observation, evidence(x, memory))
+            return self._params(hidden, state, prior), log_prob
+        return self._generate(memory, padding_mask, state, prior, log_prob), log_prob
 
-    def _generate(self, memory: Tensor, padding_mask: Tensor, state: Tensor | None, prior: Tensor) -> Tensor:
-        """Autoregressive decoding with a key/value cache.
+    def _generate(self, memory: Tensor, padding_mask: Tensor, state: Tensor | None, prior: Tensor,
+                  log_prob: Tensor | None = None) -> Tensor:
+        """Autoregressive decoding with a key/value cache (with K > 1 modes, ``log_prob`` ``(B, K)``
+        weighs the modes' means into the mean fed back).
 
         Under the causal mask a token's hidden states never change once computed, so each step runs
         only the newest token through the decoder layers: its self-attention reads the cached keys
@@ -184,8 +232,9 @@ class POVL(nn.Module):
                 x = self.decoder.norm(x)
             step = self._params(x, state, prior, slice(k, k + 1))
             outputs.append(step)
-            previous = (step[..., :2] - prior[:, k : k + 1]) / self.target_scale[k]
-        return torch.cat(outputs, dim=1)
+            mean = step[..., :2] if log_prob is None else (log_prob.exp()[..., None, None] * step[..., :2]).sum(dim=1)
+            previous = (mean - prior[:, k : k + 1]) / self.target_scale[k]
+        return torch.cat(outputs, dim=-2)
 
 
 def evidence(x: Tensor, memory: Tensor) -> Tensor:
@@ -242,13 +291,3 @@ def _cached_decoder_layer(
     x = layer.norm1(x + _attend(sa, x, k, v, heads, None))
     x = layer.norm2(x + _attend(layer.multihead_attn, x, cross[0], cross[1], heads, key_mask))
     return layer.norm3(x + layer.linear2(layer.activation(layer.linear1(x))))
-
-
-def bivariate_nll(params: Tensor, target: Tensor) -> Tensor:
-    """Negative log-likelihood per step, ``(B, H)``, of ``target`` ``(B, H, 2)`` under ``params`` ``(B, H, 5)``."""
-    mu, sigma, rho = params[..., 0:2], params[..., 2:4], params[..., 4]
-    z = (target - mu) / sigma
-    one_minus = 1.0 - rho**2
-    quad = (z[..., 0] ** 2 + z[..., 1] ** 2 - 2.0 * rho * z[..., 0] * z[..., 1]) / one_minus
-    return (math.log(2.0 * math.pi) + torch.log(sigma[..., 0]) + torch.log(sigma[..., 1])
-            + 0.5 * torch.log(one_minus) + 0.5 * quad)

@@ -35,6 +35,7 @@ from povl.features.cache import check_source
 from povl.features.split_samples import SplitSamples
 from povl.models import POVL, ModelConfig, TrainConfig, bivariate_nll, load_checkpoint, save_checkpoint
 from povl.models.checkpoint import GUARD_PREFIX, load_optimizer, require_matching_features
+from povl.models.mixture import mode_loss
 from povl.train.guard import fit_guard
 from povl.train.validation import ValidationSet, validate
 
@@ -89,6 +90,18 @@ def _initial_weights(model: POVL, init: InitFrom, manifest: dict[str, Any]) -> N
     if init.freeze_encoder:
         model.input_projection.requires_grad_(False)
         model.encoder.requires_grad_(False)
+
+
+class _ModeOutputs(torch.nn.Module):
+    """``model.forward_modes`` as a module's forward, so that data-parallel training wraps it."""
+
+    def __init__(self, model: POVL) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, observation: torch.Tensor, padding_mask: torch.Tensor, future: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.model.forward_modes(observation, padding_mask, future)
 
 
 def _dist_env() -> tuple[int, int]:
@@ -180,7 +193,8 @@ def train(
     elif out.exists() and any(out.iterdir()) and not resume:
         raise PovlInputError(f"{out}: already holds a run (use --resume, or another --out)")
     out.mkdir(parents=True, exist_ok=True)
-    net: torch.nn.Module = DistributedDataParallel(model) if distributed else model
+    trained: torch.nn.Module = model if model_config.modes == 1 else _ModeOutputs(model)
+    net: torch.nn.Module = DistributedDataParallel(trained) if distributed else trained
 
     meta_base: dict[str, Any] = {
         "train": train_config.to_json(),
@@ -227,8 +241,12 @@ def train(
         learning_rate = train_config.learning_rate_at(i)
         for group in optimizer.param_groups:
             group["lr"] = learning_rate
-        params = net(obs, mask, future) if model_config.decoder == "autoregressive" else net(obs, mask)
-        loss = bivariate_nll(params, future).mean()
+        teacher = future if model_config.decoder == "autoregressive" else None
+        if model_config.modes == 1:
+            loss = bivariate_nll(net(obs, mask, teacher), future).mean()
+        else:
+            modes, log_prob = net(obs, mask, teacher)
+            loss = mode_loss(train_config.mode_loss, modes, log_prob, future).mean()
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(trainable, train_config.grad_clip)
