@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import replace
 from pathlib import Path
 
@@ -89,22 +90,27 @@ def _fork(batch: int, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
     return obs, mask, future
 
 
+@functools.cache
+def _trained_on_a_fork(modes: int, loss: str) -> POVL:
+    """A tiny model trained for 400 steps on :func:`_fork` (K = 1 trains the same with either loss)."""
+    torch.manual_seed(0)
+    model = POVL(replace(TINY, modes=modes, dropout=0.0))
+    obs, mask, future = _fork(256, 0)
+    scale = torch.sqrt(((future - model.prior(obs)) ** 2).mean(dim=0)).clamp_min(0.01)
+    model.set_normalisation(torch.zeros(TINY.n_features), torch.ones(TINY.n_features) * 5.0, scale)
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+    for _ in range(400):
+        modes_, log_prob = model.forward_modes(obs, mask)
+        value = mode_loss(loss, modes_, log_prob, future).mean()
+        optimizer.zero_grad()
+        value.backward()
+        optimizer.step()
+    return model.eval()
+
+
 @pytest.mark.parametrize("loss", ["wta", "mixture"])
 def test_a_two_mode_model_learns_both_branches_of_a_fork(loss: str) -> None:
-    torch.manual_seed(0)
-    models = {k: POVL(replace(TINY, modes=k, dropout=0.0)) for k in (1, 2)}
-    obs, mask, future = _fork(256, 0)
-    scale = torch.sqrt(((future - models[1].prior(obs)) ** 2).mean(dim=0)).clamp_min(0.01)
-    for model in models.values():
-        model.set_normalisation(torch.zeros(TINY.n_features), torch.ones(TINY.n_features) * 5.0, scale)
-        optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
-        for _ in range(400):
-            modes, log_prob = model.forward_modes(obs, mask)
-            value = mode_loss(loss, modes, log_prob, future).mean()
-            optimizer.zero_grad()
-            value.backward()
-            optimizer.step()
-        model.eval()
+    models = {1: _trained_on_a_fork(1, "mixture"), 2: _trained_on_a_fork(2, loss)}
     test_obs, test_mask, test_future = _fork(512, 10)
     with torch.no_grad():
         modes, log_prob = models[2].forward_modes(test_obs, test_mask)
