@@ -28,7 +28,7 @@ clock``, with 2 FMA units, 16 lanes with AVX-512 (8 with AVX2 only) and the cloc
 (max MHz, else the current); a rough bound (turbo and AVX-512 down-clocking ignored), and for the
 bf16 and int8 rows only a yardstick (their units are wider).
 
-Usage: python benchmarks/inference.py [--vehicles 64] [--repeats 20] [--threads 2]
+Usage: python benchmarks/inference.py [--vehicles 64] [--repeats 20] [--threads 2] [--modes K]
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ import subprocess
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -173,7 +174,7 @@ def one_pass_rows(preset: str, args: argparse.Namespace, peak: float | None, bf1
                   eager_ms: dict[str, float]) -> list[dict[str, object]]:
     """The one-pass rows of the PyTorch backends, or (``onnx``) of the ONNX Runtime ones; the
     PyTorch pass records eager's time in ``eager_ms`` for the ratios of the other pass."""
-    model = benchmark_model(MODEL_PRESETS[preset])
+    model = benchmark_model(replace(MODEL_PRESETS[preset], modes=args.modes))
     obs, mask = example_inputs(model, args.vehicles, seed=0)
     with torch.inference_mode():
         reference = np.asarray(model(obs, mask).float())
@@ -187,7 +188,7 @@ def one_pass_rows(preset: str, args: argparse.Namespace, peak: float | None, bf1
     for name, (_, precomputed) in backends.items():
         macs = multiply_adds(model.config, len(obs), precomputed)
         rows.append({
-            "preset": preset, "decoder": "one_pass", "backend": name,
+            "preset": preset, "decoder": "one_pass", "modes": model.config.modes, "backend": name,
             "parameters": sum(p.numel() for p in model.parameters()),
             "ms": round(ms[name], 2), "speedup_vs_eager": round(eager_ms[preset] / ms[name], 2),
             "max_mean_deviation_m": float(np.abs(outputs[name][..., :2] - reference[..., :2]).max()),
@@ -197,8 +198,8 @@ def one_pass_rows(preset: str, args: argparse.Namespace, peak: float | None, bf1
     return rows
 
 
-def autoregressive_rows(preset: str, vehicles: int, repeats: int) -> list[dict[str, object]]:
-    model = benchmark_model(ModelConfig(**{**MODEL_PRESETS[preset].to_json(), "decoder": "autoregressive"}))
+def autoregressive_rows(preset: str, vehicles: int, repeats: int, modes: int = 1) -> list[dict[str, object]]:
+    model = benchmark_model(replace(MODEL_PRESETS[preset], decoder="autoregressive", modes=modes))
     obs, mask = example_inputs(model, vehicles, seed=0)
 
     def inference() -> torch.Tensor:
@@ -209,7 +210,7 @@ def autoregressive_rows(preset: str, vehicles: int, repeats: int) -> list[dict[s
     with torch.no_grad():
         reference = model(obs, mask)
     deviation = float((inference() - reference)[..., :2].abs().max())
-    return [{"preset": preset, "decoder": "autoregressive", "backend": name,
+    return [{"preset": preset, "decoder": "autoregressive", "modes": modes, "backend": name,
              "parameters": sum(p.numel() for p in model.parameters()), "ms": round(ms[name], 2),
              "speedup_vs_eager": round(ms["eager"] / ms[name], 2),
              "max_mean_deviation_m": 0.0 if name == "eager" else deviation} for name in ms]
@@ -231,6 +232,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--presets", nargs="+", default=["paper", "small"], choices=sorted(MODEL_PRESETS))
+    parser.add_argument("--modes", type=int, default=1,
+                        help="K forecast modes (K > 1: no ONNX rows; the modes do not export yet).")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     flags = cpu_flags()
@@ -242,11 +245,11 @@ def main() -> None:
     eager_ms: dict[str, float] = {}
     for preset in args.presets:
         results += one_pass_rows(preset, args, peak["fp32_peak_gmacs"], bf16, False, eager_ms)
-        results += autoregressive_rows(preset, args.vehicles, args.repeats)
-    for preset in args.presets:
+        results += autoregressive_rows(preset, args.vehicles, args.repeats, args.modes)
+    for preset in args.presets if args.modes == 1 else ():
         results += one_pass_rows(preset, args, peak["fp32_peak_gmacs"], bf16, True, eager_ms)
     print(json.dumps({
-        "benchmark": "inference", **machine(), "vehicles": args.vehicles, "threads": args.threads,
+        "benchmark": "inference", **machine(), "vehicles": args.vehicles, "threads": args.threads, "modes": args.modes,
         "fastest_one_pass": fastest(results),
         "repeats": args.repeats,
         "statistic": f"median ms of the repeats after warm-up, in {ROUNDS} rounds over the backends",
