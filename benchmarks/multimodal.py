@@ -22,20 +22,20 @@ import torch
 
 from machine import machine
 from povl.eval.evaluate import TRACK_CODE, bootstrap_weights, calibration_batch, parse_model_specs
-from povl.eval.multimodal import ModeScores, bootstrap_mean, reliability_table, score_modes, score_samples
+from povl.eval.multimodal import (
+    INTERVAL_SCORES,
+    ModeScores,
+    bootstrap_mean,
+    reliability_table,
+    score_modes,
+    score_samples,
+)
 from povl.features import FeatureConfig, open_prepared
 from povl.features.split_samples import SplitSamples
 from povl.models import KinematicPredictor, LinearResidualPredictor, load_checkpoint, require_matching_features
-from povl.models.predictor import Prediction
+from povl.models.predictor import gaussian_params
 
 CHUNK = 4096
-
-
-def _params_of(prediction: Prediction) -> torch.Tensor:
-    """``(S, H, 5)`` Gaussian parameters of a mean/covariance prediction."""
-    sigma = np.sqrt(np.stack([prediction.cov[..., 0, 0], prediction.cov[..., 1, 1]], axis=-1))
-    rho = prediction.cov[..., 0, 1] / (sigma[..., 0] * sigma[..., 1])
-    return torch.from_numpy(np.concatenate([prediction.mean, sigma, rho[..., None]], axis=-1))
 
 
 @torch.inference_mode()
@@ -69,8 +69,9 @@ def main() -> None:
                                                                      replace=False))
     batch, _ = split.batch(chosen)
     which, rows = split.current_rows(chosen)
-    track = np.array([tests[w].recording_id for w in which]) * TRACK_CODE + np.concatenate(
-        [np.asarray(tests[w].arrays["track_id"])[rows[which == w]] for w in np.unique(which)])
+    track = np.array([r.recording_id for r in tests], np.int64)[which] * TRACK_CODE
+    for position in np.unique(which):  # one gather per recording
+        track[which == position] += np.asarray(tests[position].arrays["track_id"])[rows[which == position]]
     _, track_index = np.unique(track, return_inverse=True)
     weights = bootstrap_weights(int(track_index.max()) + 1, np.random.default_rng([args.seed, 17]))
     target = torch.from_numpy(batch.future)
@@ -85,7 +86,9 @@ def main() -> None:
     ls = LinearResidualPredictor(config.horizon, dt)
     ls.fit(calib)
     for name, predictor in (("CV", cv), ("LS", ls)):
-        scores[name] = score_samples(_params_of(predictor.predict(batch)), target, args.samples, args.seed)
+        prediction = predictor.predict(batch)
+        params = torch.from_numpy(gaussian_params(prediction.mean, prediction.cov))
+        scores[name] = score_samples(params, target, args.samples, args.seed)
         kinds[name] = f"{args.samples} samples of its Gaussian"
     reference = None
     for name, folder in parse_model_specs(args.model).items():
@@ -101,14 +104,14 @@ def main() -> None:
     for name, score in scores.items():
         entry = {"scored_by": kinds[name], **{k: round(v, 4) for k, v in score.means().items()},
                  "intervals": {k: [round(x, 4) for x in bootstrap_mean(getattr(score, k), track_index, weights)]
-                               for k in ("min_ade", "min_fde", "miss", "nll")}}
-        if kinds[name].startswith("its"):
+                               for k in INTERVAL_SCORES}}
+        if score.top_probability is not None and score.top_is_best is not None:
             entry["reliability"] = reliability_table(score.top_probability, score.top_is_best)
         if reference is not None and name != reference:
             base = scores[reference]
             entry[f"minus_{reference}"] = {
                 k: [round(x, 4) for x in bootstrap_mean(getattr(score, k) - getattr(base, k), track_index, weights)]
-                for k in ("min_ade", "min_fde", "miss", "nll")}
+                for k in INTERVAL_SCORES}
         results[name] = entry
     print(json.dumps({"benchmark": "multimodal", **machine(), "data": str(args.data), "samples": len(chosen),
                       "tracks": int(track_index.max()) + 1, "k": args.samples, "results": results}, indent=2))

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from povl.models.gaussian import bivariate_nll
 from povl.models.mixture import mixture_nll, sample_unimodal
 
 MISS_DISTANCE_M = 2.0
@@ -31,48 +32,52 @@ RELIABILITY_BINS = 10
 
 @dataclass(frozen=True)
 class ModeScores:
-    """Per-sample scores ``(S,)`` of one forecaster (see the module)."""
+    """Per-sample scores ``(S,)`` of one forecaster (see the module); ``top_probability`` and
+    ``top_is_best`` only for forecasts with modes (``None`` for samples of a unimodal one)."""
 
     min_ade: NDArray[np.float64]
     min_fde: NDArray[np.float64]
     miss: NDArray[np.float64]
     nll: NDArray[np.float64]
-    top_probability: NDArray[np.float64]
-    top_is_best: NDArray[np.float64]
+    top_probability: NDArray[np.float64] | None = None
+    top_is_best: NDArray[np.float64] | None = None
 
     def means(self) -> dict[str, float]:
-        """Each score's mean over the samples."""
-        return {name: float(np.mean(getattr(self, name))) for name in SCORE_NAMES}
+        """Each score's mean over the samples (the ones this forecaster has)."""
+        return {name: float(np.mean(value)) for name in SCORE_NAMES if (value := getattr(self, name)) is not None}
 
 
 SCORE_NAMES = ("min_ade", "min_fde", "miss", "nll", "top_probability", "top_is_best")
+INTERVAL_SCORES = ("min_ade", "min_fde", "miss", "nll")  # the scores every forecaster has
+
+
+def _errors(means: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(S, K)`` mean and final displacement errors [m] of trajectories ``(S, K, H, 2)``."""
+    error = (means - target[:, None]).norm(dim=-1)
+    return error.mean(dim=-1), error[..., -1]
 
 
 def score_modes(params: torch.Tensor, log_prob: torch.Tensor, target: torch.Tensor) -> ModeScores:
     """Scores of modes ``(S, K, H, 5)`` with log-probabilities ``(S, K)`` against ``target`` ``(S, H, 2)``."""
     params, log_prob, target = params.double(), log_prob.double(), target.double()
-    error = (params[..., :2] - target[:, None]).norm(dim=-1)  # (S, K, H)
-    ade, fde = error.mean(dim=-1), error[..., -1]
-    best = ade.argmin(dim=-1)
-    top = log_prob.argmax(dim=-1)
-    nll = mixture_nll(params, log_prob, target)
+    ade, fde = _errors(params[..., :2], target)
+    min_fde = fde.min(dim=-1).values
+    top_is_best = log_prob.argmax(dim=-1) == ade.argmin(dim=-1)
     return ModeScores(
-        ade.min(dim=-1).values.numpy(), fde.min(dim=-1).values.numpy(),
-        (fde.min(dim=-1).values > MISS_DISTANCE_M).double().numpy(), nll.numpy(),
-        log_prob.max(dim=-1).values.exp().numpy(), (top == best).double().numpy(),
+        ade.min(dim=-1).values.numpy(), min_fde.numpy(), (min_fde > MISS_DISTANCE_M).double().numpy(),
+        mixture_nll(params, log_prob, target).numpy(), log_prob.max(dim=-1).values.exp().numpy(),
+        top_is_best.double().numpy(),
     )
 
 
 def score_samples(params: torch.Tensor, target: torch.Tensor, samples: int, seed: int = 0) -> ModeScores:
-    """Scores of a unimodal forecast ``(S, H, 5)``: ``samples`` equally likely trajectories drawn from it
-    stand for the modes in the distance scores; the NLL is the Gaussian's own."""
+    """Scores of a unimodal forecast ``(S, H, 5)``: ``samples`` trajectories drawn from it stand for the
+    modes in the distance scores; the NLL is the Gaussian's own."""
     params, target = params.double(), target.double()
-    draws = sample_unimodal(params, samples, torch.Generator().manual_seed(seed))  # (S, K, H, 2)
-    modes = torch.cat([draws, params[:, None, :, 2:].expand(-1, samples, -1, -1)], dim=-1)
-    log_prob = torch.full(modes.shape[:2], -float(np.log(samples)), dtype=torch.float64)
-    scored = score_modes(modes, log_prob, target)
-    own = mixture_nll(params[:, None], torch.zeros(len(params), 1, dtype=torch.float64), target).numpy()
-    return ModeScores(scored.min_ade, scored.min_fde, scored.miss, own, scored.top_probability, scored.top_is_best)
+    ade, fde = _errors(sample_unimodal(params, samples, torch.Generator().manual_seed(seed)), target)
+    min_fde = fde.min(dim=-1).values
+    return ModeScores(ade.min(dim=-1).values.numpy(), min_fde.numpy(), (min_fde > MISS_DISTANCE_M).double().numpy(),
+                      bivariate_nll(params, target).mean(dim=-1).numpy())
 
 
 def reliability_table(top_probability: NDArray[np.float64], top_is_best: NDArray[np.float64],

@@ -18,8 +18,6 @@ mean per-step NLL:
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor
 
@@ -94,8 +92,3 @@ def sample_unimodal(params: Tensor, samples: int, generator: torch.Generator) ->
     ds = sigma[..., :1] * z[..., :1]
     dd = sigma[..., 1:2] * (rho * z[..., :1] + torch.sqrt(1.0 - rho**2) * z[..., 1:2])
     return mu + torch.cat([ds, dd], dim=-1)
-
-
-def uniform_log_prob(batch: int, modes: int, like: Tensor) -> Tensor:
-    """``(batch, modes)`` equal mode probabilities."""
-    return like.new_full((batch, modes), -math.log(modes))

@@ -71,6 +71,14 @@ def covariance(sigma: NDArray[np.float64], rho: NDArray[np.float64]) -> NDArray[
     return cov
 
 
+def gaussian_params(mean: NDArray[np.float64], cov: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(..., 5)`` (mu_s, mu_d, sigma_s, sigma_d, rho) of means ``(..., 2)`` and covariances ``(..., 2, 2)``;
+    the inverse of :func:`covariance`."""
+    sigma = np.sqrt(np.stack([cov[..., 0, 0], cov[..., 1, 1]], axis=-1))
+    rho = cov[..., 0, 1] / (sigma[..., 0] * sigma[..., 1])
+    return np.concatenate([mean, sigma, rho[..., None]], axis=-1)
+
+
 class KinematicPredictor:
     """Constant velocity (``cv``) or constant acceleration (``ca``) with a per-step error scale.
 
