@@ -156,3 +156,13 @@ def test_povl_train_saves_a_k_mode_checkpoint(short_prepared: Path, tmp_path: Pa
 
     with pytest.raises(PovlInputError, match="3-mode model does not export"):
         export_onnx(model, meta, tmp_path / "k3.onnx")
+
+
+def test_gaussian_params_invert_the_covariance() -> None:
+    from povl.models.predictor import covariance, gaussian_params
+
+    rng = np.random.default_rng(0)
+    params = np.concatenate([rng.normal(size=(7, 25, 2)), rng.uniform(0.1, 3.0, (7, 25, 2)),
+                             rng.uniform(-0.9, 0.9, (7, 25, 1))], axis=-1)
+    np.testing.assert_allclose(gaussian_params(params[..., :2], covariance(params[..., 2:4], params[..., 4])),
+                               params, rtol=1e-12)
