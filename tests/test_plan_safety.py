@@ -92,18 +92,34 @@ def test_oriented_boxes_overlap_only_when_they_touch() -> None:
 
 def test_fault_rule() -> None:
     rule = FaultRule()
+    same, other = np.array([True]), np.array([False])
     # hitting what is ahead is always the EV's fault
     car = CAR[0]
-    assert at_fault(rule, 0.0, 0.0, car, 10.0, 0.0, 100.0, np.array([4.0]), np.array([0.0]))
+    assert at_fault(rule, 0.0, 0.0, car, 10.0, 0.0, 100.0, np.array([4.0]), np.array([0.0]), same)
     # struck from behind while keeping the lane, or standing: not the EV's fault
-    assert not at_fault(rule, 0.0, 0.0, car, 10.0, 0.0, 100.0, np.array([-4.0]), np.array([0.0]))
-    assert not at_fault(rule, 0.0, 0.0, car, 0.0, 0.0, 0.2, np.array([-4.0]), np.array([0.0]))
+    assert not at_fault(rule, 0.0, 0.0, car, 10.0, 0.0, 100.0, np.array([-4.0]), np.array([0.0]), same)
+    assert not at_fault(rule, 0.0, 0.0, car, 0.0, 0.0, 0.2, np.array([-4.0]), np.array([0.0]), same)
     # struck from behind within 2 s of entering the lane (a cut-in)
-    assert at_fault(rule, 0.0, 0.0, car, 10.0, 0.0, 1.0, np.array([-4.0]), np.array([0.0]))
+    assert at_fault(rule, 0.0, 0.0, car, 10.0, 0.0, 1.0, np.array([-4.0]), np.array([0.0]), same)
     # moving sideways into a vehicle beside it is a side swipe; settling in its lane in front of a
     # truck that runs into its rear is not
-    assert at_fault(rule, 0.0, 0.0, car, 10.0, 0.5, 100.0, np.array([-2.0]), np.array([1.5]))
-    assert not at_fault(rule, 0.0, 0.0, car, 10.0, -0.5, 100.0, np.array([-10.0]), np.array([-0.2]))
+    assert at_fault(rule, 0.0, 0.0, car, 10.0, 0.5, 100.0, np.array([-2.0]), np.array([1.5]), other)
+    assert not at_fault(rule, 0.0, 0.0, car, 10.0, -0.5, 100.0, np.array([-10.0]), np.array([-0.2]), same)
+
+
+def test_a_follower_in_the_lane_the_ev_left_is_not_cut_in_on() -> None:
+    """Recording 17, track 381 of the weaving interchange: 0.2 s after the EV's centre crossed into
+    lane 1 (heading 0.18 rad, moving left), the car that followed it 0.3 m behind on the lane it left
+    (centre 4.2 m behind and 2.1 m to its right) grazed its rear corner. The EV entered lane 1, not
+    that car's lane: no cut-in, and it is behind the EV's rear bumper, so no side swipe either. The
+    same strike by a car of lane 1 is a cut-in."""
+    rule = FaultRule()
+    car = CAR[0]
+    behind_s, behind_d = np.array([-4.2]), np.array([-2.07])
+    assert not at_fault(rule, 0.0, 0.0, car, 18.4, 3.3, 0.2, behind_s, behind_d, np.array([False]))
+    assert at_fault(rule, 0.0, 0.0, car, 18.4, 3.3, 0.2, behind_s, behind_d, np.array([True]))
+    # beside it, moving towards it, the EV's side swipe whatever lane the other is in
+    assert at_fault(rule, 0.0, 0.0, car, 18.4, -0.5, 0.2, np.array([-1.0]), np.array([-1.9]), np.array([False]))
 
 
 def test_a_standing_ev_is_not_at_fault_when_a_replayed_car_drives_through_it() -> None:
@@ -111,9 +127,10 @@ def test_a_standing_ev_is_not_at_fault_when_a_replayed_car_drives_through_it() -
     the EV's fault (the step-level rule would otherwise read it as the EV hitting what is ahead)."""
     rule = FaultRule()
     car = CAR[0]
-    assert not at_fault(rule, 0.0, 0.0, car, 0.0, 0.0, 100.0, np.array([1.0]), np.array([0.0]))
-    assert not at_fault(rule, 0.0, 0.0, car, 0.3, 0.0, 0.5, np.array([2.0]), np.array([0.3]))
-    assert at_fault(rule, 0.0, 0.0, car, 1.0, 0.0, 100.0, np.array([2.0]), np.array([0.0])), "moving into it is"
+    same = np.array([True])
+    assert not at_fault(rule, 0.0, 0.0, car, 0.0, 0.0, 100.0, np.array([1.0]), np.array([0.0]), same)
+    assert not at_fault(rule, 0.0, 0.0, car, 0.3, 0.0, 0.5, np.array([2.0]), np.array([0.3]), same)
+    assert at_fault(rule, 0.0, 0.0, car, 1.0, 0.0, 100.0, np.array([2.0]), np.array([0.0]), same), "moving into it is"
 
 
 def test_a_vehicle_straddling_into_the_target_lane_is_one_of_its_vehicles() -> None:

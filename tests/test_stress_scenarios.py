@@ -88,8 +88,9 @@ def close_the_loop(state: np.ndarray, scripts: list[Script], steps: int, lane_en
             in_lane = (len(slots) - 2 - int(changes[-1])) * DT if len(changes) else np.inf
             lateral = float(x[1] * np.sin(x[4]) + x[3] * np.cos(x[4]))
             contact = True
+            same_lane = road.slot_of(others[hit, 0], others[hit, 1]) == slots[-1]
             fault |= at_fault(rule, float(x[0]), float(x[2]), vehicle.length, float(x[1]), lateral, in_lane,
-                              others[hit, 0], others[hit, 1])
+                              others[hit, 0], others[hit, 1], same_lane)
     return Outcome(np.array(states), committed, contact, fault)
 
 

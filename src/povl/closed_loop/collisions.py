@@ -13,9 +13,13 @@ The fault rule follows nuPlan's at-fault collisions:
   its centre ahead of the EV's);
 * a moving EV hits a vehicle whose centre is ahead of its own: the EV's fault;
 * a vehicle whose centre is behind the EV's hits it: not the EV's fault when the EV has kept its
-  lane for the last ``cut_in_s`` seconds; the EV's fault when it entered that lane
-  within ``cut_in_s`` (it cut in), or when that vehicle's centre is beside the EV (not behind its
-  rear bumper) and the EV moves sideways towards it (a side swipe);
+  lane for the last ``cut_in_s`` seconds; the EV's fault when it entered that vehicle's lane (the
+  vehicle's centre is in the lane the EV's centre is in) within ``cut_in_s`` (it cut in), or when
+  that vehicle's centre is beside the EV (not behind its rear bumper) and the EV moves sideways
+  towards it (a side swipe). A vehicle behind in another lane — the one the EV is leaving, say,
+  that a car following it there drives on into, or that a car weaving out of the EV's new lane
+  enters behind it — was not cut in on: nuPlan counts every strike from behind as the other's
+  ("active rear"); here only the side swipe remains the EV's;
 * a contact keeps the fault of its first step while it lasts (:func:`povl.closed_loop.scoring.trace_of`):
   a replayed car that cannot react drives on through a slower EV and ends beside or ahead of it,
   which read at a later step as the EV's fault.
@@ -27,6 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
+FAULT_RULE_VERSION = 2  # raised when the rule's logic changes, so that stored study results are redone
 
 
 def box_corners(s: NDArray[np.float64], d: NDArray[np.float64], heading: NDArray[np.float64],
@@ -66,12 +72,16 @@ class FaultRule:
 
 
 def at_fault(rule: FaultRule, ev_s: float, ev_d: float, ev_length: float, ev_speed: float, ev_lateral_speed: float,
-             since_lane_change_s: float, other_s: NDArray[np.float64], other_d: NDArray[np.float64]) -> bool:
-    """Whether a contact with the vehicles at ``(other_s, other_d)`` (the overlapping ones) is the EV's fault."""
+             since_lane_change_s: float, other_s: NDArray[np.float64], other_d: NDArray[np.float64],
+             in_ev_lane: NDArray[np.bool_]) -> bool:
+    """Whether a contact with the vehicles at ``(other_s, other_d)`` [m] (the overlapping ones, ``(C,)``)
+    is the EV's fault; ``in_ev_lane`` ``(C,)``: each one's centre is in the lane slot of the EV's centre;
+    ``since_lane_change_s`` [s]: since the EV's centre entered its lane."""
     if ev_speed < rule.stationary_speed:  # a replayed car may drive into, even through, a standing EV
         return False
     if (other_s > ev_s).any():
         return True
     beside = other_s >= ev_s - 0.5 * ev_length
     towards = beside & (np.sign(other_d - ev_d) * ev_lateral_speed > rule.sideways_speed)
-    return bool(since_lane_change_s < rule.cut_in_s or towards.any())
+    cut_in = since_lane_change_s < rule.cut_in_s and bool(np.any(in_ev_lane))
+    return cut_in or bool(towards.any())

@@ -132,7 +132,7 @@ def trace_of(log: ScenarioLog, scene: RecordingScene, params: ClosedLoopParams, 
     blamed: dict[int, bool] = {}  # the vehicles in contact at the previous step, and whose fault it was
     for k, record_k in enumerate(log.steps):
         x, after = states[k + 1], record_k.after
-        gap, touching, blames = _contact(params, after, x, time_in_lane_s(slots[: k + 2], dt))
+        gap, touching, blames = _contact(params, road, after, x, time_in_lane_s(slots[: k + 2], dt))
         # a contact keeps the fault of its first step: a replayed car that drives on through the EV
         # ends beside or ahead of it, which would read as the EV's fault
         blamed = {i: blamed.get(i, b) for i, b in zip(touching.tolist(), blames.tolist(), strict=True)}
@@ -175,11 +175,11 @@ def trace_of(log: ScenarioLog, scene: RecordingScene, params: ClosedLoopParams, 
     )
 
 
-def _contact(params: ClosedLoopParams, after: Snapshot, x: NDArray[np.float64], in_lane_s: float
+def _contact(params: ClosedLoopParams, road: RoadModel, after: Snapshot, x: NDArray[np.float64], in_lane_s: float
              ) -> tuple[float, NDArray[np.int64], NDArray[np.bool_]]:
     """Clearance [m] after a step against the others ``after`` it, the ids ``(C,)`` of those whose box
     overlaps the EV's, and whether each contact would be the EV's fault ``(C,)``; the EV has kept its
-    lane for ``in_lane_s`` [s]."""
+    lane (a slot of ``road``) for ``in_lane_s`` [s]."""
     vehicle = params.mpc.vehicle
     none = np.zeros(0, np.int64), np.zeros(0, bool)
     if len(after) == 0:
@@ -193,8 +193,9 @@ def _contact(params: ClosedLoopParams, after: Snapshot, x: NDArray[np.float64], 
     ego = box_corners(x[:1], x[2:3], x[4:5], np.array([vehicle.length]), np.array([vehicle.width]))[0]
     hit = np.flatnonzero(boxes_overlap(ego, box_corners(near.s, near.d, near.heading, near.length, near.width)))
     lateral = float(ego_velocity(x)[1])
+    same_lane = road.slot_of(near.s, near.d) == road.slot_of(x[:1], x[2:3])[0]
     blames = np.array([at_fault(params.fault, float(x[0]), float(x[2]), vehicle.length, float(x[1]), lateral,
-                                in_lane_s, near.s[i:i + 1], near.d[i:i + 1]) for i in hit], bool)
+                                in_lane_s, near.s[i:i + 1], near.d[i:i + 1], same_lane[i:i + 1]) for i in hit], bool)
     return float(gap.min()), near.track_id[hit], blames
 
 

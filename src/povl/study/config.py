@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from povl.closed_loop.collisions import FAULT_RULE_VERSION
 from povl.closed_loop.idm_world import IDM_WORLD_VERSION
 from povl.closed_loop.margins import MARGIN_MODES
 from povl.closed_loop.params import ClosedLoopParams
@@ -92,7 +93,8 @@ class StudyConfig:
             "params": stored_params, "checkpoint": str(self.checkpoint), "fixed": str(self.fixed_checkpoint),
             "noise": list(self.noise_levels),
             "offsets": None if self.start_offsets is None else list(self.start_offsets),
-            "planner": PLANNER_VERSION, "data": [r["key"] for r in manifest["recordings"]],
+            "planner": PLANNER_VERSION, "fault_rule": FAULT_RULE_VERSION,
+            "data": [r["key"] for r in manifest["recordings"]],
             **({"world": self.world} if self.world != "replay" else {}),  # replay results predate worlds
             **({"idm_world": IDM_WORLD_VERSION} if self.world == "idm" else {}),
             **({"margins": self.margins} if self.margins != "scaled" else {}),
