@@ -221,6 +221,31 @@ def test_povl_plan_no_gap_choice_runs_the_fixed_rule(short_prepared: Path, tmp_p
             == {"GT", "CV"}
 
 
+def test_povl_plan_recently_observed_only_runs_the_stratum_alone(short_prepared: Path, tmp_path: Path) -> None:
+    """--recently-observed-only plans exactly the scenarios of the stratum among those --max-scenarios picks
+    (decided by a replay of the recording, no forecaster), each flagged recently observed."""
+    from povl.closed_loop.params import ClosedLoopParams
+    from povl.closed_loop.recency import recently_observed
+    from povl.closed_loop.scenarios import load_scene
+    from povl.study.runner import scenarios_of
+
+    picked = scenarios_of(short_prepared, None, 6)
+    manifest, recordings = open_prepared(short_prepared)
+    loop = ClosedLoop(ClosedLoopParams(perception_range=20.0), FeatureConfig.from_json(manifest["config"]))
+    scene = load_scene(recordings[-1], manifest["recordings"][-1], 0.2)
+    expected = {(s.track_id, s.start_step) for s in picked if recently_observed(loop, scene, s)}
+    assert 0 < len(expected) < len(picked), "the short recording at a 20-m range has both kinds"
+    out = tmp_path / "recent"
+    result = run_povl("plan", "--data", str(short_prepared), "--no-model", "--max-scenarios", "6", "--workers", "1",
+                      "--perception-range", "20", "--recently-observed-only", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    import pandas as pd
+
+    table = pd.read_csv(out / "scenarios.csv")
+    assert set(zip(table.track_id, table.start_step, strict=True)) == expected
+    assert table.recently_observed.all()
+
+
 def test_povl_plan_rejects_bad_flags(short_prepared: Path, tmp_path: Path) -> None:
     result = run_povl("plan", "--data", str(short_prepared), "--start-offsets", "0,x", "--out", str(tmp_path))
     assert result.returncode == 2 and "start-offsets" in result.stderr and "Traceback" not in result.stderr

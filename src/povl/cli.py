@@ -423,12 +423,15 @@ def guard(checkpoint: Path, prepared_dir: Path, out_dir: Path, samples: int, see
 @click.option("--no-gap-choice", is_flag=True,
               help="Leave the merge decision to the fixed gap-acceptance rule alone: no candidate gaps or later "
                    "commits are weighed against the forecasts (the gap choice's baseline).")
+@click.option("--recently-observed-only", is_flag=True,
+              help="Run only the recently-observed stratum's scenarios (of those --max-scenarios picks; decided "
+                   "from the recording and the perception alone), e.g. to give it power in the slow SUMO world.")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel processes (default: cores).")
 def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, kind: str, start_offsets: str,
          fixed_checkpoint: Path | None, sensitivity: bool, self_check: bool, log_steps: bool,
          max_scenarios: int | None, mode: str,
          solver: str, sigma_factor: float, margins: str, occlusion: bool, perception_range: float, world: str,
-         no_gap_choice: bool, workers: int | None) -> None:
+         no_gap_choice: bool, recently_observed_only: bool, workers: int | None) -> None:
     """Closed-loop merging study on the test recordings with the MPC: Table II, closed-loop outcomes, paired
     differences with intervals, figures. Resumes from the per-scenario results in OUT/scenarios."""
     from povl.study.config import SENSITIVITY_LEVELS_M, StudyConfig, parse_start_offsets, planner_settings
@@ -442,6 +445,7 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, ki
         params=planner_settings(mode, solver, sigma_factor, occlusion, perception_range, not no_gap_choice),
         margins=margins,
         self_check=self_check,
+        recently_observed_only=recently_observed_only,
     )
     run(config, out_dir, workers)
     click.echo((out_dir / "table.md").read_text(encoding="utf-8"))

@@ -38,6 +38,10 @@ class StudyConfig:
             (:mod:`povl.closed_loop.margins`), the field's σ-reach capped.
         self_check: also plan with GT displaced by POVL's and CV's error profiles (``GT~POVL``,
             ``GT~CV``, :mod:`povl.closed_loop.matched_noise`; replay only) and rank them.
+        recently_observed_only: run only the scenarios (of those ``max_scenarios`` picks) of the
+            recently-observed stratum (:mod:`povl.closed_loop.recency`: decided from the recording and
+            the perception alone), so that a slow world can give the stratum its power without running
+            the rest.
     """
 
     prepared_dir: Path
@@ -52,6 +56,7 @@ class StudyConfig:
     params: ClosedLoopParams = field(default_factory=ClosedLoopParams)
     margins: str = "scaled"
     self_check: bool = False
+    recently_observed_only: bool = False
 
     def __post_init__(self) -> None:
         if self.world not in WORLDS:

@@ -203,6 +203,27 @@ def scenarios_of(prepared_dir: Path, start_offsets: Sequence[int] | None, max_sc
     return out
 
 
+def recently_observed_scenarios(config: StudyConfig, scenarios: Sequence[Scenario]) -> list[Scenario]:
+    """The recently observed ones among ``scenarios`` with ``config``'s perception, in their order
+    (:func:`~povl.closed_loop.recency.recently_observed`: a replay of the recording, no forecaster)."""
+    manifest, recordings = open_prepared(config.prepared_dir)
+    features = FeatureConfig.from_json(manifest["config"])
+    records = {r["recording_id"]: r for r in manifest["recordings"]}
+    prepared = {r.recording_id: r for r in recordings}
+    loop = ClosedLoop(config.params, features)
+    scenes: dict[tuple[int, int], RecordingScene] = {}
+    kept = []
+    for scenario in scenarios:
+        key = (scenario.recording_id, scenario.road_key)
+        if key not in scenes:
+            scenes.clear()  # scenarios come grouped by recording and carriageway
+            scenes[key] = load_scene(prepared[scenario.recording_id], records[scenario.recording_id],
+                                     1.0 / features.sample_rate_hz, scenario.road_key)
+        if recently_observed(loop, scenes[key], scenario):
+            kept.append(scenario)
+    return kept
+
+
 def run_study(
     prepared_dir: Path,
     out_dir: Path,
@@ -244,6 +265,11 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
     if not scenarios:
         raise PovlInputError(f"{config.prepared_dir}: the test recordings have no vehicle merging from an "
                              "acceleration lane")
+    if config.recently_observed_only:
+        scenarios = recently_observed_scenarios(config, scenarios)
+        if not scenarios:
+            raise PovlInputError(f"{config.prepared_dir}: none of the scenarios is recently observed with "
+                                 f"this perception (range {config.params.perception_range:g} m)")
     if config.world == "sumo":  # a recording the co-simulation cannot rebuild fails here, in one line
         records = {r["recording_id"]: r for r in manifest["recordings"]}
         for recording_id in sorted({s.recording_id for s in scenarios}):
