@@ -14,6 +14,7 @@ from povl.closed_loop.scenario_log import ScenarioLog
 from povl.closed_loop.scenario_runner import ClosedLoop
 from povl.closed_loop.scenarios import RecordingScene, find_scenarios
 from povl.closed_loop.scoring import trace_of
+from povl.study.comparisons import DRAC_CONFLICT
 from povl.study.summaries import scenario_table, summarise_trace
 
 
@@ -96,6 +97,12 @@ def test_the_scenario_table_counts_decisions_and_conflict_times(scene: Recording
     assert (table["gap_checks"] > 0).any()
     assert ((table["tet_s"] >= 0) & (table["tit_s2"] >= 0) & (table["tit_s2"] <= 3.0 * table["tet_s"] + 1e-9)).all()
     assert ((table["standing_s"] >= 0) & (table["aborts"] >= 0)).all()
+    # the lag vehicle's critical merges: a DRAC above the threshold, however far above, counts once
+    drac = table["lag_drac_max"]
+    np.testing.assert_array_equal(table["lag_drac_conflict"].isna(), drac.isna())
+    assert (table["lag_drac_conflict"].dropna() == (drac.dropna() > DRAC_CONFLICT)).all()
+    near_miss = replace(traces[0], lag_drac_max=1844.0)
+    assert scenario_table([summarise_trace(near_miss, 0.2, 5.0, False)])["lag_drac_conflict"].tolist() == [1.0]
 
 
 def test_gt_displaced_as_a_forecaster_errs_keeps_its_error_per_vehicle_through_the_scenario(

@@ -18,7 +18,10 @@ Per-scenario metrics (one row of ``scenarios.csv``):
   decision differs from an oracle's given the true futures on the same state), their
   ``decision_error_rate`` per judged gap check, ``aborts``, ``standing_s`` (speed below 0.5 m/s),
   ``tet_s`` and ``tit_s2``: the time-exposed and time-integrated TTC (TTC* = 3 s) to the vehicles
-  ahead of the EV and in the target lane.
+  ahead of the EV and in the target lane;
+- the lag vehicle's side of a merge: its largest deceleration and DRAC, and ``lag_drac_conflict``,
+  whether that DRAC exceeded ``DRAC_CONFLICT`` (a near-zero gap makes a DRAC of thousands of m/s²,
+  so its mean over scenarios is set by a few of them; the share above the threshold is not).
 
 The paired intervals resample vehicles, not scenarios: a vehicle's start offsets are one cluster
 (they share its traffic).
@@ -39,6 +42,7 @@ COMFORT_ACCEL = (-4.05, 2.40)  # [m/s^2] nuPlan's longitudinal acceleration limi
 COMFORT_JERK = 4.13  # [m/s^3] nuPlan's longitudinal jerk limit
 TET_TTC_S = 3.0  # [s] TTC* of the time-exposed and time-integrated TTC (Minderhoud and Bovy 2001)
 STANDING_SPEED = 0.5  # [m/s] below which the EV stands
+DRAC_CONFLICT = 3.4  # [m/s^2] a DRAC above it marks a critical merge (the criticality-metrics catalogue: Huber 2020)
 PAIRED_METRICS = (("decision_error_rate", "gap decision error rate"), ("unsafe_accepts", "unsafe accepts"),
                   ("lost_chances", "lost chances"), ("merged", "merge success"),
                   ("merge_time_s", "time to merge [s] (both merged)"), ("tet_s", "TET [s]"),
@@ -47,6 +51,7 @@ PAIRED_METRICS = (("decision_error_rate", "gap decision error rate"), ("unsafe_a
                   ("mean_jerk", "mean |jerk| [m/s³]"),
                   ("lag_decel_max", "lag vehicle's largest deceleration [m/s²] (both merged)"),
                   ("lag_drac_max", "lag vehicle's largest DRAC [m/s²] (both merged)"),
+                  ("lag_drac_conflict", "lag vehicle's DRAC above 3.4 m/s² (both merged)"),
                   ("merge_pet_s", "PET at the merge [s] (both merged)"),
                   ("executed_cost", "executed cost per step (paper objective; the regret's difference)"))
 LAG_GAP_BINS_S = (1.0, 2.0)

@@ -10,7 +10,15 @@ import numpy as np
 import pandas as pd
 
 from povl.closed_loop.scoring import ScenarioTrace
-from povl.study.comparisons import COMFORT_ACCEL, COMFORT_JERK, STANDING_SPEED, TET_TTC_S, TTC_BOUND_S, lag_stratum
+from povl.study.comparisons import (
+    COMFORT_ACCEL,
+    COMFORT_JERK,
+    DRAC_CONFLICT,
+    STANDING_SPEED,
+    TET_TTC_S,
+    TTC_BOUND_S,
+    lag_stratum,
+)
 
 DISTANCE_BINS_M = (3.0, 5.0, 7.0, 10.0, 20.0, 30.0, 50.0)
 DENSITY_BINS = (10.0, 25.0)  # main lane 1's vehicles per km: free, medium, dense
@@ -108,6 +116,8 @@ def _closed_loop_metrics(r: dict[str, Any]) -> dict[str, Any]:
         # the lag vehicle's side of the merge (results stored before it was measured have none)
         **{name: float(r.get(name, np.nan)) for name in ("lag_decel_max", "lag_drac_max", "merge_pet_s",
                                                          "executed_cost")},
+        "lag_drac_conflict": float(r.get("lag_drac_max", np.nan) > DRAC_CONFLICT)
+        if np.isfinite(r.get("lag_drac_max", np.nan)) else np.nan,
         **_decision_metrics(r),
     }
 
