@@ -166,3 +166,47 @@ def test_gaussian_params_invert_the_covariance() -> None:
                              rng.uniform(-0.9, 0.9, (7, 25, 1))], axis=-1)
     np.testing.assert_allclose(gaussian_params(params[..., :2], covariance(params[..., 2:4], params[..., 4])),
                                params, rtol=1e-12)
+
+
+@pytest.mark.parametrize("decoder", ["one_pass", "autoregressive"])
+def test_one_pass_gives_the_forecast_and_its_modes(decoder: str) -> None:
+    torch.manual_seed(0)
+    model = POVL(replace(TINY, modes=3, decoder=decoder)).eval()
+    obs, mask = _inputs(8)
+    with torch.no_grad():
+        params, modes, log_prob = model.forecast_and_modes(obs, mask)
+        torch.testing.assert_close(params, model(obs, mask))
+        expected_modes, expected_log_prob = model.forward_modes(obs, mask)
+    torch.testing.assert_close(modes, expected_modes)
+    torch.testing.assert_close(log_prob, expected_log_prob)
+
+
+def test_povl_predict_and_view_carry_a_k_mode_models_modes(short_dataset: Path, short_prepared: Path,
+                                                           tmp_path: Path) -> None:
+    """The forecast file of a 2-mode model: per forecast the moment-matched rows (mode -1, probability 1)
+    and each mode's rows with probabilities summing to 1; the viewer makes one layer of each."""
+    import pandas as pd
+
+    from povl.online.forecast import predict_recording
+    from povl.train import train
+    from povl.view import build_view
+
+    result = train(short_prepared, tmp_path / "k2", replace(TINY, modes=2),
+                   replace(TRAIN_PRESETS["tiny"], max_iterations=20), progress=False)
+    tracks = short_dataset / "data" / "03_tracks.csv"
+    out = tmp_path / "forecasts.parquet"
+    summary = predict_recording(tracks, result.out_dir / "best", out, progress=False)
+    table = pd.read_parquet(out)
+    assert summary["modes"] == 2 and summary["forecasts"] > 1000
+    assert sorted(table["mode"].unique().tolist()) == [-1, 0, 1]
+    assert len(table) == 3 * summary["forecasts"] * 25
+    mixture = table[table["mode"] == -1]
+    assert (mixture["probability"] == 1.0).all()
+    first_step = table[(table["step"] == 1) & (table["mode"] >= 0)]
+    sums = first_step.groupby(["track_id", "frame"])["probability"].sum()
+    np.testing.assert_allclose(sums.to_numpy(), 1.0, atol=1e-5)
+    assert (table.groupby(["track_id", "frame", "mode"])["probability"].nunique() == 1).all(), \
+        "a mode's probability is one number per forecast"
+    assert np.isfinite(table[["x", "y", "cov_xx", "cov_xy", "cov_yy"]].to_numpy()).all()
+    view = build_view(tracks, tmp_path / "view.html", [out], end_s=20.0)
+    assert view["forecast_layers"] == 3

@@ -186,6 +186,18 @@ class POVL(nn.Module):
             return params[:, None], params.new_zeros(params.shape[0], 1)
         return params, log_prob
 
+    def forecast_and_modes(self, observation: Tensor, padding_mask: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """:meth:`forward`'s forecast ``(B, H, 5)`` and :meth:`forward_modes`' modes ``(B, K, H, 5)`` and
+        log-probabilities ``(B, K)`` from one encoder and decoder pass (inference: no teacher forcing)."""
+        x = self.normalise(observation, padding_mask)
+        memory = self.encode(x, padding_mask)
+        params, log_prob = self._decode(observation, x, memory, padding_mask, None)
+        if log_prob is None:
+            modes, log_prob = params[:, None], params.new_zeros(params.shape[0], 1)
+        else:
+            modes, params = params, moment_match(params, log_prob)
+        return self.guard(params, observation, evidence(x, memory)), modes, log_prob
+
     def _decode(self, observation: Tensor, x: Tensor, memory: Tensor, padding_mask: Tensor, future: Tensor | None
                 ) -> tuple[Tensor, Tensor | None]:
         """The head's parameters (``(B, H, 5)``, or ``(B, K, H, 5)`` with their ``(B, K)`` log-probabilities)."""

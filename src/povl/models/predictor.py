@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
@@ -23,10 +23,22 @@ class Prediction:
     Attributes:
         mean: ``(B, H, 2)`` displacement ``(ds, dd)`` [m] from the current position.
         cov: ``(B, H, 2, 2)`` covariance [m^2] of that displacement.
+        modes: a K-mode model's modes (``None`` for a unimodal predictor): ``mode_mean`` ``(B, K, H, 2)``
+            [m], ``mode_cov`` ``(B, K, H, 2, 2)`` [m^2] as ``mean`` and ``cov``, ``mode_probability``
+            ``(B, K)`` summing to 1; ``mean`` and ``cov`` are then their mixture's moment-matched
+            Gaussian (after the evidence guard, which the modes are not given).
     """
 
     mean: NDArray[np.float64]
     cov: NDArray[np.float64]
+    mode_mean: NDArray[np.float64] | None = None
+    mode_cov: NDArray[np.float64] | None = None
+    mode_probability: NDArray[np.float64] | None = None
+
+    @property
+    def modes(self) -> int:
+        """K: the number of modes (1 for a unimodal forecast)."""
+        return 1 if self.mode_probability is None else self.mode_probability.shape[1]
 
     def cartesian(
         self, batch: Batch, direction: NDArray[np.int64], roads: dict[int, RoadModel]
@@ -36,20 +48,42 @@ class Prediction:
         Sample ``i`` is on ``roads[direction[i]]`` in the frame of its path ``batch.path[i]``; the
         covariance is rotated by the path's heading at the predicted position.
         """
-        xy = np.empty(self.mean.shape, dtype=np.float64)
-        heading = np.zeros(self.mean.shape[:-1])
-        s = batch.origin[:, None, 0] + self.mean[..., 0]
-        d = batch.origin[:, None, 1] + self.mean[..., 1]
-        for key, road in roads.items():
-            for path_id in range(len(road.paths)):
-                rows = (np.asarray(direction) == key) & (batch.path == path_id)
-                if rows.any():
-                    path = road.path(path_id)
-                    xy[rows, :, 0], xy[rows, :, 1] = path.to_cartesian(s[rows], d[rows])
-                    heading[rows] = path.heading_at(s[rows])
-        c, sn = np.cos(heading), np.sin(heading)
-        rot = np.stack([np.stack([c, -sn], -1), np.stack([sn, c], -1)], -2)
-        return xy, rot @ self.cov @ np.swapaxes(rot, -1, -2)
+        return _cartesian(self.mean, self.cov, batch.origin, batch.path, np.asarray(direction), roads)
+
+    def mode_cartesian(
+        self, batch: Batch, direction: NDArray[np.int64], roads: dict[int, RoadModel]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The modes' Cartesian positions ``(B, K, H, 2)`` [m] and covariances ``(B, K, H, 2, 2)`` [m^2]
+        (as :meth:`cartesian`); requires a K-mode prediction."""
+        if self.mode_mean is None or self.mode_cov is None:
+            raise ValueError("a unimodal prediction has no modes")
+        k = self.modes
+        xy, cov = _cartesian(self.mode_mean.reshape(-1, *self.mode_mean.shape[2:]),
+                             self.mode_cov.reshape(-1, *self.mode_cov.shape[2:]), np.repeat(batch.origin, k, axis=0),
+                             np.repeat(batch.path, k), np.repeat(np.asarray(direction), k), roads)
+        return xy.reshape(self.mode_mean.shape), cov.reshape(self.mode_cov.shape)
+
+
+def _cartesian(mean: NDArray[np.float64], cov: NDArray[np.float64], origin: NDArray[np.float64],
+               path_id: NDArray[np.int64], direction: NDArray[np.int64], roads: dict[int, RoadModel]
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Positions ``(B, H, 2)`` [m] and covariances ``(B, H, 2, 2)`` [m^2] of the Frenet displacements
+    ``mean`` ``(B, H, 2)`` and ``cov`` ``(B, H, 2, 2)`` from ``origin`` ``(B, 2)`` on path ``path_id`` ``(B,)``
+    of road ``roads[direction]`` ``(B,)``."""
+    xy = np.empty(mean.shape, dtype=np.float64)
+    heading = np.zeros(mean.shape[:-1])
+    s = origin[:, None, 0] + mean[..., 0]
+    d = origin[:, None, 1] + mean[..., 1]
+    for key, road in roads.items():
+        for index in range(len(road.paths)):
+            rows = (direction == key) & (path_id == index)
+            if rows.any():
+                path = road.path(index)
+                xy[rows, :, 0], xy[rows, :, 1] = path.to_cartesian(s[rows], d[rows])
+                heading[rows] = path.heading_at(s[rows])
+    c, sn = np.cos(heading), np.sin(heading)
+    rot = np.stack([np.stack([c, -sn], -1), np.stack([sn, c], -1)], -2)
+    return xy, rot @ cov @ np.swapaxes(rot, -1, -2)
 
 
 class Predictor(Protocol):
@@ -157,13 +191,28 @@ class NeuralPredictor:
 
     @torch.inference_mode()
     def predict(self, batch: Batch) -> Prediction:
-        outs = []
+        """The forecast; a K-mode model's prediction also carries its modes (:class:`Prediction`)."""
+        config = self.model.config
+        outs, modes, log_probs = [], [], []
         for i in range(0, len(batch.observation), self.batch_size):
             obs = torch.from_numpy(np.ascontiguousarray(batch.observation[i : i + self.batch_size])).to(self.device)
             mask = torch.from_numpy(np.ascontiguousarray(batch.padding_mask[i : i + self.batch_size])).to(self.device)
-            outs.append(self.model(obs, mask).double().cpu().numpy())
-        params = np.concatenate(outs) if outs else np.zeros((0, self.model.config.horizon, 5))
-        return Prediction(params[..., :2], covariance(params[..., 2:4], params[..., 4]))
+            if config.modes == 1:
+                outs.append(self.model(obs, mask).double().cpu().numpy())
+                continue
+            params, mode_params, log_prob = self.model.forecast_and_modes(obs, mask)
+            outs.append(params.double().cpu().numpy())
+            modes.append(mode_params.double().cpu().numpy())
+            log_probs.append(log_prob.double().cpu().numpy())
+        params = np.concatenate(outs) if outs else np.zeros((0, config.horizon, 5))
+        prediction = Prediction(params[..., :2], covariance(params[..., 2:4], params[..., 4]))
+        if config.modes == 1:
+            return prediction
+        mode_params = np.concatenate(modes) if modes else np.zeros((0, config.modes, config.horizon, 5))
+        log_prob = np.concatenate(log_probs) if log_probs else np.zeros((0, config.modes))
+        return replace(prediction, mode_mean=mode_params[..., :2],
+                       mode_cov=covariance(mode_params[..., 2:4], mode_params[..., 4]),
+                       mode_probability=np.exp(log_prob))
 
 
 class EnsemblePredictor:

@@ -3,8 +3,9 @@
 The forecast file (Parquet) has one row per forecast and future step: ``track_id``, ``frame``
 (the frame it is made at), ``observed_steps``, ``step`` (1..25), ``time_ahead_s``, the centre
 ``x, y`` [m] and its covariance ``cov_xx, cov_xy, cov_yy`` [m^2] in the recording's own frame
-(exiD's local frame; highD's image frame with box centres). A vehicle gets its first forecast at
-its second sample step. The full schema is in ``docs/forecasts.md``.
+(exiD's local frame; highD's image frame with box centres); a K-mode model's file also has, per
+forecast, each mode's rows (``mode``, ``probability``). A vehicle gets its first forecast at its
+second sample step. The full schema is in ``docs/forecasts.md``.
 """
 
 from __future__ import annotations
@@ -30,6 +31,10 @@ from povl.online.scene import Observations, OnlineScene
 
 FORECAST_COLUMNS = ("track_id", "frame", "observed_steps", "step", "time_ahead_s", "x", "y", "cov_xx", "cov_xy",
                     "cov_yy")
+MODE_COLUMNS = ("mode", "probability")  # a K-mode model's files only
+COLUMN_TYPES = {"track_id": np.int64, "frame": np.int64, "observed_steps": np.int8, "step": np.int8,
+                "time_ahead_s": np.float32, **dict.fromkeys(("x", "y", "cov_xx", "cov_xy", "cov_yy"), np.float64),
+                "mode": np.int8, "probability": np.float32}
 HIGHD_UPPER = 1
 BATCH_VEHICLES = 4096  # forecasts predicted together by ``predict_recording``
 
@@ -43,6 +48,8 @@ class Forecasts:
         observed_steps: ``(B,)`` observation length (2..T_max).
         prediction: Frenet displacements and covariances in each vehicle's path frame.
         xy: ``(B, H, 2)`` predicted centres [m]; cov: ``(B, H, 2, 2)`` their covariances [m^2].
+        mode_xy, mode_cov: a K-mode model's modes ``(B, K, H, 2)`` [m] and ``(B, K, H, 2, 2)`` [m^2]
+            (``None`` for a unimodal one); their probabilities are ``prediction.mode_probability``.
     """
 
     frame: NDArray[np.int64]
@@ -52,6 +59,8 @@ class Forecasts:
     prediction: Prediction
     xy: NDArray[np.float64]
     cov: NDArray[np.float64]
+    mode_xy: NDArray[np.float64] | None = None
+    mode_cov: NDArray[np.float64] | None = None
 
 
 def forecast(observations: list[Observations], predictor: Predictor, scene: OnlineScene) -> Forecasts:
@@ -64,10 +73,13 @@ def forecast(observations: list[Observations], predictor: Predictor, scene: Onli
     road_key = np.concatenate([o.road_key[o.ready] for o in observations])
     prediction = predictor.predict(batch)
     xy, cov = prediction.cartesian(batch, road_key, scene.roads.roads)
+    mode_xy, mode_cov = (prediction.mode_cartesian(batch, road_key, scene.roads.roads) if prediction.modes > 1
+                         else (None, None))
     return Forecasts(
         frame=np.concatenate([np.full(int(o.ready.sum()), o.frame, np.int64) for o in observations]),
         track_id=np.concatenate([o.track_id[o.ready] for o in observations]),
         road_key=road_key, observed_steps=batch.observation_length, prediction=prediction, xy=xy, cov=cov,
+        mode_xy=mode_xy, mode_cov=mode_cov,
     )
 
 
@@ -139,33 +151,52 @@ def _chunks(scene: OnlineScene, frames: Iterator[Frame]) -> Iterator[list[Observ
 
 def forecast_table(recording: Recording, predictor: Predictor, config: FeatureConfig, progress: bool = False
                    ) -> dict[str, np.ndarray]:
-    """Every forecast of a recording streamed through the online scene: the columns of the file."""
+    """Every forecast of a recording streamed through the online scene: the columns of the file (with a
+    K-mode model also ``mode`` and ``probability``, :func:`forecast_rows`)."""
     scene = OnlineScene.for_recording(recording, config)
-    horizon = config.horizon
-    parts: dict[str, list[np.ndarray]] = {name: [] for name in FORECAST_COLUMNS}
+    parts: dict[str, list[np.ndarray]] = {}
     frames = recording_frames(recording, scene.frame_step)
     n_ticks = len(np.unique(recording.tracks["frame"].to_numpy() // scene.frame_step))
     with tqdm(total=n_ticks, desc="predict", unit="tick", disable=not progress) as bar:
         for group in _chunks(scene, frames):
-            result = forecast(group, predictor, scene)
-            xy, cov = source_frame(recording.road, result.road_key, result.xy, result.cov)
-            b = len(result.track_id)
-            parts["track_id"].append(np.repeat(result.track_id, horizon))
-            parts["frame"].append(np.repeat(result.frame, horizon))
-            parts["observed_steps"].append(np.repeat(result.observed_steps, horizon).astype(np.int8))
-            steps = np.tile(np.arange(1, horizon + 1), b)
-            parts["step"].append(steps.astype(np.int8))
-            parts["time_ahead_s"].append((steps / config.sample_rate_hz).astype(np.float32))
-            parts["x"].append(xy[..., 0].ravel())
-            parts["y"].append(xy[..., 1].ravel())
-            parts["cov_xx"].append(cov[..., 0, 0].ravel())
-            parts["cov_xy"].append(cov[..., 0, 1].ravel())
-            parts["cov_yy"].append(cov[..., 1, 1].ravel())
+            for name, column in forecast_rows(forecast(group, predictor, scene), recording.road, config).items():
+                parts.setdefault(name, []).append(column)
             bar.update(len(group))
-    empty = {"track_id": np.int64, "frame": np.int64, "observed_steps": np.int8, "step": np.int8,
-             "time_ahead_s": np.float32}
-    return {name: np.concatenate(chunks) if chunks else np.zeros(0, empty.get(name, np.float64))
-            for name, chunks in parts.items()}
+    if not parts:
+        return {name: np.zeros(0, dtype) for name, dtype in COLUMN_TYPES.items() if name in FORECAST_COLUMNS}
+    return {name: np.concatenate(chunks) for name, chunks in parts.items()}
+
+
+def forecast_rows(result: Forecasts, road: Any, config: FeatureConfig) -> dict[str, np.ndarray]:
+    """The file's rows of ``result``: per forecast its ``H`` steps; with K modes first the moment-matched
+    forecast (``mode`` -1, ``probability`` 1), then each mode's ``H`` steps (``mode`` 0..K-1, its
+    probability)."""
+    horizon = config.horizon
+    xy, cov = source_frame(road, result.road_key, result.xy, result.cov)
+    probability = np.ones((len(result.track_id), 1))
+    if result.mode_xy is not None and result.mode_cov is not None:
+        k = result.mode_xy.shape[1]
+        mode_xy, mode_cov = source_frame(road, np.repeat(result.road_key, k), result.mode_xy.reshape(-1, horizon, 2),
+                                         result.mode_cov.reshape(-1, horizon, 2, 2))
+        xy = np.concatenate([xy[:, None], mode_xy.reshape(-1, k, horizon, 2)], axis=1)  # (B, 1 + K, H, 2)
+        cov = np.concatenate([cov[:, None], mode_cov.reshape(-1, k, horizon, 2, 2)], axis=1)
+        probability = np.concatenate([probability, result.prediction.mode_probability], axis=1)
+    else:
+        xy, cov = xy[:, None], cov[:, None]
+    b, m = xy.shape[:2]
+    per_row = m * horizon  # rows of one forecast
+    steps = np.tile(np.arange(1, horizon + 1), b * m)
+    rows = {
+        "track_id": np.repeat(result.track_id, per_row), "frame": np.repeat(result.frame, per_row),
+        "observed_steps": np.repeat(result.observed_steps, per_row).astype(np.int8),
+        "step": steps.astype(np.int8), "time_ahead_s": (steps / config.sample_rate_hz).astype(np.float32),
+        "x": xy[..., 0].ravel(), "y": xy[..., 1].ravel(),
+        "cov_xx": cov[..., 0, 0].ravel(), "cov_xy": cov[..., 0, 1].ravel(), "cov_yy": cov[..., 1, 1].ravel(),
+    }
+    if m > 1:
+        rows["mode"] = np.tile(np.repeat(np.arange(-1, m - 1), horizon), b).astype(np.int8)
+        rows["probability"] = np.repeat(probability, horizon, axis=1).ravel().astype(np.float32)
+    return rows
 
 
 def predict_recording(tracks: str | os.PathLike[str], model: str | os.PathLike[str], out: str | os.PathLike[str],
@@ -191,6 +222,7 @@ def predict_recording(tracks: str | os.PathLike[str], model: str | os.PathLike[s
     table = pa.table(columns).replace_schema_metadata(metadata)
     with atomic_path(out) as tmp:
         pq.write_table(table, tmp)
-    horizon = config.horizon
-    return {"forecasts": len(columns["track_id"]) // horizon, "rows": len(columns["track_id"]),
+    moment_matched = columns["mode"] == -1 if "mode" in columns else np.ones(len(columns["track_id"]), bool)
+    return {"forecasts": int(moment_matched.sum()) // config.horizon, "rows": len(columns["track_id"]),
+            "modes": int(columns["mode"].max()) + 1 if "mode" in columns else 1,
             "vehicles": len(np.unique(columns["track_id"])), "out": str(out)}

@@ -9,7 +9,7 @@ from typing import Any
 from povl.atomic import write_text_atomic
 from povl.data import read_recording
 from povl.errors import PovlInputError
-from povl.view.data import Window, forecast_layer, plan_layers, road_geometry, vehicle_frames
+from povl.view.data import Window, forecast_layers, plan_layers, road_geometry, vehicle_frames
 from povl.view.page import render_page
 
 VIEW_RATE_HZ = 5.0  # frames shown per second of recording by default: the rate forecasts are made at
@@ -23,7 +23,8 @@ def build_view(tracks_path: Path, out: Path, forecasts: Sequence[Path] = (), pla
 
     Args:
         tracks_path: the recording (exiD or highD ``NN_tracks.csv``).
-        forecasts: ``povl predict`` files of this recording, one layer each.
+        forecasts: ``povl predict`` files of this recording, one layer each (a K-mode model's: its
+            moment-matched forecast and one layer per mode, drawn fainter the less probable).
         plan_logs: per-step logs of ``povl plan --log-steps`` for scenarios of this recording.
         start_s, end_s: the time window shown [s from the recording's first frame] (default: all).
         rate_hz: frames shown per second (the recording's frames are decimated to it).
@@ -51,7 +52,8 @@ def build_view(tracks_path: Path, out: Path, forecasts: Sequence[Path] = (), pla
                  "source": str(tracks_path)},
         "road": road_geometry(recording),
         "vehicles": vehicle_frames(recording, window),
-        "forecasts": [forecast_layer(Path(f), recording, window, forecast_every, hold) for f in forecasts],
+        "forecasts": [layer for f in forecasts
+                      for layer in forecast_layers(Path(f), recording, window, forecast_every, hold)],
         "plans": [layer for log in plan_logs for layer in plan_layers(Path(log), recording, frame_step)],
     }
     page = render_page(payload, f"povl view · recording {recording.recording_id} ({recording.source_format})")

@@ -106,13 +106,31 @@ def vehicle_frames(recording: Recording, window: Window) -> dict[str, Any]:
     }
 
 
+def forecast_layers(path: Path, recording: Recording, window: Window, every_step: int, every_frame: int
+                    ) -> list[dict[str, Any]]:
+    """The layers of one ``povl predict`` file (:func:`forecast_layer`): one; a K-mode model's file gives
+    its moment-matched forecast first, then one layer per mode with each forecast's probability."""
+    import pyarrow.parquet as pq
+
+    try:
+        names = set(pq.read_schema(path).names)
+    except (OSError, ValueError) as error:
+        raise PovlInputError(f"{path}: not a forecast file of povl predict ({str(error).splitlines()[0]})") from None
+    if "mode" not in names:
+        return [forecast_layer(path, recording, window, every_step, every_frame)]
+    modes = int(pd.read_parquet(path, columns=["mode"])["mode"].max()) + 1
+    return [forecast_layer(path, recording, window, every_step, every_frame, mode=m) for m in range(-1, modes)]
+
+
 def forecast_layer(path: Path, recording: Recording, window: Window, every_step: int, every_frame: int,
-                   name: str | None = None) -> dict[str, Any]:
+                   name: str | None = None, mode: int | None = None) -> dict[str, Any]:
     """One ``povl predict`` file's forecasts inside ``window``, every ``every_frame``-th frame from the
     window's first (a multiple of the window's step), every ``every_step``-th future step: means and
-    covariances [m, m²] in the viewer's frame."""
+    covariances [m, m²] in the viewer's frame. With ``mode`` (a K-mode model's file) that mode's rows
+    (-1: the moment-matched forecast) and each forecast's ``probability`` of it."""
+    columns = ["track_id", "frame", "step", "x", "y", "cov_xx", "cov_xy", "cov_yy"]
     try:
-        table = pd.read_parquet(path, columns=["track_id", "frame", "step", "x", "y", "cov_xx", "cov_xy", "cov_yy"])
+        table = pd.read_parquet(path, columns=columns + (["mode", "probability"] if mode is not None else []))
     except (OSError, ValueError, KeyError) as error:
         raise PovlInputError(f"{path}: not a forecast file of povl predict ({str(error).splitlines()[0]})") from None
     meta = _file_meta(path)
@@ -120,6 +138,9 @@ def forecast_layer(path: Path, recording: Recording, window: Window, every_step:
     if made_for is not None and int(made_for) != recording.recording_id:
         raise PovlInputError(f"{path}: forecasts of recording {made_for}, not of recording {recording.recording_id}")
     name = name or str(Path(str(meta.get("predictor", path.stem))).name or path.stem)
+    if mode is not None:
+        table = table[table["mode"].to_numpy() == mode]
+        name = f"{name} · mixture" if mode < 0 else f"{name} · mode {mode}"
     frame = table["frame"].to_numpy()
     step = table["step"].to_numpy()
     keep = ((frame >= window.first) & (frame <= window.last) & ((frame - window.first) % every_frame == 0)
@@ -130,7 +151,8 @@ def forecast_layer(path: Path, recording: Recording, window: Window, every_step:
     if n_steps == 0:
         return {"name": name, "steps": [], "frame": packed(np.zeros(0), "int32"),
                 "track": packed(np.zeros(0), "int32"), "mean": packed(np.zeros((0, 0, 2)), "float32"),
-                "cov": packed(np.zeros((0, 0, 3)), "float32")}
+                "cov": packed(np.zeros((0, 0, 3)), "float32"),
+                **({"probability": packed(np.zeros(0), "float32")} if mode is not None else {})}
     key = table["frame"].to_numpy().astype(np.int64) * (1 << 32) + table["track_id"].to_numpy()
     starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     complete = np.diff(np.r_[starts, len(key)]) == n_steps
@@ -156,6 +178,7 @@ def forecast_layer(path: Path, recording: Recording, window: Window, every_step:
         "track": packed(track_index, "int32"),
         "mean": packed(xy, "float32"),
         "cov": packed(np.stack([cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]], axis=-1), "float32"),
+        **({"probability": packed(firsts["probability"].to_numpy(), "float32")} if mode is not None else {}),
     }
 
 

@@ -34,6 +34,7 @@
   const forecasts = data.forecasts.map((f, i) => ({
     name: f.name, steps: f.steps, frame: unpack(f.frame), track: unpack(f.track), mean: unpack(f.mean),
     cov: unpack(f.cov), colour: COLOURS.forecasts[i % COLOURS.forecasts.length], on: true,
+    probability: f.probability ? unpack(f.probability) : null,  // a mode's layer: each forecast's probability
   }));
   const plans = data.plans.map((p) => ({
     name: p.name, world: p.world, trackId: p.track_id, size: p.ev_size, frames: unpack(p.frames), ev: unpack(p.ev),
@@ -142,6 +143,7 @@
       for (let i = last; i >= 0 && f.frame[i] === made; i--) {
         if (f.track[i] === replacedIndex) continue;  // the recorded vehicle the EV has replaced
         const base = i * h;
+        ctx.globalAlpha = f.probability ? 0.15 + 0.85 * f.probability[i] : 1;  // a mode: fainter the less likely
         ctx.beginPath();
         for (let j = 0; j < h; j++) { const [px, py] = toCanvas(f.mean[2 * (base + j)], f.mean[2 * (base + j) + 1]);
           if (j === 0) ctx.moveTo(px, py); else ctx.lineTo(px, py); }
@@ -153,6 +155,7 @@
         }
       }
     }
+    ctx.globalAlpha = 1;
   }
   function planStep(p, frame) {
     const k = latestAtOrBefore(p.frames, frame);
