@@ -233,7 +233,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--presets", nargs="+", default=["paper", "small"], choices=sorted(MODEL_PRESETS))
     parser.add_argument("--modes", type=int, default=1,
-                        help="K forecast modes (K > 1: no ONNX rows; the modes do not export yet).")
+                        help="K forecast modes (K > 1: no ONNX rows).")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     flags = cpu_flags()

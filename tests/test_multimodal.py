@@ -144,7 +144,7 @@ def test_a_k_mode_forward_is_the_moment_matched_mixture_of_its_modes(decoder: st
         torch.testing.assert_close(FastPOVL(model)(obs, mask), params, atol=1e-4, rtol=1e-4)
 
 
-def test_povl_train_saves_a_k_mode_checkpoint(short_prepared: Path, tmp_path: Path) -> None:
+def test_povl_train_saves_a_k_mode_checkpoint_that_exports_with_its_modes(short_prepared: Path, tmp_path: Path) -> None:
     from povl.train import train
 
     result = train(short_prepared, tmp_path / "k3", replace(TINY, modes=3),
@@ -152,10 +152,27 @@ def test_povl_train_saves_a_k_mode_checkpoint(short_prepared: Path, tmp_path: Pa
     model, meta = load_checkpoint(result.out_dir / "best")
     assert model.config.modes == 3 and meta["train"]["mode_loss"] == "mixture"
     assert np.isfinite(result.best_val_rmse)
-    from povl.models import export_onnx
+    from povl.models import NeuralPredictor, export_onnx
+    from povl.models.export import OnnxPredictor
+    from povl.models.predictor import Prediction
 
-    with pytest.raises(PovlInputError, match="3-mode model does not export"):
-        export_onnx(model, meta, tmp_path / "k3.onnx")
+    info = export_onnx(model, meta, tmp_path / "k3.onnx")
+    assert info["fp32_max_deviation_m"] < 1e-3
+    onnx_model = OnnxPredictor(tmp_path / "k3.onnx")
+    assert onnx_model.modes == 3
+    from povl.features import FeatureConfig, open_prepared
+    from povl.features.split_samples import SplitSamples
+
+    manifest, recordings = open_prepared(short_prepared)
+    test = SplitSamples([r for r in recordings if r.split == "test"], FeatureConfig.from_json(manifest["config"]))
+    batch, _ = test.batch(test.draw(np.random.default_rng(0), 256))
+    got, expected = onnx_model.predict(batch), NeuralPredictor(model).predict(batch)
+    assert isinstance(got, Prediction) and got.modes == expected.modes == 3
+    np.testing.assert_allclose(got.mode_probability, expected.mode_probability, atol=1e-4)
+    np.testing.assert_allclose(got.mode_mean, expected.mode_mean, atol=1e-3)
+    np.testing.assert_allclose(got.mean, expected.mean, atol=1e-3)
+    with pytest.raises(PovlInputError, match="precision"):
+        export_onnx(model, meta, tmp_path / "k3-int4.onnx", precision="int4")
 
 
 def test_gaussian_params_invert_the_covariance() -> None:

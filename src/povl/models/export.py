@@ -1,9 +1,10 @@
 """POVL as an ONNX model, and a predictor that runs it with ONNX Runtime on the CPU.
 
 The exported graph has inputs ``observation`` float32 ``(B, 15, 38)`` (raw features) and
-``padding_mask`` bool ``(B, 15)`` (True where a step is padding) and one output ``params`` float32
+``padding_mask`` bool ``(B, 15)`` (True where a step is padding) and the output ``params`` float32
 ``(B, 25, 5)`` (mu_s, mu_d [m], sigma_s, sigma_d [m], rho), exactly as :meth:`POVL.forward` in eval
-mode; the batch axis is dynamic. The one-pass decoder is exported as :class:`FastPOVL` (its
+mode; a K-mode model's graph also has ``modes`` ``(B, K, 25, 5)`` and ``mode_log_prob`` ``(B, K)``
+(:meth:`POVL.forecast_and_modes`); the batch axis is dynamic. The one-pass decoder is exported as :class:`FastPOVL` (its
 input-independent part precomputed), the autoregressive one as :meth:`POVL._generate` with its
 key/value cache, unrolled over the horizon (a graph 25 steps long: the export takes minutes, not
 seconds). The checkpoint's metadata (configuration, feature version, normalisation) travels in the
@@ -27,6 +28,7 @@ import os
 import tempfile
 import warnings
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +51,7 @@ from povl.models.predictor import Prediction, covariance
 
 INPUTS = ("observation", "padding_mask")
 OUTPUT = "params"
+MODE_OUTPUTS = ("modes", "mode_log_prob")  # a K-mode model's further outputs
 PRECISIONS = ("fp32", "int8")
 META_KEY = "povl.checkpoint"  # the checkpoint's metadata, JSON
 PRECISION_KEY = "povl.precision"
@@ -58,6 +61,7 @@ FORMAT = "1"
 CHECK_SAMPLES = 64
 CHUNK = 4096
 FP32_TOLERANCE_M = 1e-3  # largest distance [m] of the exported fp32 means from PyTorch's at export
+PROBABILITY_TOLERANCE = 1e-4  # largest difference of the exported fp32 mode probabilities from PyTorch's
 _ORT_ERRORS = (ort_state.Fail, ort_state.InvalidArgument, ort_state.InvalidGraph, ort_state.InvalidProtobuf,
                ort_state.NoSuchFile, ort_state.NotImplemented, ort_state.RuntimeException, RuntimeError, OSError)
 
@@ -73,9 +77,29 @@ class _Generate(nn.Module):
         return self.model(observation, padding_mask)
 
 
+class _WithModes(nn.Module):
+    """A K-mode model's forecast, modes and their log-probabilities: ``forward(observation, padding_mask)``."""
+
+    def __init__(self, model: POVL) -> None:
+        super().__init__()
+        self.inner: nn.Module = (FastPOVL(model) if model.config.decoder == "one_pass"
+                                 else copy.deepcopy(model).eval().requires_grad_(False))
+
+    def forward(self, observation: Tensor, padding_mask: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        return self.inner.forecast_and_modes(observation, padding_mask)
+
+
 def inference_module(model: POVL) -> nn.Module:
-    """What is exported: :class:`FastPOVL` for the one-pass decoder, the cached generation otherwise."""
+    """What is exported: :class:`FastPOVL` for the one-pass decoder, the cached generation otherwise
+    (for a K-mode model either with its modes as further outputs)."""
+    if model.config.modes > 1:
+        return _WithModes(model)
     return FastPOVL(model) if model.config.decoder == "one_pass" else _Generate(model)
+
+
+def output_names(modes: int) -> list[str]:
+    """The graph's outputs for a model of ``modes`` modes."""
+    return [OUTPUT, *MODE_OUTPUTS] if modes > 1 else [OUTPUT]
 
 
 def example_inputs(model: POVL, batch: int, seed: int = 0) -> tuple[Tensor, Tensor]:
@@ -110,12 +134,12 @@ def _quiet() -> Iterator[None]:
         logging.disable(previous)
 
 
-def _to_onnx(module: nn.Module, example: tuple[Tensor, Tensor]) -> onnx.ModelProto:
+def _to_onnx(module: nn.Module, example: tuple[Tensor, Tensor], outputs: list[str]) -> onnx.ModelProto:
     """Export with ``torch.onnx`` (``torch.export`` + onnxscript), the batch axis dynamic."""
     batch = torch.export.Dim("batch", min=1)
     with _quiet(), torch.no_grad():
         program = torch.onnx.export(
-            module, example, dynamo=True, input_names=list(INPUTS), output_names=[OUTPUT],
+            module, example, dynamo=True, input_names=list(INPUTS), output_names=outputs,
             dynamic_shapes=({0: batch}, {0: batch}), verbose=False,
         )
     return program.model_proto
@@ -169,18 +193,26 @@ def _session(source: str | bytes, threads: int | None) -> ort.InferenceSession:
                                 disabled_optimizers=["SkipLayerNormFusion"])
 
 
-def _mean_deviation(proto: onnx.ModelProto, model: POVL, obs: np.ndarray, mask: np.ndarray) -> NDArray[np.float32]:
-    """``(N, H)`` distance [m] between the graph's and :meth:`POVL.forward`'s predicted means."""
+def _mean_deviation(proto: onnx.ModelProto, model: POVL, obs: np.ndarray, mask: np.ndarray
+                    ) -> tuple[NDArray[np.float32], float]:
+    """``(N, H)`` distance [m] between the graph's and :meth:`POVL.forward`'s predicted means (a K-mode
+    model: the largest over the forecast and its modes), and the largest difference of the modes'
+    probabilities (0 for one mode)."""
     session = _session(proto.SerializeToString(), None)
     reference = copy.deepcopy(model).eval()
-    out = []
+    names = output_names(model.config.modes)
+    out, probability = [], 0.0
     for i in range(0, len(obs), CHUNK):
         o, m = np.ascontiguousarray(obs[i : i + CHUNK], np.float32), np.ascontiguousarray(mask[i : i + CHUNK], bool)
-        params = session.run([OUTPUT], {INPUTS[0]: o, INPUTS[1]: m})[0]
+        got = session.run(names, {INPUTS[0]: o, INPUTS[1]: m})
         with torch.inference_mode():
-            expected = reference(torch.from_numpy(o), torch.from_numpy(m)).numpy()
-        out.append(np.linalg.norm(params[..., :2] - expected[..., :2], axis=-1))
-    return np.concatenate(out)
+            expected = [x.numpy() for x in reference.forecast_and_modes(torch.from_numpy(o), torch.from_numpy(m))]
+        error = np.linalg.norm(got[0][..., :2] - expected[0][..., :2], axis=-1)
+        if len(names) > 1:
+            error = np.maximum(error, np.linalg.norm(got[1][..., :2] - expected[1][..., :2], axis=-1).max(axis=1))
+            probability = max(probability, float(np.abs(np.exp(got[2]) - np.exp(expected[2])).max()))
+        out.append(error)
+    return np.concatenate(out), probability
 
 
 def _calibration_inputs(calibration: np.ndarray | tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -229,27 +261,26 @@ def export_onnx(model: POVL, meta: dict[str, Any], path: Path, precision: str = 
     """
     if precision not in PRECISIONS:
         raise PovlInputError(f"precision must be one of {PRECISIONS}, got {precision!r}")
-    if model.config.modes > 1:
-        raise PovlInputError(f"a {model.config.modes}-mode model does not export to ONNX yet (its modes would be lost)")
     path = Path(path)
     samples = None if calibration is None else _calibration_inputs(calibration)
     module = inference_module(model)
     try:
-        proto = _to_onnx(module, example_inputs(model, 2))
+        proto = _to_onnx(module, example_inputs(model, 2), output_names(model.config.modes))
     except Exception as exc:  # the exporter raises many kinds; the user gets one line
         raise PovlInputError(f"the {model.config.decoder} model does not export to ONNX "
                              f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
     obs, mask = example_inputs(model, CHECK_SAMPLES, seed=1)
-    deviation = float(_mean_deviation(proto, model, obs.numpy(), mask.numpy()).max())
-    if not deviation <= FP32_TOLERANCE_M:
+    distances, probability = _mean_deviation(proto, model, obs.numpy(), mask.numpy())
+    deviation = float(distances.max())
+    if not (deviation <= FP32_TOLERANCE_M and probability <= PROBABILITY_TOLERANCE):
         raise PovlInputError(f"the exported {model.config.decoder} model does not match PyTorch "
-                             f"(means differ by up to {deviation:.3g} m)")
+                             f"(means differ by up to {deviation:.3g} m, mode probabilities by {probability:.3g})")
     info: dict[str, Any] = {"precision": precision, "decoder": model.config.decoder, "fp32_max_deviation_m": deviation}
     if precision == "int8":
         with tempfile.TemporaryDirectory(prefix="povl-int8-") as folder:
             proto = _quantize(proto, Path(folder), model.config.n_features)
         if samples is not None:
-            error = _mean_deviation(proto, model, *samples)
+            error, _ = _mean_deviation(proto, model, *samples)
             info |= {"int8_mean_deviation_m": float(error.mean()), "int8_max_deviation_m": float(error.max())}
     _set_metadata(proto, meta, precision, model.config.decoder)
     _write_atomic(proto, path)
@@ -317,21 +348,40 @@ class OnnxPredictor:
         except _ORT_ERRORS as exc:
             raise PovlInputError(f"{self.path}: ONNX Runtime cannot load it ({str(exc).splitlines()[0]})") from None
         names = ([i.name for i in self.session.get_inputs()], [o.name for o in self.session.get_outputs()])
-        if names != (list(INPUTS), [OUTPUT]):
-            raise PovlInputError(f"{self.path}: inputs/outputs {names}, a POVL model has {list(INPUTS)} -> {OUTPUT}")
+        self.modes = int(model.get("modes", 1))
+        if names != (list(INPUTS), output_names(self.modes)):
+            raise PovlInputError(f"{self.path}: inputs/outputs {names}, a {self.modes}-mode POVL model has "
+                                 f"{list(INPUTS)} -> {output_names(self.modes)}")
 
     def params(self, observation: np.ndarray, padding_mask: np.ndarray) -> np.ndarray:
         """``(B, H, 5)`` float32 Gaussian parameters of ``observation`` ``(B, T, 38)``, ``padding_mask`` ``(B, T)``."""
+        return self.outputs(observation, padding_mask, [OUTPUT])[0]
+
+    def outputs(self, observation: np.ndarray, padding_mask: np.ndarray, names: list[str]) -> list[np.ndarray]:
+        """The graph's outputs ``names`` (of :func:`output_names`) for ``observation`` ``(B, T, 38)`` and
+        ``padding_mask`` ``(B, T)``, float32."""
         if observation.shape[1:] != self.input_shape or padding_mask.shape != observation.shape[:2]:
             raise PovlInputError(f"{self.path}: observations (B, {self.input_shape[0]}, {self.input_shape[1]}) and "
                                  f"masks (B, {self.input_shape[0]}) expected, got {observation.shape} and "
                                  f"{padding_mask.shape}")
-        outs = [self.session.run([OUTPUT], {
+        chunks = [self.session.run(names, {
             INPUTS[0]: np.ascontiguousarray(observation[i : i + self.batch_size], dtype=np.float32),
             INPUTS[1]: np.ascontiguousarray(padding_mask[i : i + self.batch_size], dtype=np.bool_),
-        })[0] for i in range(0, len(observation), self.batch_size)]
-        return np.concatenate(outs) if outs else np.zeros((0, self.horizon, 5), np.float32)
+        }) for i in range(0, len(observation), self.batch_size)]
+        if not chunks:
+            empty = {OUTPUT: (0, self.horizon, 5), MODE_OUTPUTS[0]: (0, self.modes, self.horizon, 5),
+                     MODE_OUTPUTS[1]: (0, self.modes)}
+            return [np.zeros(empty[name], np.float32) for name in names]
+        return [np.concatenate([chunk[j] for chunk in chunks]) for j in range(len(names))]
 
     def predict(self, batch: Batch) -> Prediction:
-        params = self.params(batch.observation, batch.padding_mask).astype(np.float64)
-        return Prediction(params[..., :2], covariance(params[..., 2:4], params[..., 4]))
+        """The forecast; a K-mode model's prediction also carries its modes (as :class:`NeuralPredictor`)."""
+        names = output_names(self.modes)
+        got = [x.astype(np.float64) for x in self.outputs(batch.observation, batch.padding_mask, names)]
+        params = got[0]
+        prediction = Prediction(params[..., :2], covariance(params[..., 2:4], params[..., 4]))
+        if self.modes == 1:
+            return prediction
+        modes, log_prob = got[1], got[2]
+        return replace(prediction, mode_mean=modes[..., :2], mode_cov=covariance(modes[..., 2:4], modes[..., 4]),
+                       mode_probability=np.exp(log_prob))

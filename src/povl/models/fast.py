@@ -214,6 +214,11 @@ class FastPOVL(nn.Module):
 
     def forward(self, observation: Tensor, padding_mask: Tensor) -> Tensor:
         """``(B, H, 5)`` Gaussian parameters (mu_s, mu_d [m], sigma_s, sigma_d [m], rho), float32."""
+        return self.forecast_and_modes(observation, padding_mask)[0]
+
+    def forecast_and_modes(self, observation: Tensor, padding_mask: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """As :meth:`POVL.forecast_and_modes`: the forecast ``(B, H, 5)``, the modes ``(B, K, H, 5)`` and
+        their log-probabilities ``(B, K)``, float32."""
         net = self.net
         x = net.normalise(observation, padding_mask)
         bias = padding_bias(padding_mask)
@@ -222,8 +227,11 @@ class FastPOVL(nn.Module):
         state = net.state_projection(x[:, -1]) if self.config.state_to_head else None
         params = net._params(hidden, state, net.prior(observation))
         if self.config.modes > 1:  # the mixture's moment-matched Gaussian, as POVL.forward
-            params = moment_match(params, net._log_prob(memory.float(), None if state is None else state.float()))
-        return net.guard(params, observation, evidence(x, memory.float()))
+            log_prob = net._log_prob(memory.float(), None if state is None else state.float())
+            modes, params = params, moment_match(params, log_prob)
+        else:
+            modes, log_prob = params[:, None], params.new_zeros(params.shape[0], 1)
+        return net.guard(params, observation, evidence(x, memory.float())), modes, log_prob
 
 
 def padding_bias(padding_mask: Tensor) -> Tensor:
