@@ -39,7 +39,7 @@ CHUNK = 4096
 
 
 @torch.inference_mode()
-def _modes(folder: Path, manifest: dict, observation: np.ndarray, padding: np.ndarray
+def checkpoint_modes(folder: Path, manifest: dict, observation: np.ndarray, padding: np.ndarray
            ) -> tuple[torch.Tensor, torch.Tensor]:
     model, meta = load_checkpoint(folder)
     require_matching_features(meta, manifest, folder)
@@ -92,7 +92,7 @@ def main() -> None:
         kinds[name] = f"{args.samples} samples of its Gaussian"
     reference = None
     for name, folder in parse_model_specs(args.model).items():
-        modes, log_prob = _modes(Path(folder), manifest, batch.observation, batch.padding_mask)
+        modes, log_prob = checkpoint_modes(Path(folder), manifest, batch.observation, batch.padding_mask)
         if modes.shape[1] == 1:
             scores[name] = score_samples(modes[:, 0], target, args.samples, args.seed)
             kinds[name] = f"{args.samples} samples of its Gaussian"
