@@ -6,10 +6,12 @@ world around it is :mod:`povl.closed_loop`.
 
 from povl.plan.field import FieldParams, lane_field, road_field, vehicle_field
 from povl.plan.merge_planner import MergePlanner, MergePlannerParams, PlannerInput, PlannerOutput
-from povl.plan.mpc import MPCParams, MPCPlanner, PlanResult
+from povl.plan.mpc import Branch, BranchPlan, MPCParams, MPCPlanner, PlanResult
 from povl.plan.vehicle import VehicleParams, dynamics, linearised, rk4_step, simulate
 
 __all__ = [
+    "Branch",
+    "BranchPlan",
     "FieldParams",
     "MPCParams",
     "MPCPlanner",

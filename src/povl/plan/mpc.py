@@ -19,6 +19,13 @@ Modes:
   (a conflict further ahead can still be braked for later), or a solve that fails, is replaced by
   the fail-safe: brake at ``failsafe_decel`` and hold the lane.
 
+**Branches** (a contingency plan, :meth:`MPCPlanner.plan_branches`): built with ``branches`` B > 1,
+the problem holds B plans from the same state, each with its own forecast of the others, target and
+limits (:class:`Branch`), their first ``shared_steps`` inputs equal (the part executed before the
+modes can be told apart), the cost their costs weighted by the branches' probabilities; each branch
+must hold its own constraints. One branch is the single plan's problem exactly (same variables,
+constraints and parameters in the same order: the same plans to the last digit).
+
 In both modes the plan after a fail-safe starts from the applied input clipped to the mode's bounds,
 and its first step's rate is not bound: the fail-safe's braking lies beyond the paper mode's force
 bound and several rate steps from zero force, so without that the problem stayed infeasible
@@ -28,7 +35,7 @@ bound and several rate steps from zero force, so without that the problem stayed
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -168,6 +175,35 @@ class PlanResult:
     plan_time_s: float
 
 
+@dataclass(frozen=True)
+class Branch:
+    """One branch of a plan: a forecast of the others and what the EV is held to under it (the
+    arguments of :meth:`MPCPlanner.plan`), with its probability ``weight``."""
+
+    obstacles: NDArray[np.float64]
+    target_y: float
+    target_speed: float | NDArray[np.float64]
+    obstacle_sizes: NDArray[np.float64] | None = None
+    obstacle_sigma: NDArray[np.float64] | None = None
+    leader_limit: NDArray[np.float64] | None = None
+    lag_limit: NDArray[np.float64] | None = None
+    changing_lane: bool = False
+    lane_bounds: NDArray[np.float64] | None = None
+    weight: float = 1.0
+
+
+@dataclass
+class BranchPlan:
+    """A plan of one or more branches: ``result`` is the first branch's (its first input is every
+    branch's); ``states`` ``[(horizon + 1, 6)]``, ``inputs`` ``[(horizon, 2)]`` [N, rad] and ``slack_m``
+    ``[(3,)]`` [m] per branch (the fail-safe's rollout for each when it acted)."""
+
+    result: PlanResult
+    states: list[NDArray[np.float64]]
+    inputs: list[NDArray[np.float64]]
+    slack_m: list[NDArray[np.float64]]
+
+
 def paper_objective(p: MPCParams, states: NDArray[np.float64], inputs: NDArray[np.float64],
                     previous_input: NDArray[np.float64], obstacles: NDArray[np.float64],
                     obstacle_sizes: NDArray[np.float64], markings: NDArray[np.float64],
@@ -214,37 +250,80 @@ def _solver_options(solver: str) -> tuple[str, dict]:
 class MPCPlanner:
     """Builds the optimisation once; :meth:`plan` fills in the parameters and solves."""
 
-    def __init__(self, params: MPCParams | None = None) -> None:
+    def __init__(self, params: MPCParams | None = None, branches: int = 1, shared_steps: int = 1) -> None:
+        """``branches`` > 1 builds the contingency problem (:meth:`plan_branches`): that many plans from
+        the same state, each against its own forecast, sharing their first ``shared_steps`` inputs.
+        One branch is the single-plan problem exactly (the same NLP)."""
         self.params = p = params or MPCParams()
+        if branches < 1 or not 1 <= shared_steps <= p.horizon:
+            raise ValueError(f"branches must be >= 1 and shared_steps in 1..{p.horizon}")
+        self.branches, self.shared_steps = branches, shared_steps
         n = p.horizon
         self._lin = linearised(p.vehicle, p.dt)
         self._rollout_step = rk4_step(p.vehicle, p.dt, substeps=4)
         opti = ca.Opti()
-        self._x = opti.variable(6, n + 1)
-        self._u = opti.variable(2, n)  # force [kN], steering [rad]
+        xs_b = [opti.variable(6, n + 1) for _ in range(branches)]
+        us_b = [opti.variable(2, n) for _ in range(branches)]  # force [kN], steering [rad]
         self._x0 = opti.parameter(6)
         self._u_prev = opti.parameter(2)
         self._first_rate = opti.parameter(2)  # |first input - previous input| bound [kN, rad]
         self._a = opti.parameter(6, 6 * n)
         self._b = opti.parameter(6, 2 * n)
         self._c = opti.parameter(6, n)
-        self._obs_x = opti.parameter(p.max_obstacles, n)
-        self._obs_y = opti.parameter(p.max_obstacles, n)
-        self._obs_sx = opti.parameter(p.max_obstacles, n)  # field reach X_c, Y_c [m] per obstacle and step
-        self._obs_sy = opti.parameter(p.max_obstacles, n)
+        # a branch's own parameters: its block of n columns (or its column) of each
+        self._obs_x = opti.parameter(p.max_obstacles, n * branches)
+        self._obs_y = opti.parameter(p.max_obstacles, n * branches)
+        self._obs_sx = opti.parameter(p.max_obstacles, n * branches)  # field reach X_c, Y_c [m] per obstacle and step
+        self._obs_sy = opti.parameter(p.max_obstacles, n * branches)
         self._markings = opti.parameter(p.max_markings)
         self._bounds = opti.parameter(2, n)  # right and left road boundary y [m] at each horizon step
-        self._ref_y = opti.parameter()  # y_des [m]
-        self._ref_u = opti.parameter(n)  # u_des [m/s] per horizon step
-        self._q_lateral = opti.parameter()  # Q3's lateral weight of this plan
+        self._ref_y = opti.parameter(branches)  # y_des [m]
+        self._ref_u = opti.parameter(n, branches)  # u_des [m/s] per horizon step
+        self._q_lateral = opti.parameter(branches)  # Q3's lateral weight of this plan
+        costs = [self._branch_cost(opti, p, xs_b[b], us_b[b], b) for b in range(branches)]
+        slacks = []
+        if p.safe:
+            self._lead = opti.parameter(n, branches)  # s_k + h u_k may not exceed this [m]
+            self._lag = opti.parameter(n, branches)  # s_k may not fall below this [m]
+            self._lanes = opti.parameter(2, n * branches)  # right and left edge [m] of the lanes the EV may use
+            for b in range(branches):
+                slack, penalty = self._safe_constraints(opti, p, xs_b[b], b)
+                slacks.append(slack)
+                costs[b] += penalty
+        for b in range(1, branches):  # non-anticipativity: what is executed first is the same plan
+            opti.subject_to(ca.vec(us_b[b][:, :shared_steps]) == ca.vec(us_b[0][:, :shared_steps]))
+        if branches == 1:
+            cost = costs[0]
+        else:
+            self._weight = opti.parameter(branches)  # the branches' probabilities
+            cost = sum(self._weight[b] * costs[b] for b in range(branches))
+        # Opti only collects the problem: each plan calls the NLP solver directly with one parameter
+        # and one initial-guess vector (Opti's per-call bookkeeping took ~3 ms a plan)
+        names = [*PARAMETERS, *(SAFE_PARAMETERS if p.safe else ()), *(("weight",) if branches > 1 else ())]
+        self._parameter_sizes = {name: getattr(self, f"_{name}").numel() for name in names}
+        decisions = [v for b in range(branches) for v in (xs_b[b], us_b[b], *(slacks[b:b + 1] if p.safe else []))]
+        parameters = ca.veccat(*(getattr(self, f"_{name}") for name in names))
+        nlp = {"x": ca.veccat(*decisions), "p": parameters, "f": cost, "g": opti.g}
+        plugin, options = _solver_options(p.solver)
+        self._solver = ca.nlpsol("mpc", plugin, nlp, options)
+        self._constraint_bounds = ca.Function("constraint_bounds", [parameters], [opti.lbg, opti.ubg])
+        self._warm: list[tuple[NDArray[np.float64], NDArray[np.float64]]] | None = None  # per branch
+        self.failures = 0
+        self.failsafes = 0
+        self._after_failsafe = False
+
+    def _branch_cost(self, opti: ca.Opti, p: MPCParams, x: ca.MX, u: ca.MX, b: int) -> ca.MX:
+        """Dynamics, input bounds and rates of branch ``b`` (states ``x`` ``(6, n + 1)``, inputs ``u``
+        ``(2, n)``) as constraints of ``opti``; returns its cost (inputs, field, tracking)."""
+        n = p.horizon
         scale = ca.diag(ca.vertcat(1000.0, 1.0))
         cost = 0
-        opti.subject_to(self._x[:, 0] == self._x0)
+        opti.subject_to(x[:, 0] == self._x0)
         for k in range(n):
-            uk = self._u[:, k]
+            uk = u[:, k]
             a_k, b_k = self._a[:, 6 * k : 6 * k + 6], self._b[:, 2 * k : 2 * k + 2]
-            opti.subject_to(self._x[:, k + 1] == a_k @ self._x[:, k] + b_k @ (scale @ uk) + self._c[:, k])
-            prev = self._u_prev if k == 0 else self._u[:, k - 1]
+            opti.subject_to(x[:, k + 1] == a_k @ x[:, k] + b_k @ (scale @ uk) + self._c[:, k])
+            prev = self._u_prev if k == 0 else u[:, k - 1]
             du = uk - prev
             opti.subject_to(opti.bounded(p.lower_force, uk[0], p.force_bounds[1]))
             opti.subject_to(opti.bounded(-p.steer_bound, uk[1], p.steer_bound))
@@ -255,60 +334,55 @@ class MPCPlanner:
                 opti.subject_to(opti.bounded(-p.force_rate * p.dt, du[0], p.force_rate * p.dt))
                 opti.subject_to(opti.bounded(-p.steer_rate * p.dt, du[1], p.steer_rate * p.dt))
             cost += p.q_force * uk[0] ** 2 + p.q_steer * uk[1] ** 2 + p.q_dforce * du[0] ** 2 + p.q_dsteer * du[1] ** 2
-            xk = self._x[:, k + 1]
+            xk = x[:, k + 1]
             px, speed, py = xk[0], xk[1], xk[2]
             env = road_field(p.field, py, self._bounds[0, k], self._bounds[1, k])
             for j in range(p.max_markings):
                 env += lane_field(p.field, py, self._markings[j])
+            col = b * n + k
             for j in range(p.max_obstacles):
-                env += scaled_vehicle_field(p.field, px, py, self._obs_x[j, k], self._obs_y[j, k],
-                                            self._obs_sx[j, k], self._obs_sy[j, k])
-            cost += env + self._q_lateral * (py - self._ref_y) ** 2 + p.q_speed * (speed - self._ref_u[k]) ** 2
-        if p.safe:
-            self._lead = opti.parameter(n)  # s_k + h u_k may not exceed this [m]
-            self._lag = opti.parameter(n)  # s_k may not fall below this [m]
-            self._lanes = opti.parameter(2, n)  # right and left edge [m] of the lanes the EV may use
-            self._slack = opti.variable(3, n)  # leader, lag, road [m]
-            half_width = 0.5 * p.vehicle.width
-            opti.subject_to(ca.vec(self._slack) >= 0)
-            for k in range(n):
-                xk = self._x[:, k + 1]
-                opti.subject_to(xk[0] + p.safety.time_headway * xk[1] - self._lead[k] <= self._slack[0, k])
-                opti.subject_to(self._lag[k] - xk[0] <= self._slack[1, k])
-                opti.subject_to(self._lanes[0, k] + half_width - xk[2] <= self._slack[2, k])
-                opti.subject_to(xk[2] + half_width - self._lanes[1, k] <= self._slack[2, k])
-                opti.subject_to(xk[1] >= 0)
-            cost += p.safety.slack_weight * (ca.sum1(ca.vec(self._slack)) + ca.sumsqr(self._slack))
-        # Opti only collects the problem: each plan calls the NLP solver directly with one parameter
-        # and one initial-guess vector (Opti's per-call bookkeeping took ~3 ms a plan)
-        names = [*PARAMETERS, *(SAFE_PARAMETERS if p.safe else ())]
-        self._parameter_sizes = {name: getattr(self, f"_{name}").numel() for name in names}
-        decisions = [self._x, self._u, *([self._slack] if p.safe else [])]
-        parameters = ca.veccat(*(getattr(self, f"_{name}") for name in names))
-        nlp = {"x": ca.veccat(*decisions), "p": parameters, "f": cost, "g": opti.g}
-        plugin, options = _solver_options(p.solver)
-        self._solver = ca.nlpsol("mpc", plugin, nlp, options)
-        self._constraint_bounds = ca.Function("constraint_bounds", [parameters], [opti.lbg, opti.ubg])
-        self._warm_x: NDArray[np.float64] | None = None
-        self._warm_u: NDArray[np.float64] | None = None
-        self.failures = 0
-        self.failsafes = 0
-        self._after_failsafe = False
+                env += scaled_vehicle_field(p.field, px, py, self._obs_x[j, col], self._obs_y[j, col],
+                                            self._obs_sx[j, col], self._obs_sy[j, col])
+            cost += env + self._q_lateral[b] * (py - self._ref_y[b]) ** 2 + p.q_speed * (speed - self._ref_u[k, b]) ** 2
+        return cost
+
+    def _safe_constraints(self, opti: ca.Opti, p: MPCParams, x: ca.MX, b: int) -> tuple[ca.MX, ca.MX]:
+        """The safe mode's leader, lag, lane and speed constraints of branch ``b`` with their slack
+        ``(3, n)`` (leader, lag, road [m]); returns the slack and its cost."""
+        n = p.horizon
+        slack = opti.variable(3, n)
+        half_width = 0.5 * p.vehicle.width
+        opti.subject_to(ca.vec(slack) >= 0)
+        for k in range(n):
+            xk = x[:, k + 1]
+            col = b * n + k
+            opti.subject_to(xk[0] + p.safety.time_headway * xk[1] - self._lead[k, b] <= slack[0, k])
+            opti.subject_to(self._lag[k, b] - xk[0] <= slack[1, k])
+            opti.subject_to(self._lanes[0, col] + half_width - xk[2] <= slack[2, k])
+            opti.subject_to(xk[2] + half_width - self._lanes[1, col] <= slack[2, k])
+            opti.subject_to(xk[1] >= 0)
+        return slack, p.safety.slack_weight * (ca.sum1(ca.vec(slack)) + ca.sumsqr(slack))
 
     def reset(self) -> None:
         """Forget the previous solution (a new scenario starts); the counts stay."""
-        self._warm_x = self._warm_u = None
+        self._warm = None
         self._after_failsafe = False
+
+    @property
+    def _warm_x(self) -> NDArray[np.float64] | None:
+        """The previous plan's states ``(6, horizon + 1)`` (the first branch's), or ``None``."""
+        return None if self._warm is None else self._warm[0][0]
 
     def linearisation_points(self, state: NDArray[np.float64], previous_input: NDArray[np.float64]
                              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(horizon, 6)`` states and ``(horizon, 2)`` inputs [N, rad] the model is linearised at: the
-        previous plan shifted by one step (its first state replaced by ``state``), or constant speed
-        and the previous input before the first plan."""
+        previous plan (its first branch's) shifted by one step (its first state replaced by
+        ``state``), or constant speed and the previous input before the first plan."""
         p = self.params
-        if self._warm_x is not None and self._warm_u is not None:
-            xs = np.hstack([self._warm_x[:, 1:], self._warm_x[:, -1:]])[:, : p.horizon].T.copy()
-            us = np.hstack([self._warm_u[:, 1:], self._warm_u[:, -1:]]).T.copy()
+        if self._warm is not None:
+            warm_x, warm_u = self._warm[0]
+            xs = np.hstack([warm_x[:, 1:], warm_x[:, -1:]])[:, : p.horizon].T.copy()
+            us = np.hstack([warm_u[:, 1:], warm_u[:, -1:]]).T.copy()
             us[:, 0] *= 1000.0
             xs[0] = state
             return xs, us
@@ -333,7 +407,7 @@ class MPCPlanner:
         changing_lane: bool = False,
         lane_bounds: NDArray[np.float64] | None = None,
     ) -> PlanResult:
-        """Plan from ``state`` ``(6,)`` [Frenet frame, see :mod:`povl.plan.vehicle`].
+        """Plan from ``state`` ``(6,)`` [Frenet frame, see :mod:`povl.plan.vehicle`] (one branch).
 
         Args:
             previous_input: ``(2,)`` the input applied last [N, rad].
@@ -356,13 +430,36 @@ class MPCPlanner:
                 and, during a lane change, the target lane); the safe mode keeps the EV's body inside
                 them (with slack). Default: the road's edges.
         """
+        branch = Branch(obstacles, target_y, target_speed, obstacle_sizes, obstacle_sigma, leader_limit, lag_limit,
+                        changing_lane, lane_bounds)
+        return self.plan_branches(state, previous_input, [branch], markings, road_bounds, curvature).result
+
+    def plan_branches(
+        self,
+        state: NDArray[np.float64],
+        previous_input: NDArray[np.float64],
+        branches: Sequence[Branch],
+        markings: NDArray[np.float64],
+        road_bounds: tuple[float, float] | NDArray[np.float64],
+        curvature: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
+    ) -> BranchPlan:
+        """Plan one branch per forecast of ``branches`` (as many as the planner was built for) from
+        ``state`` ``(6,)``, sharing their first ``shared_steps`` inputs, minimising the branches' costs
+        weighted by their ``weight``; the other arguments as :meth:`plan`. The result's plan is the
+        first branch's (its first input is every branch's); the fail-safe replaces all of them when
+        the solve fails or any branch needs more than ``failsafe_slack`` on its leader constraint
+        within the stopping time."""
         started = time.perf_counter()
         p = self.params
         n = p.horizon
+        if len(branches) != self.branches:
+            raise ValueError(f"this planner plans {self.branches} branches, given {len(branches)}")
         state = np.asarray(state, dtype=np.float64)
         u_prev_si = np.asarray(previous_input, dtype=np.float64)
-        given = [obstacles, markings, road_bounds, [target_y], np.atleast_1d(target_speed)]
-        given += [a for a in (obstacle_sigma, leader_limit, lag_limit, lane_bounds) if a is not None]
+        given: list[ArrayLike] = [markings, road_bounds]
+        for br in branches:
+            given += [br.obstacles, [br.target_y], np.atleast_1d(br.target_speed), [br.weight]]
+            given += [a for a in (br.obstacle_sigma, br.leader_limit, br.lag_limit, br.lane_bounds) if a is not None]
         if not all(np.isfinite(np.asarray(a, np.float64)).all() for a in given if np.size(a)):
             self.failures += 1  # nothing to plan with: brake
             return self._failsafe(state, u_prev_si, curvature, False, np.full(3, np.nan), np.nan, 0.0, started)
@@ -380,48 +477,62 @@ class MPCPlanner:
         marks = np.full(p.max_markings, FAR)
         marks[: min(len(markings), p.max_markings)] = np.asarray(markings, dtype=np.float64)[: p.max_markings]
         bounds = np.asarray(road_bounds, dtype=np.float64)
-        lane_change = p.safe and changing_lane
+        fields = [self._obstacle_values(br.obstacles, br.obstacle_sizes, br.obstacle_sigma) for br in branches]
         values: dict[str, ArrayLike] = {
             "x0": state, "u_prev": [u_prev_si[0] / 1000.0, u_prev_si[1]], "first_rate": first_rate,
             "a": np.concatenate(list(a), axis=1), "b": np.concatenate(list(b), axis=1), "c": c.T,
-            **self._obstacle_values(obstacles, obstacle_sizes, obstacle_sigma),
+            **{name: np.concatenate([f[name] for f in fields], axis=1) for name in fields[0]},
             "markings": marks, "bounds": np.broadcast_to(bounds.reshape(-1, 2), (n, 2)).T,
-            "ref_y": target_y, "ref_u": np.broadcast_to(np.asarray(target_speed, np.float64), (n,)),
-            "q_lateral": p.safety.lane_change_lateral_weight if lane_change else p.q_lateral,
+            "ref_y": [br.target_y for br in branches],
+            "ref_u": np.stack([np.broadcast_to(np.asarray(br.target_speed, np.float64), (n,)) for br in branches],
+                              axis=1),
+            "q_lateral": [p.safety.lane_change_lateral_weight if p.safe and br.changing_lane else p.q_lateral
+                          for br in branches],
         }
         if p.safe:
-            lanes = bounds if lane_bounds is None else np.asarray(lane_bounds, dtype=np.float64)
-            values |= {"lead": np.full(n, FAR) if leader_limit is None else np.minimum(leader_limit, FAR),
-                       "lag": np.full(n, -FAR) if lag_limit is None else np.maximum(lag_limit, -FAR),
-                       "lanes": np.broadcast_to(lanes.reshape(-1, 2), (n, 2)).T}
-        if self._warm_x is not None and self._warm_u is not None:
-            guess = [np.hstack([self._warm_x[:, 1:], self._warm_x[:, -1:]]),
-                     np.hstack([self._warm_u[:, 1:], self._warm_u[:, -1:]])]
-        else:
-            guess = [np.tile(state[:, None], (1, n + 1)), np.zeros((2, n))]  # not through what lies ahead
-        if p.safe:
-            guess.append(np.zeros((3, n)))
+            lanes = [bounds if br.lane_bounds is None else np.asarray(br.lane_bounds, dtype=np.float64)
+                     for br in branches]
+            values |= {
+                "lead": np.stack([np.full(n, FAR) if br.leader_limit is None else np.minimum(br.leader_limit, FAR)
+                                  for br in branches], axis=1),
+                "lag": np.stack([np.full(n, -FAR) if br.lag_limit is None else np.maximum(br.lag_limit, -FAR)
+                                 for br in branches], axis=1),
+                "lanes": np.concatenate([np.broadcast_to(lane.reshape(-1, 2), (n, 2)).T for lane in lanes], axis=1)}
+        if self.branches > 1:
+            values["weight"] = [br.weight for br in branches]
+        guess = []
+        for index in range(self.branches):
+            if self._warm is not None:
+                warm_x, warm_u = self._warm[index]
+                guess += [np.hstack([warm_x[:, 1:], warm_x[:, -1:]]), np.hstack([warm_u[:, 1:], warm_u[:, -1:]])]
+            else:
+                guess += [np.tile(state[:, None], (1, n + 1)), np.zeros((2, n))]  # not through what lies ahead
+            if p.safe:
+                guess.append(np.zeros((3, n)))
         start = time.perf_counter()
         try:
-            xs, us, slack_k, cost = self._solve(self._pack(values), np.concatenate([g.ravel(order="F") for g in guess]))
-            slack = slack_k.max(axis=1)
-            solved = bool(self._solver.stats().get("success", False)) and bool(np.isfinite(us).all())
+            solutions, cost = self._solve(self._pack(values), np.concatenate([g.ravel(order="F") for g in guess]))
+            solved = bool(self._solver.stats().get("success", False)) and all(
+                bool(np.isfinite(us).all()) for _, us, _ in solutions)
         except RuntimeError:
             solved = False
         if not solved:
-            xs = us = None
-            slack, cost, slack_k = np.full(3, np.nan), np.nan, np.full((3, n), np.nan)
-        elapsed = time.perf_counter() - start
-        if not solved or xs is None or us is None:
+            slack, cost = np.full(3, np.nan), np.nan
+            elapsed = time.perf_counter() - start
             self.failures += 1
             return self._failsafe(state, u_prev_si, curvature, False, slack, cost, elapsed, started)
-        if p.safe and slack_k[0, : self.stopping_steps(state)].max() > p.safety.failsafe_slack:
-            return self._failsafe(state, u_prev_si, curvature, True, slack, cost, elapsed, started)
-        self._warm_x, self._warm_u = xs, us
+        elapsed = time.perf_counter() - start
+        slacks = [slack_k.max(axis=1) for _, _, slack_k in solutions]
+        stopping = self.stopping_steps(state)
+        if p.safe and max(slack_k[0, :stopping].max() for _, _, slack_k in solutions) > p.safety.failsafe_slack:
+            return self._failsafe(state, u_prev_si, curvature, True, slacks[0], cost, elapsed, started)
+        self._warm = [(xs, us) for xs, us, _ in solutions]
         self._after_failsafe = False
-        inputs = np.stack([us[0] * 1000.0, us[1]], axis=1)
-        return PlanResult(inputs[0].copy(), xs.T.copy(), inputs, True, False, np.maximum(slack, 0.0), cost, elapsed,
-                          time.perf_counter() - started)
+        plans = [(xs.T.copy(), np.stack([us[0] * 1000.0, us[1]], axis=1)) for xs, us, _ in solutions]
+        first_states, first_inputs = plans[0]
+        result = PlanResult(first_inputs[0].copy(), first_states, first_inputs, True, False,
+                            np.maximum(slacks[0], 0.0), cost, elapsed, time.perf_counter() - started)
+        return BranchPlan(result, [s for s, _ in plans], [i for _, i in plans], [np.maximum(s, 0.0) for s in slacks])
 
     def _obstacle_values(self, obstacles: NDArray[np.float64], sizes: NDArray[np.float64] | None,
                          sigma: NDArray[np.float64] | None) -> dict[str, NDArray[np.float64]]:
@@ -453,17 +564,21 @@ class MPCPlanner:
         return np.concatenate(parts)
 
     def _solve(self, parameters: NDArray[np.float64], guess: NDArray[np.float64]
-               ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float]:
-        """Solve from the initial ``guess``: states ``(6, horizon + 1)``, inputs ``(2, horizon)`` [kN, rad],
-        slacks ``(3, horizon)`` [m] (zeros in paper mode) and the cost."""
+               ) -> tuple[list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]], float]:
+        """Solve from the initial ``guess``: per branch its states ``(6, horizon + 1)``, inputs
+        ``(2, horizon)`` [kN, rad] and slacks ``(3, horizon)`` [m] (zeros in paper mode); and the cost."""
         n = self.params.horizon
         lbg, ubg = self._constraint_bounds(parameters)
         solution = self._solver(x0=guess, p=parameters, lbg=lbg, ubg=ubg)
         optimum = np.asarray(solution["x"], dtype=np.float64).ravel()
-        xs = optimum[: 6 * (n + 1)].reshape((6, n + 1), order="F")
-        us = optimum[6 * (n + 1): 6 * (n + 1) + 2 * n].reshape((2, n), order="F")
-        slack = optimum[6 * (n + 1) + 2 * n:].reshape((3, n), order="F") if self.params.safe else np.zeros((3, n))
-        return xs, us, slack, float(solution["f"])
+        size = 6 * (n + 1) + 2 * n + (3 * n if self.params.safe else 0)
+        out = []
+        for block in optimum.reshape(self.branches, size):
+            xs = block[: 6 * (n + 1)].reshape((6, n + 1), order="F")
+            us = block[6 * (n + 1): 6 * (n + 1) + 2 * n].reshape((2, n), order="F")
+            slack = block[6 * (n + 1) + 2 * n:].reshape((3, n), order="F") if self.params.safe else np.zeros((3, n))
+            out.append((xs, us, slack))
+        return out, float(solution["f"])
 
     def expected_longitudinal(self, state: NDArray[np.float64]) -> NDArray[np.float64]:
         """``(horizon,)`` longitudinal positions [m] the next plan will likely reach at steps 1..horizon.
@@ -472,9 +587,10 @@ class MPCPlanner:
         used to place boundaries that change along the road (a merge lane's end) in the horizon.
         """
         p = self.params
-        if self._warm_x is not None:
-            shifted = np.concatenate([self._warm_x[0, 2:], self._warm_x[0, -1:]])
-            return shifted + (state[0] - self._warm_x[0, 1])
+        warm_x = self._warm_x
+        if warm_x is not None:
+            shifted = np.concatenate([warm_x[0, 2:], warm_x[0, -1:]])
+            return shifted + (state[0] - warm_x[0, 1])
         return state[0] + max(float(state[1]), 0.0) * p.dt * np.arange(1, p.horizon + 1)
 
     def stopping_steps(self, state: NDArray[np.float64]) -> int:
@@ -495,7 +611,7 @@ class MPCPlanner:
 
     def _failsafe(self, state: NDArray[np.float64], u_prev: NDArray[np.float64],
                   curvature: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None, solved: bool,
-                  slack: NDArray[np.float64], cost: float, elapsed: float, started: float) -> PlanResult:
+                  slack: NDArray[np.float64], cost: float, elapsed: float, started: float) -> BranchPlan:
         """Replace the plan by the fail-safe and forget the warm start (the next plan starts afresh)."""
         p = self.params
         self.failsafes += 1
@@ -512,5 +628,6 @@ class MPCPlanner:
                 nxt[1] = nxt[3] = nxt[5] = 0.0
             states.append(nxt)
         inputs = np.tile(control, (p.horizon, 1))
-        return PlanResult(control, np.array(states), inputs, solved, True, slack, cost, elapsed,
-                          time.perf_counter() - started)
+        rollout = np.array(states)
+        result = PlanResult(control, rollout, inputs, solved, True, slack, cost, elapsed, time.perf_counter() - started)
+        return BranchPlan(result, [rollout] * self.branches, [inputs] * self.branches, [slack] * self.branches)
