@@ -36,6 +36,22 @@ def _table(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join([line, "  ".join("-" * w for w in widths), *body])
 
 
+def executor_options(command: Any) -> Any:
+    """``--executor`` and ``--ray-address`` (:mod:`povl.executor`) on a command with ``--workers``."""
+    command = click.option("--ray-address", default=None, metavar="ADDRESS",
+                           help="With --executor ray: the cluster to use (auto, or ray://HEAD:10001); "
+                                "default: start a local Ray instance.")(command)
+    return click.option("--executor", "executor_kind", type=click.Choice(["local", "ray"]), default="local",
+                        show_default=True,
+                        help="Run the jobs in a local process pool or on Ray (the same results).")(command)
+
+
+def _executor(kind: str, workers: int | None, address: str | None) -> Any:
+    from povl.executor import Executor
+
+    return Executor(kind, workers, address)
+
+
 @click.group()
 @click.version_option(__version__, prog_name="povl")
 def cli() -> None:
@@ -79,11 +95,12 @@ def cli() -> None:
 @click.option("--recording-id", type=click.IntRange(min=0, max=99), default=1, show_default=True,
               help="Single recording: levelX recordingId.")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel SUMO runs (default: cores).")
+@executor_options
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def simulate(
     out_dir: Path, site: str | None, extended: bool, wide: int | None, minutes: float | None, main_flow: float,
     ramp_flow: float, seed: int, recording_id: int, workers: int | None, as_json: bool, plain_traffic: bool,
-    drivers: str, id_offset: int, seed_offset: int,
+    drivers: str, id_offset: int, seed_offset: int, executor_kind: str, ray_address: str | None,
 ) -> None:
     """Simulate highway recordings with SUMO and write them in exiD format.
 
@@ -115,8 +132,9 @@ def simulate(
         raise click.UsageError("--wide draws its own drivers and ids: --drivers and --id-offset are for the others")
     if seed_offset and (wide is not None or site is not None):
         raise click.UsageError("--seed-offset is for the benchmarks; --site takes --seed")
+    executor = _executor(executor_kind, workers, ray_address)
     if wide is not None:
-        _simulate_wide(out_dir, wide, seed, minutes, workers, as_json, plain_traffic)
+        _simulate_wide(out_dir, wide, seed, minutes, executor, as_json, plain_traffic)
         return
     if site is None:
         recordings = extended_recordings if extended else default_recordings
@@ -135,7 +153,7 @@ def simulate(
              for s in specs]
     if calibrated and click.get_current_context().get_parameter_source("out_dir") == click.core.ParameterSource.DEFAULT:
         out_dir = out_dir.with_name(out_dir.name + "-calibrated")
-    manifest, cached = generate_benchmark(out_dir, specs, workers=workers, progress=not as_json)
+    manifest, cached = generate_benchmark(out_dir, specs, progress=not as_json, executor=executor)
     summary = summarise(manifest)
     if as_json:
         click.echo(json.dumps({"out": str(out_dir), "cached": cached, "locations": summary}, indent=2))
@@ -145,7 +163,7 @@ def simulate(
     click.echo(_table([{k: "-" if v is None else v for k, v in row.items()} for row in summary]))
 
 
-def _simulate_wide(out_dir: Path, n: int, seed: int, minutes: float | None, workers: int | None, as_json: bool,
+def _simulate_wide(out_dir: Path, n: int, seed: int, minutes: float | None, executor: Any, as_json: bool,
                    plain_traffic: bool = False) -> None:
     """``povl simulate --wide N``: generate (or reuse) the wide benchmark and print one row per recording."""
     from povl.sim import generate_benchmark
@@ -156,7 +174,7 @@ def _simulate_wide(out_dir: Path, n: int, seed: int, minutes: float | None, work
             else DEFAULT_WIDE_DATA_DIR
     duration_s = DEFAULT_WIDE_DURATION_S if minutes is None else minutes * 60.0
     specs = wide_recordings(n, seed, duration_s, traffic=WideTraffic(mixed_traffic=not plain_traffic))
-    manifest, cached = generate_benchmark(out_dir, specs, workers=workers, progress=not as_json)
+    manifest, cached = generate_benchmark(out_dir, specs, progress=not as_json, executor=executor)
     rows = wide_summary(manifest)
     if as_json:
         click.echo(json.dumps({"out": str(out_dir), "cached": cached, "recordings": rows}, indent=2))
@@ -177,6 +195,7 @@ def _simulate_wide(out_dir: Path, n: int, seed: int, minutes: float | None, work
 @click.option("--perception-range", type=click.FloatRange(min=10, max=390), default=150.0, show_default=True,
               help="Surrounding vehicles beyond this [m] are ghosts.")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel recordings (default: cores).")
+@executor_options
 @click.option("--train-noise", "train_noise", type=(click.FloatRange(min=0.0, max=1.0),
                                                     click.FloatRange(min=0.0, max=1.0)), default=None,
               metavar="MIN MAX",
@@ -190,6 +209,7 @@ def _simulate_wide(out_dir: Path, n: int, seed: int, minutes: float | None, work
 def prepare(
     data_dirs: tuple[Path, ...], out_dir: Path, splits_file: Path | None, perception_range: float,
     workers: int | None, train_noise: tuple[float, float] | None, noise_test: bool, as_json: bool,
+    executor_kind: str, ray_address: str | None,
 ) -> None:
     """Turn recordings into cached samples: 38 features per step (the paper's 28 and 10 existence
     flags), 5 Hz, observations 2..15 steps.
@@ -204,8 +224,9 @@ def prepare(
         if not data_dir.is_dir():
             raise PovlInputError(f"{data_dir}: no such dataset folder (run povl simulate first)")
     config = FeatureConfig(perception_range_m=perception_range)
-    manifest, cached = run_prepare(list(data_dirs), out_dir, config, splits_file, workers, progress=not as_json,
-                                   train_noise_m=train_noise, noise_test=noise_test)
+    manifest, cached = run_prepare(list(data_dirs), out_dir, config, splits_file, progress=not as_json,
+                                   train_noise_m=train_noise, noise_test=noise_test,
+                                   executor=_executor(executor_kind, workers, ray_address))
     if as_json:
         click.echo(json.dumps({"out": str(out_dir), "cached": cached, "totals": manifest["totals"],
                                "off_road_rows": sum(r.get("off_road_rows", 0) for r in manifest["recordings"])},
@@ -427,11 +448,13 @@ def guard(checkpoint: Path, prepared_dir: Path, out_dir: Path, samples: int, see
               help="Run only the recently-observed stratum's scenarios (of those --max-scenarios picks; decided "
                    "from the recording and the perception alone), e.g. to give it power in the slow SUMO world.")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel processes (default: cores).")
+@executor_options
 def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, kind: str, start_offsets: str,
          fixed_checkpoint: Path | None, sensitivity: bool, self_check: bool, log_steps: bool,
          max_scenarios: int | None, mode: str,
          solver: str, sigma_factor: float, margins: str, occlusion: bool, perception_range: float, world: str,
-         no_gap_choice: bool, recently_observed_only: bool, workers: int | None) -> None:
+         no_gap_choice: bool, recently_observed_only: bool, workers: int | None, executor_kind: str,
+         ray_address: str | None) -> None:
     """Closed-loop merging study on the test recordings with the MPC: Table II, closed-loop outcomes, paired
     differences with intervals, figures. Resumes from the per-scenario results in OUT/scenarios."""
     from povl.study.config import SENSITIVITY_LEVELS_M, StudyConfig, parse_start_offsets, planner_settings
@@ -447,7 +470,7 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, ki
         self_check=self_check,
         recently_observed_only=recently_observed_only,
     )
-    run(config, out_dir, workers)
+    run(config, out_dir, executor=_executor(executor_kind, workers, ray_address))
     click.echo((out_dir / "table.md").read_text(encoding="utf-8"))
 
 

@@ -30,7 +30,6 @@ import json
 import os
 import shutil
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -47,6 +46,7 @@ from povl.data.road_description import road_description
 from povl.data.tracking_noise import TrackingNoise, check_noise_range, perturb_tracks, train_noise
 from povl.data.vehicle_states import KINEMATICS
 from povl.errors import PovlInputError
+from povl.executor import Executor, ordered_map
 from povl.features.config import (
     EXISTS_COLUMNS,
     FEATURE_NAMES,
@@ -278,9 +278,12 @@ def prepare(
     progress: bool = True,
     train_noise_m: tuple[float, float] | None = None,
     noise_test: bool = False,
+    executor: Executor | None = None,
 ) -> tuple[dict[str, Any], bool]:
     """Prepare (or reuse) the samples of every recording of ``dataset_dir`` (one folder or several,
     whose recording ids differ); return the manifest and whether nothing had to be rebuilt.
+    The recordings are prepared on ``workers`` processes, or on ``executor`` (:mod:`povl.executor`:
+    the local pool or Ray; the same arrays either way).
 
     Splits come from ``splits_file`` for every folder, else from each folder's own benchmark
     splits (see :func:`assign_splits`). ``train_noise_m`` ``(min, max)`` [m]: every recording of
@@ -338,20 +341,12 @@ def prepare(
         records.append(record)
 
     if jobs:
-        workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
         bar = tqdm(total=len(jobs), desc="prepare", unit="rec", disable=not progress)
+        results = []
         args = [job_args for job_args, _ in jobs]
-        if workers == 1:
-            results = []
-            for a in args:
-                results.append(_prepare_one(a))
-                bar.update()
-        else:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
-                results = []
-                for result in pool.map(_prepare_one, args):
-                    results.append(result)
-                    bar.update()
+        for result in ordered_map(_prepare_one, args, executor or Executor(workers=workers)):
+            results.append(result)
+            bar.update()
         bar.close()
         for (_, record), result in zip(jobs, results, strict=True):
             record.update(result)

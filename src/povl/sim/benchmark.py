@@ -14,7 +14,6 @@ import json
 import os
 import shutil
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +21,7 @@ from tqdm import tqdm
 
 from povl import __version__
 from povl.atomic import config_hash, file_sha256, write_json_atomic
+from povl.executor import Executor, ordered_map
 from povl.sim.generate import RecordingSpec, simulate_recording
 from povl.sim.sites import ALL_SITES, SITES
 from povl.sim.traffic import TrafficSpec
@@ -118,8 +118,11 @@ def generate_benchmark(
     specs: Sequence[RecordingSpec] | None = None,
     workers: int | None = None,
     progress: bool = True,
+    executor: Executor | None = None,
 ) -> tuple[dict[str, Any], bool]:
-    """Generate (or reuse) a benchmark; return its manifest and whether it was cached."""
+    """Generate (or reuse) a benchmark; return its manifest and whether it was cached. The recordings
+    are simulated on ``workers`` processes, or on ``executor`` (:mod:`povl.executor`: the local pool or
+    Ray; the same recordings either way)."""
     out = Path(out_dir)
     specs = list(specs) if specs is not None else default_recordings()
     digest = config_hash(_config(specs))
@@ -130,19 +133,12 @@ def generate_benchmark(
     for stale in ("data", "maps"):
         shutil.rmtree(out / stale, ignore_errors=True)
     out.mkdir(parents=True, exist_ok=True)
-    workers = max(1, min(workers or os.cpu_count() or 1, len(specs)))
     jobs = [(spec, out) for spec in specs]
     bar = tqdm(total=len(jobs), desc="simulate", unit="rec", disable=not progress)
     results: list[dict[str, Any]] = []
-    if workers == 1:
-        for job in jobs:
-            results.append(_simulate(job))
-            bar.update()
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for result in pool.map(_simulate, jobs):
-                results.append(result)
-                bar.update()
+    for result in ordered_map(_simulate, jobs, executor or Executor(workers=workers)):
+        results.append(result)
+        bar.update()
     bar.close()
     files = sorted({f for r in results for f in r["files"]})
     manifest = {

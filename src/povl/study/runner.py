@@ -17,10 +17,7 @@ Every scenario (a merging vehicle replaced by the EV at one start step) is run o
 
 from __future__ import annotations
 
-import multiprocessing
-import os
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -49,6 +46,7 @@ from povl.closed_loop.scenarios import (
 from povl.closed_loop.sumo_world import SumoWorld, recording_spec
 from povl.closed_loop.world import ReplayWorld, World
 from povl.errors import PovlInputError
+from povl.executor import Executor, ordered_map
 from povl.features import FeatureConfig, open_prepared
 from povl.features.split_samples import SplitSamples
 from povl.study.comparisons import outcome_table, paired_table, self_check_table, sensitivity_table
@@ -248,9 +246,11 @@ def run_study(
     return run(config, Path(out_dir), workers)
 
 
-def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[str, Any]:
-    """Run every scenario with every forecaster on ``workers`` processes (default: cores); write tables
-    and figures to ``out_dir`` and the settings to ``out_dir/study.json``.
+def run(config: StudyConfig, out_dir: Path, workers: int | None = None, executor: Executor | None = None
+        ) -> dict[str, Any]:
+    """Run every scenario with every forecaster on ``workers`` processes (default: cores), or on
+    ``executor`` (:mod:`povl.executor`: the local pool or Ray; the same results); write tables and
+    figures to ``out_dir`` and the settings to ``out_dir/study.json``.
 
     In the ``sumo`` world SUMO's drivers react to the EV (:mod:`povl.closed_loop.sumo_world`), in the
     ``idm`` world the recorded vehicles brake for it (:mod:`povl.closed_loop.idm_world`); there is no
@@ -280,24 +280,15 @@ def run(config: StudyConfig, out_dir: Path, workers: int | None = None) -> dict[
     results_by: dict[Scenario, list[dict[str, Any]] | None] = {s: store.load(s) for s in scenarios}
     logged = (lambda s: (out_dir / "log" / log_name(s)).is_file()) if config.log_steps else (lambda s: True)
     todo = [s for s, r in results_by.items() if r is None or not logged(s)]
-    workers = max(1, min(workers or os.cpu_count() or 1, max(len(todo), 1)))
+    executor = executor or Executor(workers=workers)
     progress = tqdm(total=len(scenarios), initial=len(scenarios) - len(todo), desc="plan", unit="scenario")
-    if todo and workers == 1:
-        _init_worker(*init)
-        for scenario in todo:
-            results_by[scenario] = store.save(scenario, _run_scenario(scenario))
-            progress.update()
-        _close_worlds()
-    elif todo:
-        # one BLAS/OpenMP thread per worker: the solver's linear algebra otherwise spins a second
-        # thread in every process, and two workers on two cores run at half speed
-        for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-            os.environ.setdefault(name, "1")
-        context = multiprocessing.get_context("spawn")  # fresh processes read those variables at start
-        with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=init) as pool:
-            for scenario, chunk in zip(todo, pool.map(_run_scenario, todo, chunksize=2), strict=True):
-                results_by[scenario] = store.save(scenario, chunk)
-                progress.update()
+    # the workers start fresh (spawn): libsumo and the solver's threads do not survive a fork
+    for scenario, chunk in zip(todo, ordered_map(_run_scenario, todo, executor, _init_worker, init, spawn=True),
+                               strict=True):
+        results_by[scenario] = store.save(scenario, chunk)
+        progress.update()
+    if todo and executor.kind == "local" and executor.worker_count(len(todo)) == 1:
+        _close_worlds()  # the scenarios ran in this process
     progress.close()
     results = [r for s in scenarios for r in results_by[s]]  # type: ignore[union-attr]
     steps, outcomes = step_table(results), scenario_table(results)
