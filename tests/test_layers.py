@@ -10,7 +10,7 @@ import povl
 
 SOURCE = Path(povl.__file__).parent
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("errors", "atomic", "defaults", "trackops", "executor"),
+    ("errors", "atomic", "defaults", "trackops", "executor", "threads"),
     ("data",),
     ("road",),
     ("features", "sim"),

@@ -46,6 +46,19 @@ def executor_options(command: Any) -> Any:
                         help="Run the jobs in a local process pool or on Ray (the same results).")(command)
 
 
+def threads_option(command: Any) -> Any:
+    """``--threads`` (:mod:`povl.threads`) on a command that computes with PyTorch."""
+    return click.option("--threads", type=click.IntRange(min=1), default=None,
+                        help="PyTorch threads (default: POVL_THREADS, OMP_NUM_THREADS, else the cores not busy "
+                             "with other work when the command starts).")(command)
+
+
+def _use_threads(threads: int | None) -> None:
+    from povl.threads import configure_threads
+
+    configure_threads(threads)
+
+
 def _executor(kind: str, workers: int | None, address: str | None) -> Any:
     from povl.executor import Executor
 
@@ -270,11 +283,12 @@ def prepare(
               help="K whole-trajectory modes with probabilities (1: the unimodal model).")
 @click.option("--mode-loss", type=click.Choice(["wta", "mixture"]), default="wta", show_default=True,
               help="With --modes > 1: winner takes all (the closest mode's NLL and probability) or the mixture's NLL.")
+@threads_option
 def train(
     prepared_dir: Path, out_dir: Path | None, preset: str, decoder: str, fixed_length: bool,
     iterations: int | None, learning_rate: float | None, seed: int, schedule: str | None, prior: str,
     no_flags: bool, no_state_to_head: bool, resume: bool, init_from: Path | None, refit_normalisation: bool,
-    freeze_encoder: bool, modes: int, mode_loss: str,
+    freeze_encoder: bool, modes: int, mode_loss: str, threads: int | None,
 ) -> None:
     """Train POVL (NLL, Adam) with validation, best/last checkpoints and early stopping.
 
@@ -287,6 +301,7 @@ def train(
     from povl.models import MODEL_PRESETS, TRAIN_PRESETS
     from povl.train import train as run_train
 
+    _use_threads(threads)
     init = None
     if init_from is not None:
         from povl.models import load_checkpoint
@@ -331,12 +346,14 @@ def train(
 @click.option("--fit-on", "fit_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Prepared folder whose train split fits the baselines' error scales and LS "
                    "(default: --data's; use the models' training data to test on foreign recordings).")
+@threads_option
 def evaluate(prepared_dir: Path, models: tuple[str, ...], out_dir: Path, max_samples: int, seed: int,
-             fit_dir: Path | None) -> None:
+             fit_dir: Path | None, threads: int | None) -> None:
     """Evaluate CV, CA, LS and trained models on the test recordings: tables (MD/CSV/JSON) and figures."""
     from povl.eval import evaluate as run_evaluate
     from povl.eval.evaluate import parse_model_specs
 
+    _use_threads(threads)
     checkpoints = parse_model_specs(models)
     run_evaluate(prepared_dir, out_dir, checkpoints, max_samples=max_samples, seed=seed, fit_dir=fit_dir)
     click.echo((out_dir / "table.md").read_text(encoding="utf-8"))
@@ -508,6 +525,7 @@ def demo(out_dir: Path, data_dir: Path | None, splits: Path | None, preset: str,
     """
     from povl.demo import DemoConfig, run_demo
 
+    _use_threads(None)  # the stages in this process (train, evaluate) use the cores free at the start
     config = DemoConfig(out=out_dir, data=data_dir, splits=splits, preset=preset, iterations=iterations,
                         val_every=val_every, reuse_checkpoint=reuse_checkpoint, eval_samples=eval_samples,
                         plan_scenarios=plan_scenarios, reactive_scenarios=reactive_scenarios, workers=workers,
@@ -571,10 +589,12 @@ def inspect(tracks: Path, map_path: Path | None, json_out: Path | None) -> None:
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Forecast file to write (.parquet; columns in docs/forecasts.md).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def predict(tracks: Path, model: Path, out: Path, as_json: bool) -> None:
+@threads_option
+def predict(tracks: Path, model: Path, out: Path, as_json: bool, threads: int | None) -> None:
     """Stream a recording (exiD or highD NN_tracks.csv) frame by frame and write every vehicle's forecasts."""
     from povl.online.forecast import predict_recording
 
+    _use_threads(threads)
     summary = predict_recording(tracks, model, out, progress=not as_json)
     if as_json:
         click.echo(json.dumps(summary, indent=2))

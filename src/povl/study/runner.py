@@ -105,9 +105,9 @@ PAIRS = (("CV", "POVL"), ("CV", "FL"), ("FL", "POVL"))  # the paired comparisons
 
 
 def _init_worker(config: StudyConfig, calibration: ForecastCalibration, log_dir: str | None) -> None:
-    import torch
+    from povl.threads import configure_threads
 
-    torch.set_num_threads(1)
+    configure_threads(1)  # one worker per core: one PyTorch and one OpenBLAS thread
     manifest, recordings = open_prepared(config.prepared_dir)
     features = FeatureConfig.from_json(manifest["config"])
     _WORKER.update(
