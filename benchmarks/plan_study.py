@@ -1,8 +1,9 @@
 """Wall time of the planning study (``povl plan``) on the prepared default benchmark (prints JSON).
 
 Runs every scenario of the test recordings (or ``--max-scenarios`` of them) with GT, CV and POVL
-predictions in a process pool and reports the wall time, the scenarios per second and the MPC solve
-times over all real closed-loop steps.
+predictions in a process pool and reports the wall time, the scenarios per second, the MPC solve
+times, the whole ``plan()`` call and the EV's whole step (perception, forecasting every perceived
+vehicle, planning) over all real closed-loop steps.
 
 Usage: python benchmarks/plan_study.py [--max-scenarios N] [--workers N] [--out DIR]
 """
@@ -47,6 +48,11 @@ def main() -> None:
         "solve_p95_ms": round(float(steps["solve_ms"].quantile(0.95)), 2),
         "plan_median_ms": round(float(steps["plan_ms"].median()), 2),
         "plan_p95_ms": round(float(steps["plan_ms"].quantile(0.95)), 2),
+        # the EV's whole step: perception, forecasting every perceived vehicle, planning
+        "step_median_ms": round(float(steps["step_ms"].median()), 2),
+        "step_p95_ms": round(float(steps["step_ms"].quantile(0.95)), 2),
+        "step_p95_ms_by_forecaster": {name: round(float(group["step_ms"].quantile(0.95)), 2)
+                                      for name, group in steps.groupby("forecaster")},
         "solver_failures": int((~steps["solved"].astype(bool)).sum()),
         "failsafe_steps": int(steps["failsafe"].astype(bool).sum()),
         "at_fault_collisions": {row["forecaster"]: row["at_fault"] for row in metrics["summary"]},

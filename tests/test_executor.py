@@ -65,7 +65,7 @@ def test_a_study_on_ray_stores_the_same_results_as_the_local_pool(short_prepared
     assert len(runs["local"]) == 2 and runs["local"].keys() == runs["ray"].keys()
     for key, local in runs["local"].items():
         for mine, theirs in zip(local, runs["ray"][key], strict=True):
-            timing = {"solve_ms", "plan_ms"}
+            timing = {"solve_ms", "plan_ms", "step_ms"}
             assert {k: v for k, v in mine.items() if k not in timing} == \
                 {k: v for k, v in theirs.items() if k not in timing}
     result = run_povl("plan", "--data", str(short_prepared), "--no-model", "--ray-address", "auto",

@@ -111,6 +111,8 @@ def test_closed_loop_is_finite_deterministic_and_scored(test_scene: RecordingSce
     assert first.states[-1, 0] > first.states[0, 0] + 20.0 and not first.off_road.any()
     assert (first.states[:, 1] >= 0).all()
     assert first.plan_time_s.shape == (25,) and (first.plan_time_s >= first.solve_time_s).all()
+    assert first.step_time_s.shape == (25,) and (first.step_time_s >= first.plan_time_s).all(), \
+        "the EV's whole step holds its plan() call"
 
 
 def test_with_a_perfect_forecast_the_ev_is_never_at_fault(test_scene: RecordingScene) -> None:

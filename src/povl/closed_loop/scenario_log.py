@@ -30,6 +30,8 @@ class StepRecord:
         forecast: ``(M, H, 2)`` their forecast ``(s, d)`` [m]; sigma: ``(M, H, 2)`` its standard deviations.
         planned: the planner's decision and MPC result.
         after: every vehicle of the world after the step (the EV excluded).
+        step_time_s: [s] wall time of the EV's whole step: perceiving, forecasting every perceived
+            vehicle, planning (not the world's own motion).
     """
 
     perceived: Snapshot
@@ -38,6 +40,7 @@ class StepRecord:
     sigma: NDArray[np.float64]
     planned: PlannerOutput
     after: Snapshot
+    step_time_s: float = np.nan
 
 
 @dataclass

@@ -16,6 +16,8 @@ its position, in 10-ms RK4 sub-steps; its brakes hold it at standstill (it never
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -82,11 +84,13 @@ class ClosedLoop:
         log = ScenarioLog(scenario, forecaster.name, world.name, [x])
         merged_at = -1
         for k in range(min(scenario.steps, scene.last_step - scenario.start_step)):
+            step_start = time.perf_counter()
             seen = perception.observe(scenario.start_step + k, world.others(), ego)
             near = seen.vehicles
             forecast = forecaster.forecast(scene, seen)
             planned = planner.plan(PlannerInput(x, u, near.s, near.d, near.length, near.width, forecast.positions,
                                                 forecast.sigma, forecast.margin))
+            step_time = time.perf_counter() - step_start
             u = planned.result.control
             path = self.motion.path(x, u, float(curvature(np.array([x[0] + 0.5 * x[1] * dt]))[0]), WORLD_POINTS)
             x = path[-1]
@@ -94,7 +98,7 @@ class ClosedLoop:
             ego = ego_kinematics(scene, x, ego)
             log.states.append(x)
             log.steps.append(StepRecord(near, seen.lengths, forecast.positions, forecast.sigma, planned,
-                                        world.others()))
+                                        world.others(), step_time))
             slot = int(road.slot_of(x[:1], x[2:3])[0])
             if merged_at < 0 and slot > MERGE_SLOT:
                 merged_at = k

@@ -43,7 +43,8 @@ class ScenarioTrace:
         controls: ``(K, 2)`` applied force [N] and steering [rad].
         solved: ``(K,)`` whether the MPC converged; failsafe: ``(K,)`` whether the fail-safe acted.
         slack: ``(K, 3)`` largest leader, lag and road slack of the step's plan [m].
-        solve_time_s, plan_time_s: ``(K,)`` wall time of the solver and of the whole ``plan()`` call.
+        solve_time_s, plan_time_s: ``(K,)`` wall time of the solver and of the whole ``plan()`` call;
+        step_time_s (the last field): ``(K,)`` of the EV's whole step (perception, forecasts, plan).
         clearance: ``(K,)`` smallest bounding-box gap [m] to another vehicle after the step (inf: none).
         ittc: ``(K,)`` largest iTTC [1/s] over vehicles within ``ittc_range`` after the step.
         jerk: ``(K,)`` |longitudinal jerk| [m/s^3] (NaN at ``k = 0``).
@@ -112,6 +113,7 @@ class ScenarioTrace:
     lag_drac_max: float = np.nan
     merge_pet_s: float = np.nan
     executed_cost: float = np.nan
+    step_time_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
 
 def ego_velocity(state: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -172,6 +174,7 @@ def trace_of(log: ScenarioLog, scene: RecordingScene, params: ClosedLoopParams, 
         decisions.oracle_known, decisions.oracle_accepted, np.array(conflict_ttc),
         np.array([d[1] for d in distance]), interaction.lag_decel_max, interaction.lag_drac_max, interaction.pet_s,
         executed_cost(log, scene, params.mpc, params.obstacle_range, params.gap.free_speed),
+        np.array([r.step_time_s for r in log.steps], np.float64),
     )
 
 

@@ -41,6 +41,7 @@ def summarise_trace(trace: ScenarioTrace, dt: float, ttc_horizon_s: float, recen
         "force_kN": np.abs(trace.controls[:, 0]) / 1000.0, "steer_rad": trace.controls[:, 1],
         "solved": trace.solved, "failsafe": trace.failsafe, "slack_m": trace.slack,
         "solve_ms": trace.solve_time_s * 1000.0, "plan_ms": trace.plan_time_s * 1000.0,
+        "step_ms": trace.step_time_s * 1000.0,
         "collision": trace.collision, "at_fault": trace.at_fault, "off_road": trace.off_road,
         "merged": trace.merged, "merge_step": trace.merge_step, "recorded_merged": trace.recorded_merged,
         "density": trace.density, "ttc_s": trace.ttc, "plan_distance_m": trace.plan_distance,
@@ -66,7 +67,9 @@ def step_table(results: list[dict[str, Any]]) -> pd.DataFrame:
             "ittc": r["ittc"], "jerk": r["jerk"], "force_kN": r["force_kN"],
             "steer_rad": r["steer_rad"], "solved": r["solved"], "failsafe": r["failsafe"],
             "slack_leader_m": r["slack_m"][:, 0], "slack_lag_m": r["slack_m"][:, 1], "slack_road_m": r["slack_m"][:, 2],
-            "solve_ms": r["solve_ms"], "plan_ms": r["plan_ms"], "collision": r["collision"],
+            "solve_ms": r["solve_ms"], "plan_ms": r["plan_ms"],
+            # results stored before the whole step was timed have none
+            "step_ms": r.get("step_ms", np.full(k, np.nan)), "collision": r["collision"],
             "at_fault": r["at_fault"], "off_road": r["off_road"], "ttc_s": r["ttc_s"],
             "plan_distance_m": r["plan_distance_m"], "plan_distance_max_m": r["plan_distance_max_m"],
         }))
