@@ -4,7 +4,9 @@ unimodal forecaster (POVL checkpoints, CV and LS fitted on the train split of --
 bootstrap intervals over test tracks and paired differences to the first unimodal checkpoint.
 
 The neural models are scored before their evidence guard (it acts on the moment-matched forecast
-only), in the path frame (:mod:`povl.eval.multimodal`).
+only), in the path frame (:mod:`povl.eval.multimodal`). ``by_manoeuvre`` splits minFDE_K and the NLL
+by what the vehicle did: *changes lane* when its recorded future moves at least ``LANE_CHANGE_D``
+(half a lane) sideways from its path within the horizon, else *keeps lane*.
 
 Usage:
     python benchmarks/multimodal.py --data povl_data/prepared-combined --model POVL=checkpoints/small \
@@ -36,6 +38,7 @@ from povl.models import KinematicPredictor, LinearResidualPredictor, load_checkp
 from povl.models.predictor import gaussian_params
 
 CHUNK = 4096
+LANE_CHANGE_D = 1.75  # [m] a future that moves this far sideways from its path within 5 s changes lane
 
 
 @torch.inference_mode()
@@ -100,11 +103,20 @@ def main() -> None:
         else:
             scores[name] = score_modes(modes, log_prob, target)
             kinds[name] = f"its {modes.shape[1]} modes"
+    changes_lane = np.abs(batch.future[..., 1]).max(axis=1) >= LANE_CHANGE_D
+    groups = {"keeps_lane": ~changes_lane, "changes_lane": changes_lane}
     results = {}
     for name, score in scores.items():
         entry = {"scored_by": kinds[name], **{k: round(v, 4) for k, v in score.means().items()},
                  "intervals": {k: [round(x, 4) for x in bootstrap_mean(getattr(score, k), track_index, weights)]
                                for k in INTERVAL_SCORES}}
+        entry["by_manoeuvre"] = {
+            group: {"samples": int(rows.sum()),
+                    **{k: {"mean": round(float(getattr(score, k)[rows].mean()), 4),
+                           "interval": [round(x, 4) for x in bootstrap_mean(getattr(score, k)[rows], track_index[rows],
+                                                                            weights)]}
+                       for k in ("min_fde", "nll")}}
+            for group, rows in groups.items() if rows.any()}
         if score.top_probability is not None and score.top_is_best is not None:
             entry["reliability"] = reliability_table(score.top_probability, score.top_is_best)
         if reference is not None and name != reference:
