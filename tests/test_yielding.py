@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from povl.closed_loop.scenarios import RecordingScene
-from povl.closed_loop.yielding import lag_events, lag_samples, outcome_probability, yields_along
+from povl.closed_loop.yielding import lag_events, lag_samples, outcome_probability
+from povl.plan.contingency import yields_along
 from povl.road import MERGE_SLOT
 
 DT = 0.2

@@ -5,9 +5,10 @@ main lane 1. Its **entry** is the first step at which its body reaches into lane
 ``d + width / 2``, beyond lane 1's right boundary) while its centre is still on the acceleration
 lane. Its **lag vehicle** is the nearest vehicle with its centre in lane 1 behind it at the entry.
 
-The lag vehicle **yields** when, within ``window_steps`` steps (3 s at 5 Hz) after the entry, its
-speed along its path falls at least ``drop`` (1 m/s) below its speed-keeping prediction (its speed at
-the entry, kept); otherwise it **does not yield**. Speeds are the mean speeds of the steps, from
+The lag vehicle **yields** when, within 3 s (15 steps at 5 Hz) after the entry, its speed along
+its path falls at least 1 m/s below its speed-keeping prediction (its speed at the entry, kept);
+otherwise it **does not yield** (:func:`~povl.plan.contingency.yields_along`, the rule the
+contingency planner splits a forecast's modes by). Speeds are the mean speeds of the steps, from
 consecutive positions, for the recorded future and for every forecast alike.
 
 A forecast made at the entry gives each outcome a probability: a K-mode model the summed
@@ -27,10 +28,8 @@ from numpy.typing import NDArray
 from povl.closed_loop.scenarios import RecordingScene
 from povl.errors import PovlInputError
 from povl.features.samples import Batch
+from povl.plan.contingency import yields_along
 from povl.road import MERGE_SLOT
-
-YIELD_WINDOW_STEPS = 15  # [steps] 3 s at 5 Hz after the entry
-YIELD_DROP = 1.0  # [m/s] below the kept speed that counts as yielding
 
 
 @dataclass(frozen=True)
@@ -86,14 +85,6 @@ def _tracks_that_reach(track_id: NDArray[np.int64], slot: NDArray[np.int64], tar
     same = np.r_[False, track_id[1:] == track_id[:-1]]
     was_below = np.r_[False, slot[:-1] == target - 1]
     return np.unique(track_id[same & was_below & (slot == target)])
-
-
-def yields_along(ds: NDArray[np.float64], speed: NDArray[np.float64], dt: float,
-                 window_steps: int = YIELD_WINDOW_STEPS, drop: float = YIELD_DROP) -> NDArray[np.bool_]:
-    """``(...)`` whether trajectories yield: displacements along the path ``ds`` ``(..., H)`` [m] from
-    the entry, against the kept speed ``speed`` (broadcast to ``ds[..., 0]``) [m/s]."""
-    steps = np.diff(np.concatenate([np.zeros_like(ds[..., :1]), ds[..., :window_steps]], axis=-1), axis=-1) / dt
-    return steps.min(axis=-1) <= np.asarray(speed) - drop
 
 
 def outcome_probability(ds: NDArray[np.float64], weight: NDArray[np.float64], speed: NDArray[np.float64],

@@ -42,8 +42,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from povl.plan.contingency import SHARED_STEPS, LagSplit, ModeForecast, split_lag
 from povl.plan.gap_choice import GapPlan, later_commits
-from povl.plan.mpc import MPCParams, MPCPlanner, PlanResult
+from povl.plan.mpc import Branch, BranchPlan, MPCParams, MPCPlanner, PlanResult
 from povl.plan.safety import (
     GapRule,
     Others,
@@ -95,6 +96,9 @@ class PlannerInput:
         margin: ``(M, H, 2)`` calibrated safety margins [m] (:mod:`povl.closed_loop.margins`): the
             constraints and the gap acceptance keep ``kappa * margin`` and the field's reach grows by
             ``kappa * sigma`` capped at ``field_sigma_cap``; ``None``: both take ``kappa * sigma``.
+        modes: a K-mode forecast of the same vehicles (``positions`` and ``sigma`` are then its
+            moment-matched forecast): the planner keeps a way out of a lane change against the lag
+            vehicle's non-yielding modes (:mod:`povl.plan.contingency`); ``None``: one forecast.
     """
 
     state: NDArray[np.float64]
@@ -106,6 +110,7 @@ class PlannerInput:
     positions: NDArray[np.float64]
     sigma: NDArray[np.float64]
     margin: NDArray[np.float64] | None = None
+    modes: ModeForecast | None = None
 
 
 @dataclass(frozen=True)
@@ -121,6 +126,9 @@ class PlannerOutput:
             committed before, not just given up).
         commit_in_s: [s] when the gap choice plans to commit (0: now; NaN: no gap was checked, or no
             feasible manoeuvre).
+        way_out: whether the contingency plan kept a way out of the lane change (``None``: no
+            contingency was planned this step); branch_plan: that plan's branches (the merge, the way
+            out), or ``None``.
     """
 
     result: PlanResult
@@ -131,6 +139,8 @@ class PlannerOutput:
     signal_left: bool
     gap_checked: bool = False
     commit_in_s: float = float("nan")
+    way_out: bool | None = None
+    branch_plan: BranchPlan | None = None
 
 
 def lane_end_s(road: RoadModel, ramp: str, ev_width: float, margin: float) -> float:
@@ -160,14 +170,19 @@ class MergePlanner:
         self._committed = False
         self._last: PlanResult | None = None
         self._lag_short = 0.0
+        self._branching: MPCPlanner | None = None  # the two-branch problem, built when first needed
+        self._branched = False  # the last plan was a contingency plan
 
     def reset(self, road: RoadModel, ramp: str) -> None:
         """Start a new merge on ``road`` from the acceleration lane of ``ramp``."""
         self._road = road
         self.lane_end = lane_end_s(road, ramp, self.params.mpc.vehicle.width, self.params.gap.corridor_margin)
         self.mpc.reset()
+        if self._branching is not None:
+            self._branching.reset()
         self._slots, self._committed, self._last = [], False, None
         self._lag_short = 0.0  # [m] how far the last plan fell short of the lag limit
+        self._branched = False
 
     def others(self, given: PlannerInput) -> Others:
         """The perceived vehicles as the safety rules take them."""
@@ -179,11 +194,23 @@ class MergePlanner:
 
     def plan(self, given: PlannerInput) -> PlannerOutput:
         """Decide and plan one step from ``given``; the result's ``plan_time_s`` is this whole call's wall
-        time (decision, gap choice, limits and the MPC)."""
+        time (decision, gap choice, limits and the MPC). With a K-mode forecast a gap accepted now is
+        refused when the contingency plan finds no way out (:mod:`povl.plan.contingency`)."""
         start = time.perf_counter()
+        road = self._require_road()
+        x = given.state
+        self._slots.append(int(road.slot_of(x[:1], x[2:3])[0]))
+        committed_before = self._committed
+        out = self._plan(given, start, allow_commit=True)
+        if out.way_out is False and out.gap_checked and out.committed:
+            self._committed = committed_before
+            out = self._plan(given, start, allow_commit=False)
+        return out
+
+    def _plan(self, given: PlannerInput, start: float, allow_commit: bool) -> PlannerOutput:
+        """One step's decision and plan (:meth:`plan`); ``allow_commit`` off refuses a gap this step."""
         p, road = self.params, self._require_road()
         mpc, vehicle, x = p.mpc, p.mpc.vehicle, given.state
-        self._slots.append(int(road.slot_of(x[:1], x[2:3])[0]))
         others = self.others(given)
         field_sigma = given.sigma
         if given.margin is not None:  # the margins replace sigma in the constraints; the field's reach is capped
@@ -200,7 +227,7 @@ class MergePlanner:
         if not mpc.safe:  # the paper's planner has no gap acceptance: it always heads for the target lane
             self._committed = True
         elif gap_checked:
-            self._committed = accepts_gap(others, x, p, mpc.sigma_factor, road)
+            self._committed = allow_commit and accepts_gap(others, x, p, mpc.sigma_factor, road)
         committed = self._committed
         target_slot = MERGE_SLOT + 1 if committed else MERGE_SLOT
         s0 = np.array([x[0]])
@@ -242,16 +269,85 @@ class MergePlanner:
         low, high = max(low, 0), min(high, road.n_slots - 1)
         lanes = np.stack([road.boundary_d(low, s_ahead), road.boundary_d(high + 1, s_ahead)], axis=1)
         markings = [float(road.boundary_d(i, s0)[0]) for i in range(1, road.n_slots)]
-        result = self.mpc.plan(
-            x, given.previous_control, given.positions[field_rows], markings, bounds, target_y, speed,
-            np.stack([others.length, others.width], axis=1)[field_rows], field_sigma[field_rows],
-            road.main_path.curvature_at, lead, lag, changing, lanes,
-        )
+        merge = Branch(given.positions[field_rows], target_y, speed,
+                       np.stack([others.length, others.width], axis=1)[field_rows], field_sigma[field_rows],
+                       lead, lag, changing, lanes)
+        split = (self._lag_split(given.modes, others, x) if given.modes is not None and mpc.safe and changing
+                 and ev_slot == MERGE_SLOT else None)
+        way_out: bool | None = None
+        plan: BranchPlan | None = None
+        if split is None:
+            if self._branched:  # back to one forecast: continue along the plan being executed
+                self.mpc.take_warm_start(self._require_branching())
+                self._branched = False
+            result = self.mpc.plan_branches(x, given.previous_control, [merge], markings, bounds,
+                                            road.main_path.curvature_at).result
+        else:
+            branching = self._require_branching()
+            if not self._branched:
+                branching.take_warm_start(self.mpc)
+                self._branched = True
+            yields, escape, uncapped_lag = self._contingency(split, merge, others, x, given.previous_control, road)
+            plan = branching.plan_branches(x, given.previous_control, [yields, escape], markings, bounds,
+                                           road.main_path.curvature_at)
+            result = plan.result
+            escape_slack = plan.stopping_leader_slack_m[1]
+            way_out = bool(np.isfinite(escape_slack) and escape_slack <= mpc.safety.failsafe_slack)
+            # the merge is planned for the yielding modes: their lag limit is the one that can close the gap
+            lag_short = self._lag_shortfall(uncapped_lag, x, given.previous_control)
         result = replace(result, plan_time_s=time.perf_counter() - start)
         self._last = result
         self._lag_short = max(lag_short, float(result.slack_m[1]))
         return PlannerOutput(result, committed, changing, target_slot, ev_slot,
-                             bool(changing and ev_slot <= MERGE_SLOT), gap_checked, float(commit_in_s))
+                             bool(changing and ev_slot <= MERGE_SLOT), gap_checked, float(commit_in_s), way_out,
+                             plan)
+
+    def _require_branching(self) -> MPCPlanner:
+        if self._branching is None:
+            self._branching = MPCPlanner(self.params.mpc, branches=2, shared_steps=SHARED_STEPS)
+        return self._branching
+
+    def _lag_split(self, modes: ModeForecast, others: Others, state: NDArray[np.float64]) -> LagSplit | None:
+        """The target lane's lag vehicle's modes split by outcome (:func:`~povl.plan.contingency.split_lag`),
+        or ``None`` (no lag vehicle, or one outcome too unlikely)."""
+        behind = np.flatnonzero((others.slot[:, 0] == MERGE_SLOT + 1) & (others.s_now < state[0]))
+        if len(behind) == 0:
+            return None
+        lag = int(behind[np.argmax(others.s_now[behind])])
+        return split_lag(modes, lag, float(others.s_now[lag]), float(others.speed[lag, 0]), self.params.mpc.dt)
+
+    def _lag_shortfall(self, lag: NDArray[np.float64] | None, state: NDArray[np.float64],
+                       previous_control: NDArray[np.float64]) -> float:
+        """[m] how far the lag limit lies beyond the EV's reach (0 without one)."""
+        if lag is None:
+            return 0.0
+        return float(np.max(lag - reachable_s(state, previous_control, self.params.mpc), initial=0.0))
+
+    def _contingency(self, split: LagSplit, merge: Branch, others: Others, x: NDArray[np.float64],
+                     previous_control: NDArray[np.float64], road: RoadModel
+                     ) -> tuple[Branch, Branch, NDArray[np.float64]]:
+        """The two branches: the merge against the lag vehicle's yielding modes, and the way out — back
+        to its own lane's centre, the lane's end ahead, no lag limit — against the others; and the
+        merge's lag limit ``(H,)`` [m] before it was capped at the EV's reach."""
+        p, mpc, vehicle = self.params, self.params.mpc, self.params.mpc.vehicle
+        lagging = replace(others, positions=others.positions.copy(), sigma=others.sigma.copy())
+        lagging.positions[split.lag] = split.yield_positions
+        lagging.sigma[split.lag] = split.yield_sigma
+        lagging = replace(lagging, speed=predicted_speed(lagging.s_now, lagging.positions, mpc.dt),
+                          slot=road.slot_of(lagging.positions[..., 0], lagging.positions[..., 1]))
+        lag = lag_limit(lagging, x[0], vehicle.length, MERGE_SLOT + 1, mpc.safety, mpc.sigma_factor,
+                        target_band(road, float(x[0])), p.gap.corridor_margin)
+        capped = np.minimum(lag, reachable_s(x, previous_control, mpc))
+        yields = replace(merge, lag_limit=capped, weight=split.yield_probability)
+        s0 = np.array([x[0]])
+        own_y = float(0.5 * (road.boundary_d(MERGE_SLOT, s0) + road.boundary_d(MERGE_SLOT + 1, s0))[0])
+        corridor = corridor_of(float(x[2]), own_y, vehicle.width, p.gap.corridor_margin)
+        lead = np.minimum(leader_limit(others, x[0], vehicle.length, corridor, mpc.safety, mpc.sigma_factor),
+                          self.lane_end - p.gap.end_margin - 0.5 * vehicle.length)
+        speed = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, MERGE_SLOT, self.lane_end, p.gap)
+        escape = replace(merge, target_y=own_y, target_speed=speed, leader_limit=lead, lag_limit=None,
+                         changing_lane=False, weight=split.other_probability, guards_failsafe=False)
+        return yields, escape, lag
 
     def _lane_speed(self, others: Others, state: NDArray[np.float64]) -> float:
         """[m/s] the target lane's speed the merge moves towards (as the gap acceptance's)."""

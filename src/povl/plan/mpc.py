@@ -190,18 +190,21 @@ class Branch:
     changing_lane: bool = False
     lane_bounds: NDArray[np.float64] | None = None
     weight: float = 1.0
+    guards_failsafe: bool = True  # its leader slack within the stopping time fires the fail-safe
 
 
 @dataclass
 class BranchPlan:
     """A plan of one or more branches: ``result`` is the first branch's (its first input is every
     branch's); ``states`` ``[(horizon + 1, 6)]``, ``inputs`` ``[(horizon, 2)]`` [N, rad] and ``slack_m``
-    ``[(3,)]`` [m] per branch (the fail-safe's rollout for each when it acted)."""
+    ``[(3,)]`` [m] per branch (the fail-safe's rollout for each when it acted), and each branch's
+    largest leader slack within the stopping time [m] (NaN when the solve failed)."""
 
     result: PlanResult
     states: list[NDArray[np.float64]]
     inputs: list[NDArray[np.float64]]
     slack_m: list[NDArray[np.float64]]
+    stopping_leader_slack_m: list[float] = field(default_factory=list)  # within the stopping time, per branch
 
 
 def paper_objective(p: MPCParams, states: NDArray[np.float64], inputs: NDArray[np.float64],
@@ -368,6 +371,13 @@ class MPCPlanner:
         self._warm = None
         self._after_failsafe = False
 
+    def take_warm_start(self, other: MPCPlanner) -> None:
+        """Continue from ``other``'s last plan (its first branch for each of this planner's branches):
+        a merge planner that switches between a one-branch and a several-branch problem keeps its
+        linearisation along the plan it is executing."""
+        self._warm = None if other._warm is None else [other._warm[0]] * self.branches
+        self._after_failsafe = other._after_failsafe
+
     @property
     def _warm_x(self) -> NDArray[np.float64] | None:
         """The previous plan's states ``(6, horizon + 1)`` (the first branch's), or ``None``."""
@@ -524,15 +534,20 @@ class MPCPlanner:
         elapsed = time.perf_counter() - start
         slacks = [slack_k.max(axis=1) for _, _, slack_k in solutions]
         stopping = self.stopping_steps(state)
-        if p.safe and max(slack_k[0, :stopping].max() for _, _, slack_k in solutions) > p.safety.failsafe_slack:
-            return self._failsafe(state, u_prev_si, curvature, True, slacks[0], cost, elapsed, started)
+        stopping_slack = [float(slack_k[0, :stopping].max()) for _, _, slack_k in solutions]
+        guarded = [s for s, br in zip(stopping_slack, branches, strict=True) if br.guards_failsafe]
+        if p.safe and max(guarded, default=0.0) > p.safety.failsafe_slack:
+            failed = self._failsafe(state, u_prev_si, curvature, True, slacks[0], cost, elapsed, started)
+            failed.stopping_leader_slack_m = stopping_slack
+            return failed
         self._warm = [(xs, us) for xs, us, _ in solutions]
         self._after_failsafe = False
         plans = [(xs.T.copy(), np.stack([us[0] * 1000.0, us[1]], axis=1)) for xs, us, _ in solutions]
         first_states, first_inputs = plans[0]
         result = PlanResult(first_inputs[0].copy(), first_states, first_inputs, True, False,
                             np.maximum(slacks[0], 0.0), cost, elapsed, time.perf_counter() - started)
-        return BranchPlan(result, [s for s, _ in plans], [i for _, i in plans], [np.maximum(s, 0.0) for s in slacks])
+        return BranchPlan(result, [s for s, _ in plans], [i for _, i in plans], [np.maximum(s, 0.0) for s in slacks],
+                          stopping_slack)
 
     def _obstacle_values(self, obstacles: NDArray[np.float64], sizes: NDArray[np.float64] | None,
                          sigma: NDArray[np.float64] | None) -> dict[str, NDArray[np.float64]]:
@@ -630,4 +645,5 @@ class MPCPlanner:
         inputs = np.tile(control, (p.horizon, 1))
         rollout = np.array(states)
         result = PlanResult(control, rollout, inputs, solved, True, slack, cost, elapsed, time.perf_counter() - started)
-        return BranchPlan(result, [rollout] * self.branches, [inputs] * self.branches, [slack] * self.branches)
+        return BranchPlan(result, [rollout] * self.branches, [inputs] * self.branches, [slack] * self.branches,
+                          [float("nan")] * self.branches)
