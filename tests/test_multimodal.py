@@ -227,3 +227,47 @@ def test_povl_predict_and_view_carry_a_k_mode_models_modes(short_dataset: Path, 
     assert np.isfinite(table[["x", "y", "cov_xx", "cov_xy", "cov_yy"]].to_numpy()).all()
     view = build_view(tracks, tmp_path / "view.html", [out], end_s=20.0)
     assert view["forecast_layers"] == 3
+
+
+def test_povl_plan_with_a_k_mode_model_plans_it_with_one_plan_and_with_contingencies(
+        short_prepared: Path, tmp_path: Path) -> None:
+    """--modes-model adds POVL-K (the moment-matched forecast) and POVL-KC (the modes, handed to the
+    contingency planner); the forecaster hands the planner every vehicle's modes, summing to 1."""
+    import json
+
+    from povl.closed_loop.forecasters import ModelForecaster
+    from povl.closed_loop.params import ClosedLoopParams
+    from povl.closed_loop.perception import kinematics_of
+    from povl.closed_loop.scenario_runner import ClosedLoop
+    from povl.closed_loop.scenarios import find_merge_scenarios, load_scene
+    from povl.closed_loop.world import ReplayWorld
+    from povl.features import FeatureConfig, open_prepared
+    from povl.models import NeuralPredictor
+    from povl.train import train
+    from tests.conftest import run_povl
+
+    result = train(short_prepared, tmp_path / "k2", replace(TINY, modes=2),
+                   replace(TRAIN_PRESETS["tiny"], max_iterations=20), progress=False)
+    checkpoint = result.out_dir / "best"
+    manifest, recordings = open_prepared(short_prepared)
+    config = FeatureConfig.from_json(manifest["config"])
+    test = next(r for r in recordings if r.split == "test")
+    scene = load_scene(test, next(m for m in manifest["recordings"] if m["recording_id"] == test.recording_id), 0.2)
+    scenario = find_merge_scenarios(scene)[0]
+    world = ReplayWorld(scene)
+    perception = ClosedLoop(ClosedLoopParams(), config).warm_perception(scene, scenario, world)
+    seen = perception.observe(scenario.start_step, world.others(), kinematics_of(world.replaced()))
+    model, _ = load_checkpoint(checkpoint)
+    forecaster = ModelForecaster(NeuralPredictor(model), config, with_modes=True)
+    forecast = forecaster.forecast(scene, seen)
+    m = len(forecast.positions)
+    assert m > 0 and forecast.modes is not None
+    assert forecast.modes.positions.shape == (m, 2, 25, 2) and np.isfinite(forecast.modes.positions).all()
+    np.testing.assert_allclose(forecast.modes.probability.sum(axis=1), 1.0, atol=1e-6)
+    out = tmp_path / "study"
+    result = run_povl("plan", "--data", str(short_prepared), "--no-model", "--modes-model", str(checkpoint),
+                      "--max-scenarios", "2", "--workers", "1", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert {"POVL-K", "POVL-KC"} <= set(metrics["forecasters"])
+    assert "POVL-K-POVL-KC" in metrics["paired"]

@@ -461,6 +461,9 @@ def guard(checkpoint: Path, prepared_dir: Path, out_dir: Path, samples: int, see
 @click.option("--no-gap-choice", is_flag=True,
               help="Leave the merge decision to the fixed gap-acceptance rule alone: no candidate gaps or later "
                    "commits are weighed against the forecasts (the gap choice's baseline).")
+@click.option("--modes-model", "modes_checkpoint", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="A K-mode checkpoint (povl train --modes K) to plan with twice: POVL-K (its moment-matched "
+                   "forecast, one plan) and POVL-KC (its modes: the contingency planner keeps a way out).")
 @click.option("--recently-observed-only", is_flag=True,
               help="Run only the recently-observed stratum's scenarios (of those --max-scenarios picks; decided "
                    "from the recording and the perception alone), e.g. to give it power in the slow SUMO world.")
@@ -470,8 +473,8 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, ki
          fixed_checkpoint: Path | None, sensitivity: bool, self_check: bool, log_steps: bool,
          max_scenarios: int | None, mode: str,
          solver: str, sigma_factor: float, margins: str, occlusion: bool, perception_range: float, world: str,
-         no_gap_choice: bool, recently_observed_only: bool, workers: int | None, executor_kind: str,
-         ray_address: str | None) -> None:
+         no_gap_choice: bool, modes_checkpoint: Path | None, recently_observed_only: bool, workers: int | None,
+         executor_kind: str, ray_address: str | None) -> None:
     """Closed-loop merging study on the test recordings with the MPC: Table II, closed-loop outcomes, paired
     differences with intervals, figures. Resumes from the per-scenario results in OUT/scenarios."""
     from povl.study.config import SENSITIVITY_LEVELS_M, StudyConfig, parse_start_offsets, planner_settings
@@ -486,6 +489,7 @@ def plan(prepared_dir: Path, checkpoint: Path, no_model: bool, out_dir: Path, ki
         margins=margins,
         self_check=self_check,
         recently_observed_only=recently_observed_only,
+        modes_checkpoint=modes_checkpoint,
     )
     run(config, out_dir, executor=_executor(executor_kind, workers, ray_address))
     click.echo((out_dir / "table.md").read_text(encoding="utf-8"))

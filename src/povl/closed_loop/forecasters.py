@@ -23,7 +23,8 @@ from povl.closed_loop.world import NO_ROW
 from povl.errors import PovlInputError
 from povl.features.config import FeatureConfig
 from povl.features.samples import Batch
-from povl.models import KinematicPredictor, Predictor
+from povl.models import KinematicPredictor, Prediction, Predictor
+from povl.plan.contingency import ModeForecast
 
 
 @dataclass
@@ -35,11 +36,14 @@ class Forecast:
         sigma: ``(M, horizon, 2)`` standard deviations [m] along and across (0: a perfect forecast).
         margin: ``(M, horizon, 2)`` calibrated safety margins [m] (:mod:`povl.closed_loop.margins`), or
             ``None``: the planner scales ``sigma``.
+        modes: a K-mode model's modes in the same frame (``positions`` and ``sigma`` are their
+            moment-matched forecast), for the contingency planner; ``None``: one forecast.
     """
 
     positions: NDArray[np.float64]
     sigma: NDArray[np.float64]
     margin: NDArray[np.float64] | None = None
+    modes: ModeForecast | None = None
 
 
 class Forecaster(Protocol):
@@ -125,8 +129,9 @@ class ModelForecaster:
 
     def __init__(self, predictor: Predictor, config: FeatureConfig, min_length: int = 2,
                  fallback: KinematicPredictor | None = None, name: str | None = None,
-                 margins: dict[str, MarginTable] | None = None) -> None:
+                 margins: dict[str, MarginTable] | None = None, with_modes: bool = False) -> None:
         self.name = name or predictor.name
+        self.with_modes = with_modes  # hand a K-mode predictor's modes to the planner (its contingencies)
         self.predictor = predictor
         self.config = config
         self.min_length = 1 if isinstance(predictor, KinematicPredictor) else min_length
@@ -144,6 +149,7 @@ class ModelForecaster:
         sigma = np.empty_like(out)
         margin = None if self.margins is None else np.empty_like(out)
         short = perceived.lengths < self.min_length
+        modes: ModeForecast | None = None
         for predictor, pick in ((self.predictor, ~short), (self.fallback, short)):
             if pick.any():
                 batch = perceived.batch(pick, self.config.horizon)
@@ -152,7 +158,31 @@ class ModelForecaster:
                 sigma[pick] = np.sqrt(np.diagonal(prediction.cov, axis1=-2, axis2=-1))
                 if margin is not None and self.margins is not None:
                     margin[pick] = self.margins[predictor.name].margin(sigma[pick], perceived.lengths[pick])
-        return Forecast(out, sigma, margin)
+                if self.with_modes and prediction.modes > 1:
+                    modes = self._modes_of(scene, batch, prediction, pick, out, sigma)
+        if modes is not None and short.any():  # a vehicle seen too briefly for the model: its CV forecast, one mode
+            modes.positions[short] = out[short][:, None]
+            modes.sigma[short] = sigma[short][:, None]
+            modes.probability[short] = 0.0
+            modes.probability[short, 0] = 1.0
+        return Forecast(out, sigma, margin, modes)
+
+    def _modes_of(self, scene: RecordingScene, batch: Batch, prediction: Prediction, pick: NDArray[np.bool_],
+                  out: NDArray[np.float64], sigma: NDArray[np.float64]) -> ModeForecast:
+        """The modes of ``prediction`` (for the rows ``pick`` of the ``M`` perceived vehicles) in the main
+        frame; the other rows hold their forecast ``out``, ``sigma`` as one certain mode."""
+        if prediction.mode_mean is None or prediction.mode_cov is None or prediction.mode_probability is None:
+            raise ValueError("a unimodal prediction has no modes")
+        m, k = len(out), prediction.modes
+        positions = np.repeat(out[:, None], k, axis=1)
+        spread = np.repeat(sigma[:, None], k, axis=1)
+        probability = np.zeros((m, k))
+        probability[:, 0] = 1.0
+        for j in range(k):
+            positions[pick, j] = self._to_main(scene, batch, prediction.mode_mean[:, j])
+            spread[pick, j] = np.sqrt(np.diagonal(prediction.mode_cov[:, j], axis1=-2, axis2=-1))
+        probability[pick] = prediction.mode_probability
+        return ModeForecast(positions, spread, probability)
 
     @staticmethod
     def _to_main(scene: RecordingScene, batch: Batch, mean: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -89,7 +89,7 @@ class ClosedLoop:
             near = seen.vehicles
             forecast = forecaster.forecast(scene, seen)
             planned = planner.plan(PlannerInput(x, u, near.s, near.d, near.length, near.width, forecast.positions,
-                                                forecast.sigma, forecast.margin))
+                                                forecast.sigma, forecast.margin, forecast.modes))
             step_time = time.perf_counter() - step_start
             u = planned.result.control
             path = self.motion.path(x, u, float(curvature(np.array([x[0] + 0.5 * x[1] * dt]))[0]), WORLD_POINTS)

@@ -38,6 +38,8 @@ class StudyConfig:
             (:mod:`povl.closed_loop.margins`), the field's σ-reach capped.
         self_check: also plan with GT displaced by POVL's and CV's error profiles (``GT~POVL``,
             ``GT~CV``, :mod:`povl.closed_loop.matched_noise`; replay only) and rank them.
+        modes_checkpoint: a K-mode checkpoint planned with twice: ``POVL-K`` (its moment-matched
+            forecast, the single-plan planner) and ``POVL-KC`` (its modes, the contingency planner).
         recently_observed_only: run only the scenarios (of those ``max_scenarios`` picks) of the
             recently-observed stratum (:mod:`povl.closed_loop.recency`: decided from the recording and
             the perception alone), so that a slow world can give the stratum its power without running
@@ -57,6 +59,7 @@ class StudyConfig:
     margins: str = "scaled"
     self_check: bool = False
     recently_observed_only: bool = False
+    modes_checkpoint: Path | None = None
 
     def __post_init__(self) -> None:
         if self.world not in WORLDS:
@@ -81,7 +84,7 @@ class StudyConfig:
         a worker."""
         from povl.models import load_checkpoint, require_matching_features
 
-        for folder in (self.checkpoint, self.fixed_checkpoint):
+        for folder in (self.checkpoint, self.fixed_checkpoint, self.modes_checkpoint):
             if folder is not None:
                 if not (Path(folder) / "config.json").is_file():
                     raise PovlInputError(f"{folder}: not a checkpoint folder (no config.json)")
@@ -104,12 +107,13 @@ class StudyConfig:
             **({"idm_world": IDM_WORLD_VERSION} if self.world == "idm" else {}),
             **({"margins": self.margins} if self.margins != "scaled" else {}),
             **({"self_check": True} if self.self_check else {}),
+            **({"modes": str(self.modes_checkpoint)} if self.modes_checkpoint is not None else {}),
         }
 
     def to_json(self) -> dict[str, Any]:
         """The settings as JSON (written beside the study's outputs)."""
         out = asdict(self)
-        for name in ("prepared_dir", "checkpoint", "fixed_checkpoint"):
+        for name in ("prepared_dir", "checkpoint", "fixed_checkpoint", "modes_checkpoint"):
             out[name] = None if out[name] is None else str(out[name])
         out["start_offsets"] = None if self.start_offsets is None else list(self.start_offsets)
         out["noise_levels"] = list(self.noise_levels)

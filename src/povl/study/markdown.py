@@ -103,7 +103,7 @@ def markdown_tables(metrics: dict[str, Any]) -> str:
                     "forecaster", "gap_checks", "unsafe_accepts", "lost_chances", "decision_error_%", "aborts",
                     "standing_mean_s", "tet_mean_s", "tit_mean_s2"], 2), ""]
     for pair, rows in metrics.get("paired", {}).items():
-        first, second = pair.split("-")
+        first, second = rows[0]["difference"].split(" − ") if rows else pair.split("-", 1)
         out += [f"Paired per-scenario differences {first} − {second}, mean [95 % interval, bootstrap over "
                 "vehicles] (positive: the second is lower; lower is better for all but merge success and "
                 "min TTC):", ""]

@@ -89,7 +89,8 @@ def forecast_calibration(config: StudyConfig) -> ForecastCalibration:
     cv_sigma = cv_error_scale(recordings, features)
     if config.margins != "calibrated" and not config.self_check:
         return ForecastCalibration(cv_sigma)
-    cv, predictors = forecast_predictors(config.checkpoint, features, cv_sigma, config.fixed_checkpoint)
+    cv, predictors = forecast_predictors(config.checkpoint, features, cv_sigma, config.fixed_checkpoint,
+                                         config.modes_checkpoint)
     val = SplitSamples([r for r in recordings if r.split == "val"], features)
     if len(val) == 0:
         raise PovlInputError(f"{config.prepared_dir}: calibrated margins and the self-check need a validation split")
@@ -101,7 +102,8 @@ def forecast_calibration(config: StudyConfig) -> ForecastCalibration:
     return ForecastCalibration(cv_sigma, margins, profiles)  # type: ignore[arg-type]
 
 
-PAIRS = (("CV", "POVL"), ("CV", "FL"), ("FL", "POVL"))  # the paired comparisons, where both ran
+# the paired comparisons, where both ran (the K-mode model: against POVL, and its planners against each other)
+PAIRS = (("CV", "POVL"), ("CV", "FL"), ("FL", "POVL"), ("POVL", "POVL-K"), ("POVL-K", "POVL-KC"), ("CV", "POVL-KC"))
 
 
 def _init_worker(config: StudyConfig, calibration: ForecastCalibration, log_dir: str | None) -> None:
@@ -116,7 +118,8 @@ def _init_worker(config: StudyConfig, calibration: ForecastCalibration, log_dir:
         dt=1.0 / features.sample_rate_hz,
         forecasters=make_forecasters(config.checkpoint, features, calibration.cv_sigma, config.fixed_checkpoint,
                                      config.noise_levels, ground_truth=config.world == "replay",
-                                     margins=calibration.margins, matched=calibration.profiles),
+                                     margins=calibration.margins, matched=calibration.profiles,
+                                     modes_checkpoint=config.modes_checkpoint),
         loop=ClosedLoop(config.params, features),
         log_dir=Path(log_dir) if log_dir else None,
         scenes={},
