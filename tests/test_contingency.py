@@ -6,7 +6,7 @@ import numpy as np
 
 from povl.closed_loop.ego_motion import EgoMotion
 from povl.plan import MergePlanner, PlannerInput
-from povl.plan.contingency import ModeForecast, moment_matched, split_lag, yields_along
+from povl.plan.contingency import SHARED_STEPS, ModeForecast, moment_matched, split_lag, yields_along
 from povl.road import MERGE_SLOT
 from tests.test_merge_planner import LANE, straight_road_with_acceleration_lane
 
@@ -90,7 +90,7 @@ def test_a_lane_change_keeps_a_way_out_while_the_lag_vehicle_may_not_yield() -> 
         assert out.changing and out.ev_slot == MERGE_SLOT and out.way_out
         merge, escape = out.branch_plan.states
         inputs = out.branch_plan.inputs
-        np.testing.assert_allclose(inputs[0][:3], inputs[1][:3], atol=1e-6)
+        np.testing.assert_allclose(inputs[0][:SHARED_STEPS], inputs[1][:SHARED_STEPS], atol=1e-6)
         assert merge[-1, 2] > 0.0, "the merge branch ends in lane 1"
         assert escape[-1, 2] < 0.0, "the way out ends on the acceleration lane"
     assert states[-1, 2] > 0.0, "the EV merged"

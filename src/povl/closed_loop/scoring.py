@@ -44,7 +44,8 @@ class ScenarioTrace:
         solved: ``(K,)`` whether the MPC converged; failsafe: ``(K,)`` whether the fail-safe acted.
         slack: ``(K, 3)`` largest leader, lag and road slack of the step's plan [m].
         solve_time_s, plan_time_s: ``(K,)`` wall time of the solver and of the whole ``plan()`` call;
-        step_time_s (the last field): ``(K,)`` of the EV's whole step (perception, forecasts, plan).
+        step_time_s (the last field): ``(K,)`` of the EV's whole step (perception, forecasts, plan);
+        contingency: ``(K,)`` the step's plan had branches (:mod:`povl.plan.contingency`).
         clearance: ``(K,)`` smallest bounding-box gap [m] to another vehicle after the step (inf: none).
         ittc: ``(K,)`` largest iTTC [1/s] over vehicles within ``ittc_range`` after the step.
         jerk: ``(K,)`` |longitudinal jerk| [m/s^3] (NaN at ``k = 0``).
@@ -114,6 +115,7 @@ class ScenarioTrace:
     merge_pet_s: float = np.nan
     executed_cost: float = np.nan
     step_time_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    contingency: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
 
 
 def ego_velocity(state: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -175,6 +177,7 @@ def trace_of(log: ScenarioLog, scene: RecordingScene, params: ClosedLoopParams, 
         np.array([d[1] for d in distance]), interaction.lag_decel_max, interaction.lag_drac_max, interaction.pet_s,
         executed_cost(log, scene, params.mpc, params.obstacle_range, params.gap.free_speed),
         np.array([r.step_time_s for r in log.steps], np.float64),
+        np.array([r.planned.way_out is not None for r in log.steps], bool),
     )
 
 

@@ -7,10 +7,15 @@ speed within ``YIELD_WINDOW_STEPS`` (the rule :mod:`povl.closed_loop.yielding` j
 vehicles by). When both outcomes have at least ``MIN_BRANCH_PROBABILITY``, the merge planner plans
 two branches that share their first ``SHARED_STEPS`` inputs (:meth:`MPCPlanner.plan_branches`): the
 merge against the yielding modes, and the way out — back to the centre of its own lane, the lane's
-end ahead — against the others, weighted by their probabilities. A merge is committed only while the
-way out holds (its branch needs no more than ``failsafe_slack`` on its leader constraint within the
-stopping time); otherwise the gap is refused at that step. With one outcome, or without modes, the
-planner plans as it does with one forecast: the same problem, the same plan.
+end ahead — against the others, weighted by their probabilities; the step reports whether the way
+out holds (its branch needs no more than ``failsafe_slack`` on its leader constraint within the
+stopping time). With one outcome, or without modes, the planner plans as it does with one forecast:
+the same problem, the same plan.
+
+Not done: committing a gap only while a way out holds. Refusing the gap when the way-out branch fails
+gives the uncommitted plan the same own-lane constraints the way out failed on (the leader, the
+lane's end), so the refusal would only trade a merge for a fail-safe; a rule that refuses only where
+staying is feasible needs the uncommitted plan solved beside the contingency plan.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from numpy.typing import NDArray
 YIELD_WINDOW_STEPS = 15  # [steps] 3 s at 5 Hz
 YIELD_DROP = 1.0  # [m/s] below the kept speed that counts as yielding
 MIN_BRANCH_PROBABILITY = 0.05  # an outcome less likely than this gets no branch
-SHARED_STEPS = 3  # inputs the branches share (0.6 s): what is executed before the outcomes part
+SHARED_STEPS = 1  # inputs the branches share: the one executed before the next plan
 
 
 @dataclass(frozen=True)

@@ -194,23 +194,12 @@ class MergePlanner:
 
     def plan(self, given: PlannerInput) -> PlannerOutput:
         """Decide and plan one step from ``given``; the result's ``plan_time_s`` is this whole call's wall
-        time (decision, gap choice, limits and the MPC). With a K-mode forecast a gap accepted now is
-        refused when the contingency plan finds no way out (:mod:`povl.plan.contingency`)."""
+        time (decision, gap choice, limits and the MPC). With a K-mode forecast a lane change still
+        on the EV's own lane is planned with a way out (:mod:`povl.plan.contingency`)."""
         start = time.perf_counter()
-        road = self._require_road()
-        x = given.state
-        self._slots.append(int(road.slot_of(x[:1], x[2:3])[0]))
-        committed_before = self._committed
-        out = self._plan(given, start, allow_commit=True)
-        if out.way_out is False and out.gap_checked and out.committed:
-            self._committed = committed_before
-            out = self._plan(given, start, allow_commit=False)
-        return out
-
-    def _plan(self, given: PlannerInput, start: float, allow_commit: bool) -> PlannerOutput:
-        """One step's decision and plan (:meth:`plan`); ``allow_commit`` off refuses a gap this step."""
         p, road = self.params, self._require_road()
         mpc, vehicle, x = p.mpc, p.mpc.vehicle, given.state
+        self._slots.append(int(road.slot_of(x[:1], x[2:3])[0]))
         others = self.others(given)
         field_sigma = given.sigma
         if given.margin is not None:  # the margins replace sigma in the constraints; the field's reach is capped
@@ -227,7 +216,7 @@ class MergePlanner:
         if not mpc.safe:  # the paper's planner has no gap acceptance: it always heads for the target lane
             self._committed = True
         elif gap_checked:
-            self._committed = allow_commit and accepts_gap(others, x, p, mpc.sigma_factor, road)
+            self._committed = accepts_gap(others, x, p, mpc.sigma_factor, road)
         committed = self._committed
         target_slot = MERGE_SLOT + 1 if committed else MERGE_SLOT
         s0 = np.array([x[0]])

@@ -41,7 +41,7 @@ def summarise_trace(trace: ScenarioTrace, dt: float, ttc_horizon_s: float, recen
         "force_kN": np.abs(trace.controls[:, 0]) / 1000.0, "steer_rad": trace.controls[:, 1],
         "solved": trace.solved, "failsafe": trace.failsafe, "slack_m": trace.slack,
         "solve_ms": trace.solve_time_s * 1000.0, "plan_ms": trace.plan_time_s * 1000.0,
-        "step_ms": trace.step_time_s * 1000.0,
+        "step_ms": trace.step_time_s * 1000.0, "contingency": trace.contingency,
         "collision": trace.collision, "at_fault": trace.at_fault, "off_road": trace.off_road,
         "merged": trace.merged, "merge_step": trace.merge_step, "recorded_merged": trace.recorded_merged,
         "density": trace.density, "ttc_s": trace.ttc, "plan_distance_m": trace.plan_distance,
@@ -119,6 +119,7 @@ def _closed_loop_metrics(r: dict[str, Any]) -> dict[str, Any]:
         # the lag vehicle's side of the merge (results stored before it was measured have none)
         **{name: float(r.get(name, np.nan)) for name in ("lag_decel_max", "lag_drac_max", "merge_pet_s",
                                                          "executed_cost")},
+        "contingency_steps": int(np.sum(r.get("contingency", []))),
         "lag_drac_conflict": float(r.get("lag_drac_max", np.nan) > DRAC_CONFLICT)
         if np.isfinite(r.get("lag_drac_max", np.nan)) else np.nan,
         **_decision_metrics(r),
