@@ -54,11 +54,11 @@ class Executor:
         if self.address is not None and self.kind != "ray":
             raise PovlInputError("an executor address is a Ray cluster's: use it with --executor ray")
 
-    def worker_count(self, jobs: int) -> int:
-        """Workers for ``jobs`` jobs: never more than the jobs."""
-        if self.kind == "ray" and self.workers is None and self.address is not None:
-            return max(1, jobs)  # the cluster's CPUs bound it: ActorPool waits for free ones
-        return max(1, min(self.workers or os.cpu_count() or 1, jobs))
+    def worker_count(self, jobs: int, cluster_cpus: int | None = None) -> int:
+        """Workers for ``jobs`` jobs: ``workers``, else the CPUs of a Ray cluster (``cluster_cpus``) or of
+        this machine; never more than the jobs."""
+        available = self.workers or cluster_cpus or os.cpu_count() or 1
+        return max(1, min(available, jobs))
 
 
 def ordered_map(function: Callable[[Any], Any], jobs: Sequence[Any], executor: Executor | None = None,
@@ -72,9 +72,9 @@ def ordered_map(function: Callable[[Any], Any], jobs: Sequence[Any], executor: E
     executor = executor or Executor()
     if not jobs:
         return iter(())
-    workers = executor.worker_count(len(jobs))
     if executor.kind == "ray":
-        return _ray_map(function, jobs, executor, workers, initializer, initargs)
+        return _ray_map(function, jobs, executor, initializer, initargs)
+    workers = executor.worker_count(len(jobs))
     if workers == 1:
         return _serial(function, jobs, initializer, initargs)
     return _pool_map(function, jobs, workers, initializer, initargs, spawn)
@@ -97,7 +97,7 @@ def _pool_map(function: Callable[[Any], Any], jobs: Sequence[Any], workers: int,
         yield from pool.map(function, jobs, chunksize=1)
 
 
-def _ray_map(function: Callable[[Any], Any], jobs: Sequence[Any], executor: Executor, workers: int,
+def _ray_map(function: Callable[[Any], Any], jobs: Sequence[Any], executor: Executor,
              initializer: Callable[..., None] | None, initargs: tuple[Any, ...]) -> Iterator[Any]:
     try:
         import ray
@@ -111,13 +111,14 @@ def _ray_map(function: Callable[[Any], Any], jobs: Sequence[Any], executor: Exec
                                    "runtime_env": {"env_vars": threads}, "configure_logging": False}
         try:
             if executor.address is None:
-                ray.init(num_cpus=workers, **options)
+                ray.init(num_cpus=executor.worker_count(len(jobs)), **options)
             else:
                 ray.init(address=executor.address, **options)
         except (ConnectionError, RuntimeError, ValueError) as error:
             raise PovlInputError(f"Ray cannot start or reach {executor.address or 'a local instance'}: "
                                  f"{str(error).splitlines()[0] if str(error) else type(error).__name__}") from None
     try:
+        workers = executor.worker_count(len(jobs), int(ray.cluster_resources().get("CPU", 1)))
         worker = ray.remote(num_cpus=1)(_RayWorker)
         actors = [worker.remote(initializer, initargs) for _ in range(workers)]
         pool = ActorPool(actors)

@@ -153,8 +153,7 @@ def lag_samples(prepared_dir: Path, split: str = "test") -> LagSamples:
                                    events.rows[keep]], axis=1))
     if not batches:
         raise PovlInputError(f"{prepared_dir}: no merge of the {split} recordings has a lag vehicle")
-    batch = Batch(*(np.concatenate([getattr(b, name) for b in batches]) for name in
-                    ("observation", "padding_mask", "observation_length", "future", "origin", "path")))
+    batch = Batch.concatenate(batches)
     speed = np.concatenate(speeds)
     located = np.concatenate(where).astype(np.int64)
     return LagSamples(batch, speed, yields_along(batch.future[..., 0].astype(np.float64), speed, dt),

@@ -7,7 +7,8 @@ per-row arrays on the fly.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import NDArray
@@ -61,6 +62,11 @@ class Batch:
     future: NDArray[np.float32]
     origin: NDArray[np.float64]
     path: NDArray[np.int8]
+
+    @classmethod
+    def concatenate(cls, batches: Sequence[Batch]) -> Batch:
+        """One batch of the samples of ``batches``, in their order."""
+        return cls(*(np.concatenate([getattr(b, f.name) for b in batches]) for f in fields(cls)))
 
 
 def observation_window(

@@ -68,8 +68,7 @@ def forecast(observations: list[Observations], predictor: Predictor, scene: Onli
     from povl.features.samples import Batch
 
     batches = [o.batch for o in observations]
-    batch = Batch(*(np.concatenate([getattr(b, name) for b in batches]) for name in
-                    ("observation", "padding_mask", "observation_length", "future", "origin", "path")))
+    batch = Batch.concatenate(batches)
     road_key = np.concatenate([o.road_key[o.ready] for o in observations])
     prediction = predictor.predict(batch)
     xy, cov = prediction.cartesian(batch, road_key, scene.roads.roads)

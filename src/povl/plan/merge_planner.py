@@ -299,7 +299,8 @@ class MergePlanner:
     def _lag_split(self, modes: ModeForecast, others: Others, state: NDArray[np.float64]) -> LagSplit | None:
         """The target lane's lag vehicle's modes split by outcome (:func:`~povl.plan.contingency.split_lag`),
         or ``None`` (no lag vehicle, or one outcome too unlikely)."""
-        behind = np.flatnonzero((others.slot[:, 0] == MERGE_SLOT + 1) & (others.s_now < state[0]))
+        now = self._require_road().slot_of(others.s_now, others.d_now)
+        behind = np.flatnonzero((now == MERGE_SLOT + 1) & (others.s_now < state[0]))
         if len(behind) == 0:
             return None
         lag = int(behind[np.argmax(others.s_now[behind])])
