@@ -6,9 +6,10 @@ of the merging vehicle's body reaching into its lane), each checkpoint forecasts
 from its observation at the entry: a K-mode model gives each outcome the summed probability of its
 modes whose mean yields, a unimodal one the share of ``--samples`` trajectories drawn from its
 Gaussian that yield (both before the evidence guard, as ``benchmarks/multimodal.py`` scores them);
-constant velocity never yields. Reported per outcome: events, the mean probability of the true
-outcome with a 95 % bootstrap interval over merging vehicles, and the share judged right
-(probability > 0.5).
+CV and LS (their error scales and LS fitted on the train split of ``--fit-on``) are scored like
+the unimodal model, by trajectories drawn from their Gaussians. Reported per outcome: events, the
+mean probability of the true outcome with a 95 % bootstrap interval over merging vehicles, and the
+share judged right (probability > 0.5).
 
 Usage:
     python benchmarks/yielding.py --data povl_data/prepared-combined --model K1=checkpoints/small \
@@ -27,10 +28,12 @@ import torch
 from machine import machine
 from multimodal import checkpoint_modes
 from povl.closed_loop.yielding import lag_samples, outcome_probability
-from povl.eval.evaluate import bootstrap_weights, parse_model_specs
+from povl.eval.evaluate import bootstrap_weights, calibration_batch, parse_model_specs
 from povl.eval.multimodal import bootstrap_mean
 from povl.features import FeatureConfig, open_prepared
+from povl.models import KinematicPredictor, LinearResidualPredictor
 from povl.models.mixture import sample_unimodal
+from povl.models.predictor import gaussian_params
 
 
 def summarise(probability: np.ndarray, yielded: np.ndarray, cluster: np.ndarray, seed: int) -> dict[str, object]:
@@ -53,6 +56,8 @@ def summarise(probability: np.ndarray, yielded: np.ndarray, cluster: np.ndarray,
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, required=True)
+    parser.add_argument("--fit-on", type=Path, default=None,
+                        help="Fit CV's and LS's error scales and LS here (default: --data).")
     parser.add_argument("--model", action="append", required=True, metavar="NAME=CHECKPOINT")
     parser.add_argument("--samples", type=int, default=1000, help="Trajectories drawn from a unimodal forecast.")
     parser.add_argument("--seed", type=int, default=0)
@@ -63,15 +68,29 @@ def main() -> None:
     dt = 1.0 / config.sample_rate_hz
     lags = lag_samples(args.data)
     batch, yielded = lags.batch, lags.yielded
-    results: dict[str, object] = {"CV": {"scored_by": "constant velocity (never yields)",
-                                         **summarise((~yielded).astype(np.float64), yielded, lags.cluster, args.seed)}}
+    _, fit_recordings = open_prepared(args.fit_on or args.data)
+    calib = calibration_batch(fit_recordings, config, args.seed)
+    cv = KinematicPredictor("cv", config.horizon, dt)
+    cv.calibrate(calib)
+    ls = LinearResidualPredictor(config.horizon, dt)
+    ls.fit(calib)
+    sampled = f"{args.samples} trajectories of its Gaussian"
+
+    def samples_of(params: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        drawn = sample_unimodal(params.double(), args.samples, torch.Generator().manual_seed(args.seed))
+        return drawn[..., 0].numpy(), np.full(drawn.shape[:2], 1.0 / args.samples)
+
+    results: dict[str, object] = {}
+    for name, predictor in (("CV", cv), ("LS", ls)):
+        prediction = predictor.predict(batch)
+        ds, weight = samples_of(torch.from_numpy(gaussian_params(prediction.mean, prediction.cov)))
+        results[name] = {"scored_by": sampled, **summarise(outcome_probability(ds, weight, lags.speed, yielded, dt),
+                                                           yielded, lags.cluster, args.seed)}
     for name, folder in parse_model_specs(args.model).items():
         modes, log_prob = checkpoint_modes(Path(folder), manifest, batch.observation, batch.padding_mask)
         if modes.shape[1] == 1:
-            drawn = sample_unimodal(modes[:, 0].double(), args.samples, torch.Generator().manual_seed(args.seed))
-            ds = drawn[..., 0].numpy()
-            weight = np.full(ds.shape[:2], 1.0 / args.samples)
-            scored_by = f"{args.samples} trajectories of its Gaussian"
+            ds, weight = samples_of(modes[:, 0])
+            scored_by = sampled
         else:
             ds, weight = modes[..., 0].double().numpy(), log_prob.double().exp().numpy()
             scored_by = f"its {modes.shape[1]} modes' means"
