@@ -526,12 +526,10 @@ class MPCPlanner:
                 bool(np.isfinite(us).all()) for _, us, _ in solutions)
         except RuntimeError:
             solved = False
-        if not solved:
-            slack, cost = np.full(3, np.nan), np.nan
-            elapsed = time.perf_counter() - start
-            self.failures += 1
-            return self._failsafe(state, u_prev_si, curvature, False, slack, cost, elapsed, started)
         elapsed = time.perf_counter() - start
+        if not solved:
+            self.failures += 1
+            return self._failsafe(state, u_prev_si, curvature, False, np.full(3, np.nan), np.nan, elapsed, started)
         slacks = [slack_k.max(axis=1) for _, _, slack_k in solutions]
         stopping = self.stopping_steps(state)
         stopping_slack = [float(slack_k[0, :stopping].max()) for _, _, slack_k in solutions]
