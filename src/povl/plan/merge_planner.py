@@ -42,6 +42,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from povl.plan import contingency
 from povl.plan.contingency import SHARED_STEPS, LagSplit, ModeForecast, split_lag
 from povl.plan.gap_choice import GapPlan, later_commits
 from povl.plan.mpc import Branch, BranchPlan, MPCParams, MPCPlanner, PlanResult
@@ -328,7 +329,8 @@ class MergePlanner:
         lag = lag_limit(lagging, x[0], vehicle.length, MERGE_SLOT + 1, mpc.safety, mpc.sigma_factor,
                         target_band(road, float(x[0])), p.gap.corridor_margin)
         capped = np.minimum(lag, reachable_s(x, previous_control, mpc))
-        yields = replace(merge, lag_limit=capped, weight=split.yield_probability)
+        way_out_weight = contingency.WAY_OUT_WEIGHT * split.other_probability
+        yields = replace(merge, lag_limit=capped, weight=1.0 - way_out_weight)
         s0 = np.array([x[0]])
         own_y = float(0.5 * (road.boundary_d(MERGE_SLOT, s0) + road.boundary_d(MERGE_SLOT + 1, s0))[0])
         corridor = corridor_of(float(x[2]), own_y, vehicle.width, p.gap.corridor_margin)
@@ -336,7 +338,7 @@ class MergePlanner:
                           self.lane_end - p.gap.end_margin - 0.5 * vehicle.length)
         speed = target_speed(others, x[0], float(x[1]), vehicle.length, corridor, MERGE_SLOT, self.lane_end, p.gap)
         escape = replace(merge, target_y=own_y, target_speed=speed, leader_limit=lead, lag_limit=None,
-                         changing_lane=False, weight=split.other_probability, guards_failsafe=False)
+                         changing_lane=False, weight=way_out_weight, guards_failsafe=False)
         return yields, escape, lag
 
     def _lane_speed(self, others: Others, state: NDArray[np.float64]) -> float:

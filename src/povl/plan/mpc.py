@@ -22,9 +22,10 @@ Modes:
 **Branches** (a contingency plan, :meth:`MPCPlanner.plan_branches`): built with ``branches`` B > 1,
 the problem holds B plans from the same state, each with its own forecast of the others, target and
 limits (:class:`Branch`), their first ``shared_steps`` inputs equal (the part executed before the
-modes can be told apart), the cost their costs weighted by the branches' probabilities; each branch
-must hold its own constraints. One branch is the single plan's problem exactly (same variables,
-constraints and parameters in the same order: the same plans to the last digit).
+modes can be told apart), the cost their costs (inputs, field, tracking) weighted by the branches'
+``weight`` plus every branch's slack penalty unweighted: each branch must hold its own constraints.
+One branch is the single plan's problem exactly (same variables, constraints and parameters in the
+same order: the same plans to the last digit).
 
 In both modes the plan after a fail-safe starts from the applied input clipped to the mode's bounds,
 and its first step's rate is not bound: the fail-safe's braking lies beyond the paper mode's force
@@ -284,7 +285,7 @@ class MPCPlanner:
         self._ref_u = opti.parameter(n, branches)  # u_des [m/s] per horizon step
         self._q_lateral = opti.parameter(branches)  # Q3's lateral weight of this plan
         costs = [self._branch_cost(opti, p, xs_b[b], us_b[b], b) for b in range(branches)]
-        slacks = []
+        slacks, penalties = [], []
         if p.safe:
             self._lead = opti.parameter(n, branches)  # s_k + h u_k may not exceed this [m]
             self._lag = opti.parameter(n, branches)  # s_k may not fall below this [m]
@@ -292,14 +293,17 @@ class MPCPlanner:
             for b in range(branches):
                 slack, penalty = self._safe_constraints(opti, p, xs_b[b], b)
                 slacks.append(slack)
-                costs[b] += penalty
+                penalties.append(penalty)
         for b in range(1, branches):  # non-anticipativity: what is executed first is the same plan
             opti.subject_to(ca.vec(us_b[b][:, :shared_steps]) == ca.vec(us_b[0][:, :shared_steps]))
         if branches == 1:
-            cost = costs[0]
+            cost = costs[0] + penalties[0] if penalties else costs[0]
         else:
-            self._weight = opti.parameter(branches)  # the branches' probabilities
-            cost = sum(self._weight[b] * costs[b] for b in range(branches))
+            # the branches' preferences are weighted, their constraints' slacks are not: each branch must
+            # hold its own constraints however unlikely its mode, so a way out constrains the shared
+            # input rather than pulling it
+            self._weight = opti.parameter(branches)
+            cost = sum(self._weight[b] * costs[b] for b in range(branches)) + sum(penalties)
         # Opti only collects the problem: each plan calls the NLP solver directly with one parameter
         # and one initial-guess vector (Opti's per-call bookkeeping took ~3 ms a plan)
         names = [*PARAMETERS, *(SAFE_PARAMETERS if p.safe else ()), *(("weight",) if branches > 1 else ())]
@@ -455,10 +459,10 @@ class MPCPlanner:
     ) -> BranchPlan:
         """Plan one branch per forecast of ``branches`` (as many as the planner was built for) from
         ``state`` ``(6,)``, sharing their first ``shared_steps`` inputs, minimising the branches' costs
-        weighted by their ``weight``; the other arguments as :meth:`plan`. The result's plan is the
-        first branch's (its first input is every branch's); the fail-safe replaces all of them when
-        the solve fails or any branch needs more than ``failsafe_slack`` on its leader constraint
-        within the stopping time."""
+        weighted by their ``weight`` plus their slack penalties unweighted; the other arguments as
+        :meth:`plan`. The result's plan is the first branch's (its first input is every branch's); the
+        fail-safe replaces all of them when the solve fails or any branch needs more than
+        ``failsafe_slack`` on its leader constraint within the stopping time."""
         started = time.perf_counter()
         p = self.params
         n = p.horizon

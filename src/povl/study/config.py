@@ -11,6 +11,7 @@ from povl.closed_loop.idm_world import IDM_WORLD_VERSION
 from povl.closed_loop.margins import MARGIN_MODES
 from povl.closed_loop.params import ClosedLoopParams
 from povl.errors import PovlInputError
+from povl.plan.contingency import CONTINGENCY_VERSION
 from povl.plan.mpc import PLANNER_VERSION, MPCParams, SafetyParams
 
 WORLDS = ("replay", "sumo", "idm")
@@ -108,6 +109,8 @@ class StudyConfig:
             **({"margins": self.margins} if self.margins != "scaled" else {}),
             **({"self_check": True} if self.self_check else {}),
             **({"modes": str(self.modes_checkpoint)} if self.modes_checkpoint is not None else {}),
+            **({"contingency": CONTINGENCY_VERSION} if self.modes_checkpoint is not None and CONTINGENCY_VERSION > 1
+               else {}),
         }
 
     def to_json(self) -> dict[str, Any]:
