@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 
 from machine import machine  # noqa: E402
 from povl.closed_loop.scenario_runner import ClosedLoop, ClosedLoopParams  # noqa: E402
-from povl.plan.mpc import MPCParams  # noqa: E402
+from povl.plan.mpc import SOLVERS, MPCParams  # noqa: E402
 
 DT, H, STEPS = 0.2, 25, 50
 T = DT * np.arange(1, H + 1)
@@ -85,7 +85,7 @@ def summary(runs: dict[str, dict[str, list]]) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--solvers", nargs="+", choices=["ipopt", "sqp"], default=["ipopt", "sqp"])
+    parser.add_argument("--solvers", nargs="+", choices=list(SOLVERS), default=list(SOLVERS))
     args = parser.parse_args()
     results = {}
     stdout = os.dup(1)

@@ -51,12 +51,13 @@ def test_one_branch_is_the_single_plan_and_two_equal_branches_plan_it_too() -> N
         MPCPlanner(params, branches=2).plan_branches(x, np.zeros(2), [_branch(leader, 1.0, params)], [3.5], (0.0, 7.0))
 
 
-def test_the_shared_steps_hold_for_both_modes_of_a_leader_that_may_brake() -> None:
+@pytest.mark.parametrize("solver", ["ipopt", "rti"])
+def test_the_shared_steps_hold_for_both_modes_of_a_leader_that_may_brake(solver: str) -> None:
     """A leader 60 m ahead at 25 m/s either keeps its speed (70 %) or brakes at 6 m/s^2 (30 %). The
     contingency plan's shared first steps keep the leader gap of both modes (no slack), its "brakes"
     branch keeps it throughout, and it hedges: it accelerates less now than a plan for "keeps" alone,
-    and more than one for "brakes" alone."""
-    params = MPCParams()
+    and more than one for "brakes" alone. The same holds for the real-time iteration's one QP."""
+    params = MPCParams(solver=solver)
     x = np.array([0.0, 25.0, 1.75, 0.0, 0.0, 0.0])
     keeps, brakes = _leader(60.0, 25.0, 0.0), _leader(60.0, 25.0, 6.0)
     shared = 3

@@ -441,8 +441,9 @@ def guard(checkpoint: Path, prepared_dir: Path, out_dir: Path, samples: int, see
 @click.option("--mode", type=click.Choice(["safe", "paper"]), default="safe", show_default=True,
               help="safe: headway, lag and road constraints, fail-safe braking, σ-widened field; "
                    "paper: the paper's cost and bounds only.")
-@click.option("--solver", type=click.Choice(["ipopt", "sqp"]), default="ipopt", show_default=True,
-              help="IPOPT, or CasADi's SQP method with qpOASES.")
+@click.option("--solver", type=click.Choice(["ipopt", "sqp", "rti"]), default="ipopt", show_default=True,
+              help="IPOPT; CasADi's SQP method with qpOASES; or the real-time iteration (one Gauss-Newton QP "
+                   "per step, PIQP, IPOPT when it fails).")
 @click.option("--sigma-factor", type=click.FloatRange(min=0.0, max=5.0), default=1.0, show_default=True,
               help="Safe mode: obstacle fields and constraint margins grow by this many forecast σ.")
 @click.option("--margins", type=click.Choice(["scaled", "calibrated"]), default="scaled", show_default=True,

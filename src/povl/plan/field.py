@@ -94,3 +94,23 @@ def road_field(p: FieldParams, y: Any, y_right: Any, y_left: Any) -> Any:
 def lane_field(p: FieldParams, y: Any, y_marking: Any) -> Any:
     """``V_l`` of one lane marking at lateral position ``y_marking``."""
     return p.a_lane * ca.exp(-p.b_lane * (y - y_marking) ** 2)
+
+
+# The field as squared residuals, for the Gauss-Newton form of the real-time-iteration planner
+# (:mod:`povl.plan.rti`): each residual's square is the field term of the same name above.
+
+
+def vehicle_residual(p: FieldParams, x: Any, y: Any, x_obs: Any, y_obs: Any, x_scale: Any, y_scale: Any) -> Any:
+    """``sqrt(V_o)`` (:func:`scaled_vehicle_field`)."""
+    return ca.sqrt(scaled_vehicle_field(p, x, y, x_obs, y_obs, x_scale, y_scale))
+
+
+def road_residuals(p: FieldParams, y: Any, y_right: Any, y_left: Any) -> tuple[Any, Any]:
+    """The two residuals whose squares sum to ``V_r`` (:func:`road_field`): right and left boundary."""
+    root = np.sqrt(p.a_road)
+    return root * ca.fmin(y - y_right - p.d_road, 0.0), root * ca.fmin(y_left - y - p.d_road, 0.0)
+
+
+def lane_residual(p: FieldParams, y: Any, y_marking: Any) -> Any:
+    """``sqrt(V_l)`` (:func:`lane_field`)."""
+    return np.sqrt(p.a_lane) * ca.exp(-0.5 * p.b_lane * (y - y_marking) ** 2)

@@ -43,13 +43,23 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from povl.plan.field import FieldParams, lane_field, obstacle_scales, road_field, scaled_vehicle_field
+from povl.plan.field import (
+    FieldParams,
+    lane_field,
+    lane_residual,
+    obstacle_scales,
+    road_field,
+    road_residuals,
+    scaled_vehicle_field,
+    vehicle_residual,
+)
+from povl.plan.rti import RealTimeIteration
 from povl.plan.vehicle import VehicleParams, linearised, rk4_step
 
 FAR = 1.0e4  # position of an absent obstacle or constraint [m]
 PLANNER_VERSION = 14  # raised when the planner's behaviour changes, so that cached plans are redone
 MODES = ("safe", "paper")
-SOLVERS = ("ipopt", "sqp")
+SOLVERS = ("ipopt", "sqp", "rti")
 
 
 # the NLP's parameters in declaration order (MPCPlanner._<name>), the safe mode's after the others
@@ -102,8 +112,9 @@ class MPCParams:
         q_force, q_steer: Q1 on the inputs; q_dforce, q_dsteer: Q2 on their changes per step.
         q_lateral, q_speed: Q3 on (y - y_des) and (u - u_des).
         mode: ``safe`` or ``paper`` (see the module).
-        solver: ``ipopt`` (interior point) or ``sqp`` (CasADi's ``sqpmethod`` with qpOASES, exact
-            Hessian clipped to be convex, warm-started).
+        solver: ``ipopt`` (interior point), ``sqp`` (CasADi's ``sqpmethod`` with qpOASES, exact
+            Hessian clipped to be convex, warm-started) or ``rti`` (one Gauss-Newton QP per plan along
+            the shifted previous plan, :mod:`povl.plan.rti`; IPOPT when the QP fails).
         safety: the safe mode's settings.
     """
 
@@ -284,7 +295,8 @@ class MPCPlanner:
         self._ref_y = opti.parameter(branches)  # y_des [m]
         self._ref_u = opti.parameter(n, branches)  # u_des [m/s] per horizon step
         self._q_lateral = opti.parameter(branches)  # Q3's lateral weight of this plan
-        costs = [self._branch_cost(opti, p, xs_b[b], us_b[b], b) for b in range(branches)]
+        parts = [self._branch_cost(opti, p, xs_b[b], us_b[b], b) for b in range(branches)]
+        costs = [cost for cost, _, _ in parts]
         slacks, penalties = [], []
         if p.safe:
             self._lead = opti.parameter(n, branches)  # s_k + h u_k may not exceed this [m]
@@ -311,20 +323,33 @@ class MPCPlanner:
         decisions = [v for b in range(branches) for v in (xs_b[b], us_b[b], *(slacks[b:b + 1] if p.safe else []))]
         parameters = ca.veccat(*(getattr(self, f"_{name}") for name in names))
         nlp = {"x": ca.veccat(*decisions), "p": parameters, "f": cost, "g": opti.g}
-        plugin, options = _solver_options(p.solver)
-        self._solver = ca.nlpsol("mpc", plugin, nlp, options)
+        plugin, options = _solver_options("ipopt" if p.solver == "rti" else p.solver)
+        self._solver = ca.nlpsol("mpc", plugin, nlp, options)  # the real-time iteration's fallback
+        self._rti: RealTimeIteration | None = None
+        if p.solver == "rti":
+            weights = [1.0] if branches == 1 else [self._weight[b] for b in range(branches)]
+            quadratic = sum(w * q for w, (_, q, _) in zip(weights, parts, strict=True)) + sum(penalties)
+            residuals = ca.vertcat(*(ca.vertcat(*r) if branches == 1 else ca.sqrt(w) * ca.vertcat(*r)
+                                     for w, (_, _, r) in zip(weights, parts, strict=True)))
+            self._rti = RealTimeIteration(nlp["x"], parameters, quadratic, residuals, cost, opti.g, opti.lbg, opti.ubg)
+        self.rti_fallbacks = 0  # real-time iterations whose QP failed and IPOPT planned instead
         self._constraint_bounds = ca.Function("constraint_bounds", [parameters], [opti.lbg, opti.ubg])
         self._warm: list[tuple[NDArray[np.float64], NDArray[np.float64]]] | None = None  # per branch
         self.failures = 0
         self.failsafes = 0
         self._after_failsafe = False
 
-    def _branch_cost(self, opti: ca.Opti, p: MPCParams, x: ca.MX, u: ca.MX, b: int) -> ca.MX:
+    def _branch_cost(self, opti: ca.Opti, p: MPCParams, x: ca.MX, u: ca.MX, b: int
+                     ) -> tuple[ca.MX, ca.MX, list[ca.MX]]:
         """Dynamics, input bounds and rates of branch ``b`` (states ``x`` ``(6, n + 1)``, inputs ``u``
-        ``(2, n)``) as constraints of ``opti``; returns its cost (inputs, field, tracking)."""
+        ``(2, n)``) as constraints of ``opti``; returns its cost (inputs, field, tracking), the cost's
+        quadratic part (inputs, tracking) and the field as residuals whose squares sum to the rest
+        (the Gauss-Newton form, :mod:`povl.plan.rti`)."""
         n = p.horizon
         scale = ca.diag(ca.vertcat(1000.0, 1.0))
         cost = 0
+        quadratic: ca.MX = 0
+        residuals: list[ca.MX] = []
         opti.subject_to(x[:, 0] == self._x0)
         for k in range(n):
             uk = u[:, k]
@@ -340,18 +365,25 @@ class MPCPlanner:
             else:
                 opti.subject_to(opti.bounded(-p.force_rate * p.dt, du[0], p.force_rate * p.dt))
                 opti.subject_to(opti.bounded(-p.steer_rate * p.dt, du[1], p.steer_rate * p.dt))
-            cost += p.q_force * uk[0] ** 2 + p.q_steer * uk[1] ** 2 + p.q_dforce * du[0] ** 2 + p.q_dsteer * du[1] ** 2
+            inputs = p.q_force * uk[0] ** 2 + p.q_steer * uk[1] ** 2 + p.q_dforce * du[0] ** 2 + p.q_dsteer * du[1] ** 2
+            cost += inputs
             xk = x[:, k + 1]
             px, speed, py = xk[0], xk[1], xk[2]
             env = road_field(p.field, py, self._bounds[0, k], self._bounds[1, k])
+            residuals += road_residuals(p.field, py, self._bounds[0, k], self._bounds[1, k])
             for j in range(p.max_markings):
                 env += lane_field(p.field, py, self._markings[j])
+                residuals.append(lane_residual(p.field, py, self._markings[j]))
             col = b * n + k
             for j in range(p.max_obstacles):
-                env += scaled_vehicle_field(p.field, px, py, self._obs_x[j, col], self._obs_y[j, col],
-                                            self._obs_sx[j, col], self._obs_sy[j, col])
-            cost += env + self._q_lateral[b] * (py - self._ref_y[b]) ** 2 + p.q_speed * (speed - self._ref_u[k, b]) ** 2
-        return cost
+                obstacle = (self._obs_x[j, col], self._obs_y[j, col], self._obs_sx[j, col], self._obs_sy[j, col])
+                env += scaled_vehicle_field(p.field, px, py, *obstacle)
+                residuals.append(vehicle_residual(p.field, px, py, *obstacle))
+            lateral = self._q_lateral[b] * (py - self._ref_y[b]) ** 2
+            longitudinal = p.q_speed * (speed - self._ref_u[k, b]) ** 2
+            cost += env + lateral + longitudinal
+            quadratic += inputs + lateral + longitudinal
+        return cost, quadratic, residuals
 
     def _safe_constraints(self, opti: ca.Opti, p: MPCParams, x: ca.MX, b: int) -> tuple[ca.MX, ca.MX]:
         """The safe mode's leader, lag, lane and speed constraints of branch ``b`` with their slack
@@ -525,9 +557,9 @@ class MPCPlanner:
                 guess.append(np.zeros((3, n)))
         start = time.perf_counter()
         try:
-            solutions, cost = self._solve(self._pack(values), np.concatenate([g.ravel(order="F") for g in guess]))
-            solved = bool(self._solver.stats().get("success", False)) and all(
-                bool(np.isfinite(us).all()) for _, us, _ in solutions)
+            solutions, cost, solved = self._solve(self._pack(values),
+                                                  np.concatenate([g.ravel(order="F") for g in guess]))
+            solved = solved and all(bool(np.isfinite(us).all()) for _, us, _ in solutions)
         except RuntimeError:
             solved = False
         elapsed = time.perf_counter() - start
@@ -581,13 +613,20 @@ class MPCPlanner:
         return np.concatenate(parts)
 
     def _solve(self, parameters: NDArray[np.float64], guess: NDArray[np.float64]
-               ) -> tuple[list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]], float]:
+               ) -> tuple[list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]], float, bool]:
         """Solve from the initial ``guess``: per branch its states ``(6, horizon + 1)``, inputs
-        ``(2, horizon)`` [kN, rad] and slacks ``(3, horizon)`` [m] (zeros in paper mode); and the cost."""
+        ``(2, horizon)`` [kN, rad] and slacks ``(3, horizon)`` [m] (zeros in paper mode); the cost; and
+        whether the solver succeeded. The real-time iteration falls back to IPOPT when its QP fails."""
         n = self.params.horizon
-        lbg, ubg = self._constraint_bounds(parameters)
-        solution = self._solver(x0=guess, p=parameters, lbg=lbg, ubg=ubg)
-        optimum = np.asarray(solution["x"], dtype=np.float64).ravel()
+        iterate = None if self._rti is None else self._rti.solve(guess, parameters)
+        if iterate is not None:
+            optimum, cost, success = iterate[0], iterate[1], True
+        else:
+            self.rti_fallbacks += self._rti is not None
+            lbg, ubg = self._constraint_bounds(parameters)
+            solution = self._solver(x0=guess, p=parameters, lbg=lbg, ubg=ubg)
+            optimum = np.asarray(solution["x"], dtype=np.float64).ravel()
+            cost, success = float(solution["f"]), bool(self._solver.stats().get("success", False))
         size = 6 * (n + 1) + 2 * n + (3 * n if self.params.safe else 0)
         out = []
         for block in optimum.reshape(self.branches, size):
@@ -595,7 +634,7 @@ class MPCPlanner:
             us = block[6 * (n + 1): 6 * (n + 1) + 2 * n].reshape((2, n), order="F")
             slack = block[6 * (n + 1) + 2 * n:].reshape((3, n), order="F") if self.params.safe else np.zeros((3, n))
             out.append((xs, us, slack))
-        return out, float(solution["f"])
+        return out, cost, success
 
     def expected_longitudinal(self, state: NDArray[np.float64]) -> NDArray[np.float64]:
         """``(horizon,)`` longitudinal positions [m] the next plan will likely reach at steps 1..horizon.
