@@ -233,7 +233,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--presets", nargs="+", default=["paper", "small"], choices=sorted(MODEL_PRESETS))
     parser.add_argument("--modes", type=int, default=1,
-                        help="K forecast modes (K > 1: no ONNX rows).")
+                        help="K forecast modes (the ONNX rows time the K-mode export: params, modes, mode_log_prob).")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     flags = cpu_flags()
@@ -246,7 +246,7 @@ def main() -> None:
     for preset in args.presets:
         results += one_pass_rows(preset, args, peak["fp32_peak_gmacs"], bf16, False, eager_ms)
         results += autoregressive_rows(preset, args.vehicles, args.repeats, args.modes)
-    for preset in args.presets if args.modes == 1 else ():
+    for preset in args.presets:
         results += one_pass_rows(preset, args, peak["fp32_peak_gmacs"], bf16, True, eager_ms)
     print(json.dumps({
         "benchmark": "inference", **machine(), "vehicles": args.vehicles, "threads": args.threads, "modes": args.modes,

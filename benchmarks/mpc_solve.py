@@ -3,11 +3,13 @@
 One process with one BLAS/OpenMP thread. Closed loops at 5 Hz of the planner (horizon 25 x 0.2 s,
 warm-started): lane keeping on an empty road, braking behind a stopped vehicle (the safe mode's
 leader constraint), and a merge into a 60 m gap between two cars, for each mode (``safe``,
-``paper``) and solver (``ipopt``, ``sqp``). ``plan_*`` is the whole call (linearisation along the
-previous plan, parameters, solve, fallback), ``solve_*`` the solver alone. Budget: median 20 ms,
-p95 50 ms for the whole call.
+``paper``) and solver (``ipopt``, ``sqp``, ``rti``), each ``--repeats`` times (timings as min / median /
+max over the repeats). ``plan_*`` is the whole call (linearisation along the previous plan,
+parameters, solve, fallback), ``solve_*`` the solver alone; ``rti_fallbacks`` the real-time
+iteration's QPs that failed (IPOPT planned those steps). Budget: median 20 ms, p95 50 ms for the
+whole call (the real-time iteration's: median 3 ms, p95 10 ms).
 
-Usage: python benchmarks/mpc_solve.py [--solvers ipopt sqp]
+Usage: python benchmarks/mpc_solve.py [--solvers ipopt sqp rti] [--repeats N]
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ def closed_loop(params: MPCParams, x0: list[float], scene, speed: float, marking
     """Run one scene; ``scene(k, x)`` gives the obstacles ``(M, H, 2)`` and the leader limit at step ``k``."""
     loop = ClosedLoop(ClosedLoopParams(mpc=params))
     x, u = np.asarray(x0, float), np.zeros(2)
-    out: dict[str, list] = {"plan": [], "solve": [], "failsafe": [], "solved": []}
+    out: dict[str, list] = {"plan": [], "solve": [], "failsafe": [], "solved": [], "rti_fallbacks": []}
     for k in range(STEPS):
         obstacles, lead = scene(k, x)
         result = loop.planner.plan(x, u, obstacles, markings, bounds, target_y, speed, leader_limit=lead)
@@ -45,6 +47,7 @@ def closed_loop(params: MPCParams, x0: list[float], scene, speed: float, marking
         out["solved"].append(result.solved)
         u = result.control
         x = loop.advance(x, u, 0.0)
+    out["rti_fallbacks"].append(loop.planner.rti_fallbacks)
     return out
 
 
@@ -79,13 +82,25 @@ def summary(runs: dict[str, dict[str, list]]) -> dict:
         "solve_p95_ms": round(float(np.percentile(solve, 95)), 2),
         "solver_failures": int(sum(not s for r in runs.values() for s in r["solved"])),
         "failsafe_steps": int(sum(sum(r["failsafe"]) for r in runs.values())),
+        "rti_fallbacks": int(sum(sum(r["rti_fallbacks"]) for r in runs.values())),
         "per_scene_plan_median_ms": {n: round(float(np.median(r["plan"])) * 1000.0, 2) for n, r in runs.items()},
     }
+
+
+def spread(repeats: list[dict]) -> dict:
+    """Each timing of the repeats' summaries as min / median / max; the counts of the first."""
+    out = dict(repeats[0])
+    for key in repeats[0]:
+        if key.endswith("_ms"):
+            values = [r[key] for r in repeats]
+            out[key] = {"min": min(values), "median": round(float(np.median(values)), 2), "max": max(values)}
+    return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--solvers", nargs="+", choices=list(SOLVERS), default=list(SOLVERS))
+    parser.add_argument("--repeats", type=int, default=3, help="Runs of every scene per mode and solver.")
     args = parser.parse_args()
     results = {}
     stdout = os.dup(1)
@@ -95,12 +110,14 @@ def main() -> None:
             for mode in ("safe", "paper"):
                 for solver in args.solvers:
                     params = MPCParams(mode=mode, solver=solver)
-                    runs = {name: closed_loop(params, *scene) for name, scene in scenes().items()}
-                    results[f"{mode}/{solver}"] = summary(runs)
+                    repeats = [summary({name: closed_loop(params, *scene) for name, scene in scenes().items()})
+                               for _ in range(args.repeats)]
+                    results[f"{mode}/{solver}"] = spread(repeats)
         finally:
             os.dup2(stdout, 1)
             os.close(stdout)
-    print(json.dumps({"benchmark": "mpc_plan", **machine(), "threads": 1, "results": results}, indent=2))
+    print(json.dumps({"benchmark": "mpc_plan", **machine(), "threads": 1, "repeats": args.repeats,
+                      "results": results}, indent=2))
 
 
 if __name__ == "__main__":

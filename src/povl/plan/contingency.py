@@ -7,15 +7,20 @@ speed within ``YIELD_WINDOW_STEPS`` (the rule :mod:`povl.closed_loop.yielding` j
 vehicles by). When both outcomes have at least ``MIN_BRANCH_PROBABILITY``, the merge planner plans
 two branches that share their first ``SHARED_STEPS`` inputs (:meth:`MPCPlanner.plan_branches`): the
 merge against the yielding modes, and the way out — back to the centre of its own lane, the lane's
-end ahead — against the others, weighted by their probabilities; the step reports whether the way
-out holds (its branch needs no more than ``failsafe_slack`` on its leader constraint within the
-stopping time). With one outcome, or without modes, the planner plans as it does with one forecast:
-the same problem, the same plan.
+end ahead — against the others. With one outcome, or without modes, the planner plans as it does
+with one forecast: the same problem, the same plan.
 
-Not done: committing a gap only while a way out holds. Refusing the gap when the way-out branch fails
-gives the uncommitted plan the same own-lane constraints the way out failed on (the leader, the
-lane's end), so the refusal would only trade a merge for a fail-safe; a rule that refuses only where
-staying is feasible needs the uncommitted plan solved beside the contingency plan.
+**The way out constrains, it does not pull.** Each branch's constraints (leader, lag, lane, with
+their slack penalties) count in full whatever its probability, so the shared input is one from
+which the way out stays feasible if any is; the way out's preferences (back to its lane's centre,
+the lane's speed) weigh only ``WAY_OUT_WEIGHT`` times its probability, the merge's the rest. With
+the way out's cost weighted by its full probability, it drew the shared input towards staying: on
+120 default scenarios (replay) the contingency planner merged 45.8 % against 63.3 % for the same
+model with one plan, and with the weight at 0.1 it merges 63.3 %. The step reports whether the way
+out holds (its branch needs no more than ``failsafe_slack`` on its leader constraint within the
+stopping time). So the merge goes on only along inputs that keep a way out where one exists; where
+none does, the EV's own lane is infeasible too (the way out is held to the own lane's leader and
+end), and refusing the gap would only trade the merge for a fail-safe, so the merge goes on.
 """
 
 from __future__ import annotations
