@@ -5,7 +5,7 @@ predictions in a process pool and reports the wall time, the scenarios per secon
 times, the whole ``plan()`` call and the EV's whole step (perception, forecasting every perceived
 vehicle, planning) over all real closed-loop steps.
 
-Usage: python benchmarks/plan_study.py [--max-scenarios N] [--workers N] [--out DIR]
+Usage: python benchmarks/plan_study.py [--max-scenarios N] [--workers N] [--solver ipopt|sqp|rti] [--out DIR]
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ import pandas as pd
 
 from machine import machine
 from povl.defaults import DEFAULT_CHECKPOINT, DEFAULT_PREPARED_DIR
+from povl.plan.mpc import SOLVERS
+from povl.study.config import planner_settings
 from povl.study.runner import run_study
 
 
@@ -29,16 +31,19 @@ def main() -> None:
     parser.add_argument("--model", type=Path, default=DEFAULT_CHECKPOINT)
     parser.add_argument("--max-scenarios", type=int, default=None)
     parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument("--solver", choices=list(SOLVERS), default="ipopt", help="The MPC's solver.")
     parser.add_argument("--out", type=Path, default=None, help="Keep the outputs here (default: a temporary folder).")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp) / "planning"
         start = time.perf_counter()
-        metrics = run_study(args.prepared, out, args.model, max_scenarios=args.max_scenarios, workers=args.workers)
+        metrics = run_study(args.prepared, out, args.model, max_scenarios=args.max_scenarios, workers=args.workers,
+                            params=planner_settings(solver=args.solver))
         wall = time.perf_counter() - start
         steps = pd.read_csv(out / "steps.csv")
     print(json.dumps({
         "benchmark": "plan_study", **machine(),
+        "solver": args.solver,
         "scenarios": metrics["scenarios"],
         "forecasters": metrics["forecasters"],
         "closed_loop_steps": len(steps),
