@@ -103,7 +103,8 @@ def forecast_calibration(config: StudyConfig) -> ForecastCalibration:
 
 
 # the paired comparisons, where both ran (the K-mode model: against POVL, and its planners against each other)
-PAIRS = (("CV", "POVL"), ("CV", "FL"), ("FL", "POVL"), ("POVL", "POVL-K"), ("POVL-K", "POVL-KC"), ("CV", "POVL-KC"))
+PAIRS = (("CV", "POVL"), ("CV", "FL"), ("FL", "POVL"), ("POVL", "POVL-K"), ("POVL-K", "POVL-KC"), ("CV", "POVL-KC"),
+         ("POVL", "POVL-KC"))
 
 
 def _init_worker(config: StudyConfig, calibration: ForecastCalibration, log_dir: str | None) -> None:

@@ -69,7 +69,9 @@ def step_table(results: list[dict[str, Any]]) -> pd.DataFrame:
             "slack_leader_m": r["slack_m"][:, 0], "slack_lag_m": r["slack_m"][:, 1], "slack_road_m": r["slack_m"][:, 2],
             "solve_ms": r["solve_ms"], "plan_ms": r["plan_ms"],
             # results stored before the whole step was timed have none
-            "step_ms": r.get("step_ms", np.full(k, np.nan)), "collision": r["collision"],
+            "step_ms": r.get("step_ms", np.full(k, np.nan)),
+            "contingency": r.get("contingency", np.zeros(k, bool)),  # a contingency plan this step
+            "collision": r["collision"],
             "at_fault": r["at_fault"], "off_road": r["off_road"], "ttc_s": r["ttc_s"],
             "plan_distance_m": r["plan_distance_m"], "plan_distance_max_m": r["plan_distance_max_m"],
         }))
