@@ -53,7 +53,9 @@ def compare(reference: list[dict], candidate: list[dict], rng: np.random.Generat
     median_shift = float(np.nanmedian(t_new) - np.nanmedian(t_ref))
     faults = [sum(any(r["at_fault"]) for r in rows) for rows in (reference, candidate)]
 
-    def times(rows: list[dict], key: str) -> dict:
+    def times(rows: list[dict], key: str) -> dict | None:
+        if any(key not in r for r in rows):  # results stored before the whole step was timed
+            return None
         ms = np.concatenate([r[key] for r in rows])
         return {"median": round(float(np.median(ms)), 2), "p95": round(float(np.percentile(ms, 95)), 2)}
 
