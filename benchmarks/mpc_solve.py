@@ -90,8 +90,8 @@ def summary(runs: dict[str, dict[str, list]]) -> dict:
 def spread(repeats: list[dict]) -> dict:
     """Each timing of the repeats' summaries as min / median / max; the counts of the first."""
     out = dict(repeats[0])
-    for key in repeats[0]:
-        if key.endswith("_ms"):
+    for key, first in repeats[0].items():
+        if key.endswith("_ms") and not isinstance(first, dict):
             values = [r[key] for r in repeats]
             out[key] = {"min": min(values), "median": round(float(np.median(values)), 2), "max": max(values)}
     return out
