@@ -65,9 +65,9 @@ def test_the_real_time_iteration_drives_as_ipopt_does(leader_s0: float, leader_s
     rti, planner = _loop("rti", leader_s0, leader_speed, target_y)
     assert planner.rti_fallbacks == 0 and planner.failures == 0
     assert abs(ipopt[-1, 2] - ipopt[0, 2]) > 2.0 or target_y == ipopt[0, 2]  # the lane change happens
-    assert np.abs(rti[:, 0] - ipopt[:, 0]).max() < 0.2  # position along [m]
-    assert np.abs(rti[:, 1] - ipopt[:, 1]).max() < 0.12  # speed [m/s]
-    assert np.abs(rti[:, 2] - ipopt[:, 2]).max() < 0.1  # lateral [m]
+    assert np.abs(rti[:, 0] - ipopt[:, 0]).max() < 0.15  # position along [m]
+    assert np.abs(rti[:, 1] - ipopt[:, 1]).max() < 0.1  # speed [m/s]
+    assert np.abs(rti[:, 2] - ipopt[:, 2]).max() < 0.05  # lateral [m]
 
 
 def test_a_failed_qp_falls_back_to_ipopt() -> None:
@@ -75,7 +75,7 @@ def test_a_failed_qp_falls_back_to_ipopt() -> None:
     planner = MPCPlanner(params)
     x = np.array([0.0, 25.0, 1.75, 0.0, 0.0, 0.0])
     leader = np.stack([40.0 + 18.0 * T, np.full(N, 1.75)], axis=1)[None]
-    planner._rti.solve = lambda guess, parameters: None  # type: ignore[union-attr]  # the QP solver fails
+    planner._rti.solve = lambda guess, parameters, iterations: None  # type: ignore[union-attr]  # the QP fails
     result = planner.plan(x, np.zeros(2), leader, [3.5], (0.0, 7.0), 1.75, 25.0,
                           leader_limit=leader[0, :, 0] - 5.7)
     reference = MPCPlanner(MPCParams()).plan(x, np.zeros(2), leader, [3.5], (0.0, 7.0), 1.75, 25.0,

@@ -53,7 +53,7 @@ from povl.plan.field import (
     scaled_vehicle_field,
     vehicle_residual,
 )
-from povl.plan.rti import RealTimeIteration
+from povl.plan.rti import COLD_ITERATIONS, RealTimeIteration
 from povl.plan.vehicle import VehicleParams, linearised, rk4_step
 
 FAR = 1.0e4  # position of an absent obstacle or constraint [m]
@@ -333,6 +333,7 @@ class MPCPlanner:
                                      for w, (_, _, r) in zip(weights, parts, strict=True)))
             self._rti = RealTimeIteration(nlp["x"], parameters, quadratic, residuals, cost, opti.g, opti.lbg, opti.ubg)
         self.rti_fallbacks = 0  # real-time iterations whose QP failed and IPOPT planned instead
+        self._cold_guess = True  # the next guess is not this planner's previous plan (rti: iterate)
         self._constraint_bounds = ca.Function("constraint_bounds", [parameters], [opti.lbg, opti.ubg])
         self._warm: list[tuple[NDArray[np.float64], NDArray[np.float64]]] | None = None  # per branch
         self.failures = 0
@@ -406,6 +407,7 @@ class MPCPlanner:
         """Forget the previous solution (a new scenario starts); the counts stay."""
         self._warm = None
         self._after_failsafe = False
+        self._cold_guess = True
 
     def take_warm_start(self, other: MPCPlanner) -> None:
         """Continue from ``other``'s last plan (its first branch for each of this planner's branches):
@@ -413,6 +415,7 @@ class MPCPlanner:
         linearisation along the plan it is executing."""
         self._warm = None if other._warm is None else [other._warm[0]] * self.branches
         self._after_failsafe = other._after_failsafe
+        self._cold_guess = self.branches != other.branches or other._cold_guess
 
     @property
     def _warm_x(self) -> NDArray[np.float64] | None:
@@ -576,6 +579,7 @@ class MPCPlanner:
             return failed
         self._warm = [(xs, us) for xs, us, _ in solutions]
         self._after_failsafe = False
+        self._cold_guess = False
         plans = [(xs.T.copy(), np.stack([us[0] * 1000.0, us[1]], axis=1)) for xs, us, _ in solutions]
         first_states, first_inputs = plans[0]
         result = PlanResult(first_inputs[0].copy(), first_states, first_inputs, True, False,
@@ -618,7 +622,8 @@ class MPCPlanner:
         ``(2, horizon)`` [kN, rad] and slacks ``(3, horizon)`` [m] (zeros in paper mode); the cost; and
         whether the solver succeeded. The real-time iteration falls back to IPOPT when its QP fails."""
         n = self.params.horizon
-        iterate = None if self._rti is None else self._rti.solve(guess, parameters)
+        iterate = None if self._rti is None else self._rti.solve(
+            guess, parameters, COLD_ITERATIONS if self._cold_guess else 1)
         if iterate is not None:
             optimum, cost, success = iterate[0], iterate[1], True
         else:

@@ -13,7 +13,9 @@ shifted by one step, as real-time-iteration MPC does, e.g. acados) gives the pla
 with ``Q`` the Hessian of ``q``, ``J = dr/dz`` at ``z0`` and ``A = dg/dz``. The Gauss-Newton Hessian
 ``Q + 2 J'J`` is positive semidefinite by construction (the field's own curvature, negative near
 an obstacle's peak, is left out), so no convexification is needed. The QP is solved by a solver
-CasADi drives (:data:`QP_SOLVER`: PIQP, a sparse interior-point method, so no warm start).
+CasADi drives (:data:`QP_SOLVER`: PIQP, a sparse interior-point method, so no warm start). A guess
+that is not a previous plan (the first plan of a scenario, the plan after a fail-safe, the first of
+a contingency plan's branches) gets up to ``COLD_ITERATIONS`` Gauss-Newton steps instead of one.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 QP_SOLVER = "piqp"
+COLD_ITERATIONS = 4  # Gauss-Newton steps from a guess that is not the previous plan (first plan, after a fail-safe)
+STEP_TOLERANCE = 1e-3  # [m, m/s, rad, kN] a step this small ends the iterations
 QP_OPTIONS: dict[str, dict] = {
     "qpoases": {"printLevel": "none", "error_on_fail": False, "sparse": True},
     "osqp": {"error_on_fail": False, "warm_start_primal": True, "warm_start_dual": True,
@@ -62,13 +66,20 @@ class RealTimeIteration:
         self._qp = ca.conic("rti_qp", solver, {"h": hessian.sparsity(), "a": linear.sparsity()},
                             QP_OPTIONS.get(solver, {}))
 
-    def solve(self, guess: NDArray[np.float64], parameters: NDArray[np.float64]
+    def solve(self, guess: NDArray[np.float64], parameters: NDArray[np.float64], iterations: int = 1
               ) -> tuple[NDArray[np.float64], float] | None:
         """The plan ``z0 + dz`` ``(nz,)`` of one QP at ``guess`` = ``z0`` and the Gauss-Newton model's cost
-        there (the cost at ``z0`` plus the QP's value), or ``None`` when the QP solver fails."""
-        hessian, gradient, linear, lower, upper, cost = self._matrices(guess, parameters)
-        solution = self._qp(h=hessian, g=gradient, a=linear, lba=lower, uba=upper)
-        step = np.asarray(solution["x"], dtype=np.float64).ravel()
-        if not self._qp.stats().get("success", False) or not np.isfinite(step).all():
-            return None
-        return guess + step, float(cost) + float(solution["cost"])
+        there (the cost at ``z0`` plus the QP's value), or ``None`` when the QP solver fails. With
+        ``iterations`` > 1, up to that many Gauss-Newton steps, each from the last one's plan (for a
+        guess that is not a previous plan), stopping once a step moves no variable by ``STEP_TOLERANCE``."""
+        plan = guess
+        for _ in range(iterations):
+            hessian, gradient, linear, lower, upper, cost = self._matrices(plan, parameters)
+            solution = self._qp(h=hessian, g=gradient, a=linear, lba=lower, uba=upper)
+            step = np.asarray(solution["x"], dtype=np.float64).ravel()
+            if not self._qp.stats().get("success", False) or not np.isfinite(step).all():
+                return None
+            plan = plan + step
+            if np.abs(step).max() < STEP_TOLERANCE:
+                break
+        return plan, float(cost) + float(solution["cost"])
