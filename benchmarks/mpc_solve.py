@@ -88,12 +88,14 @@ def summary(runs: dict[str, dict[str, list]]) -> dict:
 
 
 def spread(repeats: list[dict]) -> dict:
-    """Each timing of the repeats' summaries as min / median / max; the counts of the first."""
+    """Each timing of the repeats' summaries as min / median / max, their counts summed."""
     out = dict(repeats[0])
     for key, first in repeats[0].items():
+        values = [r[key] for r in repeats]
         if key.endswith("_ms") and not isinstance(first, dict):
-            values = [r[key] for r in repeats]
             out[key] = {"min": min(values), "median": round(float(np.median(values)), 2), "max": max(values)}
+        elif isinstance(first, int):
+            out[key] = sum(values)
     return out
 
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-CONTINGENCY_VERSION = 2  # raised when contingency plans change (2: the way out's slack unweighted)
+CONTINGENCY_VERSION = 2  # raised when contingency plans change (2: the way out constrains, WAY_OUT_WEIGHT)
 YIELD_WINDOW_STEPS = 15  # [steps] 3 s at 5 Hz
 YIELD_DROP = 1.0  # [m/s] below the kept speed that counts as yielding
 MIN_BRANCH_PROBABILITY = 0.05  # an outcome less likely than this gets no branch

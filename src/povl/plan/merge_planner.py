@@ -42,8 +42,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from povl.plan import contingency
-from povl.plan.contingency import SHARED_STEPS, LagSplit, ModeForecast, split_lag
+from povl.plan.contingency import SHARED_STEPS, WAY_OUT_WEIGHT, LagSplit, ModeForecast, split_lag
 from povl.plan.gap_choice import GapPlan, later_commits
 from povl.plan.mpc import Branch, BranchPlan, MPCParams, MPCPlanner, PlanResult
 from povl.plan.safety import (
@@ -329,7 +328,7 @@ class MergePlanner:
         lag = lag_limit(lagging, x[0], vehicle.length, MERGE_SLOT + 1, mpc.safety, mpc.sigma_factor,
                         target_band(road, float(x[0])), p.gap.corridor_margin)
         capped = np.minimum(lag, reachable_s(x, previous_control, mpc))
-        way_out_weight = contingency.WAY_OUT_WEIGHT * split.other_probability
+        way_out_weight = WAY_OUT_WEIGHT * split.other_probability
         yields = replace(merge, lag_limit=capped, weight=1.0 - way_out_weight)
         s0 = np.array([x[0]])
         own_y = float(0.5 * (road.boundary_d(MERGE_SLOT, s0) + road.boundary_d(MERGE_SLOT + 1, s0))[0])

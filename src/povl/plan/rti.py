@@ -27,18 +27,10 @@ from numpy.typing import NDArray
 QP_SOLVER = "piqp"
 COLD_ITERATIONS = 4  # Gauss-Newton steps from a guess that is not the previous plan (first plan, after a fail-safe)
 STEP_TOLERANCE = 1e-3  # [m, m/s, rad, kN] a step this small ends the iterations
-QP_OPTIONS: dict[str, dict] = {
-    "qpoases": {"printLevel": "none", "error_on_fail": False, "sparse": True},
-    "osqp": {"error_on_fail": False, "warm_start_primal": True, "warm_start_dual": True,
-             "osqp": {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "polish": True}},
-    "daqp": {"error_on_fail": False},
-    # the KKT system condensed (a few per cent faster, the same plans); not check_duality_gap off:
-    # it stopped early on plans a metre off IPOPT's (tests/test_rti.py)
-    "piqp": {"error_on_fail": False, "piqp": {"verbose": False, "kkt_solver": "sparse_ldlt_cond"}},
-    "proxqp": {"error_on_fail": False, "proxqp": {"verbose": False}},
-    "hpipm": {"error_on_fail": False},
-    "highs": {"error_on_fail": False},
-}
+# the KKT system condensed (a few per cent faster, the same plans); not check_duality_gap off: it
+# stopped early on plans a metre off IPOPT's (tests/test_rti.py). The other QP solvers CasADi offers
+# were checked on a real QP of a merge (docs/planner.md) and are not used.
+QP_OPTIONS = {"error_on_fail": False, "piqp": {"verbose": False, "kkt_solver": "sparse_ldlt_cond"}}
 
 
 class RealTimeIteration:
@@ -50,11 +42,10 @@ class RealTimeIteration:
             (the cost is ``q + |r|^2``); cost: the cost itself.
         constraints: ``g(z)`` (linear in ``z``), with ``lower <= g(z) <= upper`` (functions of the
             parameters alone).
-        solver: the QP solver's CasADi plugin name.
     """
 
     def __init__(self, decisions: ca.MX, parameters: ca.MX, quadratic: ca.MX, residuals: ca.MX, cost: ca.MX,
-                 constraints: ca.MX, lower: ca.MX, upper: ca.MX, solver: str = QP_SOLVER) -> None:
+                 constraints: ca.MX, lower: ca.MX, upper: ca.MX) -> None:
         jac = ca.jacobian(residuals, decisions)
         hessian = ca.hessian(quadratic, decisions)[0] + 2 * ca.mtimes(jac.T, jac)
         gradient = ca.gradient(quadratic, decisions) + 2 * ca.mtimes(jac.T, residuals)
@@ -63,8 +54,7 @@ class RealTimeIteration:
         self._matrices = ca.Function("rti_matrices", [decisions, parameters],
                                      [hessian, gradient, linear, lower - constraints, upper - constraints,
                                       cost]).expand()
-        self._qp = ca.conic("rti_qp", solver, {"h": hessian.sparsity(), "a": linear.sparsity()},
-                            QP_OPTIONS.get(solver, {}))
+        self._qp = ca.conic("rti_qp", QP_SOLVER, {"h": hessian.sparsity(), "a": linear.sparsity()}, QP_OPTIONS)
 
     def solve(self, guess: NDArray[np.float64], parameters: NDArray[np.float64], iterations: int = 1
               ) -> tuple[NDArray[np.float64], float] | None:
