@@ -151,12 +151,15 @@ def later_commits(others: Others, state: NDArray[np.float64], lane_speed: float,
     if len(others.s_now):
         others = continued(others, checked_to - others.positions.shape[1])
         inside = in_lane(others, target_slot, band, rule.corridor_margin)  # (M, checked_to)
+        follower = ((others.slot == target_slot - 1) & (others.s_now < float(state[0]))[:, None])[:, :horizon]
+        # only the target lane's vehicles and the own lane's followers can rule a candidate out
+        relevant = inside.any(axis=1) | follower.any(axis=1)
+        others, inside, follower = others.take(relevant), inside[relevant], follower[relevant]
         s_other = others.positions[..., 0]
         half = 0.5 * (others.length[:, None] + length)
         margin = sigma_factor * others.sigma[..., 0]
         need_behind = (safety.standstill_gap + safety.lag_time_gap * np.maximum(others.speed, 0.0))[:, None, :]
         # until the centre has crossed: the own lane's followers keep the lag gap behind the EV
-        follower = ((others.slot == target_slot - 1) & (others.s_now < float(state[0]))[:, None])[:, :horizon]
         gap_follower = s_ev[None, :, :horizon] - (s_other + margin + half)[:, None, :horizon]
         tailgated = (gap_follower < need_behind[..., :horizon]) & follower[:, None, :] & before_cross[None]
         ok = ok & ~tailgated.any(axis=(0, 2))

@@ -93,6 +93,11 @@ class Others:
     width: NDArray[np.float64]
     slot: NDArray[np.int64]
 
+    def take(self, rows: NDArray[np.bool_] | NDArray[np.int64]) -> Others:
+        """The vehicles at ``rows`` (a boolean mask or indices over ``M``)."""
+        return Others(self.s_now[rows], self.d_now[rows], self.positions[rows], self.sigma[rows], self.speed[rows],
+                      self.length[rows], self.width[rows], self.slot[rows])
+
 
 def predicted_speed(s_now: NDArray[np.float64], positions: NDArray[np.float64], dt: float) -> NDArray[np.float64]:
     """``(M, H)`` speed along the road [m/s] over each horizon step of ``positions`` ``(M, H, 2)``."""
