@@ -76,21 +76,18 @@ def test_batched_matrix_exponential_matches_scipy_on_the_models_linearisations()
     speeds = np.linspace(0.0, 40.0, 25)  # below U_MIN the tyres are stiffest: the most squarings
     xs = np.column_stack([np.zeros(25), speeds, np.full(25, 0.5), 0.05 * speeds / 40, np.full(25, 0.02),
                           np.full(25, 0.01)])
-    a, b, c = lin.along(xs, np.tile([800.0, 0.01], (25, 1)), np.full(25, 2e-3))
-    augmented = np.zeros((25, 9, 9))
-    augmented[:, :6, :6], augmented[:, :6, 6:8], augmented[:, :6, 8] = a, b, c
-    # the linearisation's own discrete matrices are the exponentials; recompute them from the
-    # continuous Jacobians and compare both routes on the same matrices
-    continuous = np.zeros((25, 9, 9))
-    k = lin._jacobians.map(25)(xs.T, np.tile([800.0, 0.01], (25, 1)).T, np.full((1, 25), 2e-3))
-    a_c, b_c, c_c = (np.asarray(m) for m in k)
+    us, kappas = np.tile([800.0, 0.01], (25, 1)), np.full(25, 2e-3)
+    a_c, b_c, c_c = (np.asarray(m) for m in lin._jacobians.map(25)(xs.T, us.T, kappas[None, :]))
+    continuous = np.zeros((25, 9, 9))  # the affine model's augmented matrices [[A, B, c], [0, 0, 0]]
     continuous[:, :6, :6] = a_c.reshape(6, 25, 6).transpose(1, 0, 2)
     continuous[:, :6, 6:8] = b_c.reshape(6, 25, 2).transpose(1, 0, 2)
     continuous[:, :6, 8] = c_c.T
+    assert np.abs(continuous * 0.2).sum(axis=-2).max() > 4.0  # the scaling and squaring is exercised
     reference = np.stack([expm(m * 0.2) for m in continuous])
     np.testing.assert_allclose(expm_batch(continuous * 0.2), reference, rtol=1e-11, atol=1e-11)
-    np.testing.assert_allclose(augmented[:, :6], reference[:, :6], rtol=1e-11, atol=1e-11)
-    assert np.abs(continuous * 0.2).sum(axis=-2).max() > 4.0  # the scaling is exercised
+    a, b, c = lin.along(xs, us, kappas)
+    np.testing.assert_allclose(np.concatenate([a, b, c[..., None]], axis=-1), reference[:, :6], rtol=1e-11,
+                               atol=1e-11)
 
 
 def test_frenet_model_follows_a_curve_at_its_steady_state_steering() -> None:
