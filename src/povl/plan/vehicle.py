@@ -152,8 +152,9 @@ def expm_batch(m: np.ndarray) -> np.ndarray:
 
     ``exp(M) = exp(M / 2^j)^(2^j)`` with ``j`` the smallest that brings every matrix's 1-norm to 1/2
     or below, where the series' terms beyond ``TAYLOR_ORDER`` weigh under 1e-16 of the first. Agrees
-    with :func:`scipy.linalg.expm` to about 1e-13 on the model's linearisations (tests) in a fifth of
-    its time on a batch of 25 (SciPy's Padé approximant loops over the batch in Python).
+    with :func:`scipy.linalg.expm` to 1e-11 or better on the model's linearisations (tests), several
+    times faster on the planner's batch of 25 9 x 9 matrices (SciPy treats the batch one matrix at a
+    time).
     """
     norm = float(np.abs(m).sum(axis=-2).max()) if m.size else 0.0
     squarings = max(0, int(np.ceil(np.log2(norm / 0.5)))) if norm > 0.5 else 0
