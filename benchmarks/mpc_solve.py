@@ -88,7 +88,8 @@ def summary(runs: dict[str, dict[str, list]]) -> dict:
 
 
 def spread(repeats: list[dict]) -> dict:
-    """Each timing of the repeats' summaries as min / median / max, their counts summed."""
+    """Each timing of the repeats' summaries as min / median / max, their counts summed (the per-scene
+    medians are the first repeat's)."""
     out = dict(repeats[0])
     for key, first in repeats[0].items():
         values = [r[key] for r in repeats]

@@ -77,11 +77,7 @@ def test_batched_matrix_exponential_matches_scipy_on_the_models_linearisations()
     xs = np.column_stack([np.zeros(25), speeds, np.full(25, 0.5), 0.05 * speeds / 40, np.full(25, 0.02),
                           np.full(25, 0.01)])
     us, kappas = np.tile([800.0, 0.01], (25, 1)), np.full(25, 2e-3)
-    a_c, b_c, c_c = (np.asarray(m) for m in lin._jacobians.map(25)(xs.T, us.T, kappas[None, :]))
-    continuous = np.zeros((25, 9, 9))  # the affine model's augmented matrices [[A, B, c], [0, 0, 0]]
-    continuous[:, :6, :6] = a_c.reshape(6, 25, 6).transpose(1, 0, 2)
-    continuous[:, :6, 6:8] = b_c.reshape(6, 25, 2).transpose(1, 0, 2)
-    continuous[:, :6, 8] = c_c.T
+    continuous = lin.continuous(xs, us, kappas)
     assert np.abs(continuous * 0.2).sum(axis=-2).max() > 4.0  # the scaling and squaring is exercised
     reference = np.stack([expm(m * 0.2) for m in continuous])
     np.testing.assert_allclose(expm_batch(continuous * 0.2), reference, rtol=1e-11, atol=1e-11)

@@ -61,7 +61,8 @@ class RealTimeIteration:
         """The plan ``z0 + dz`` ``(nz,)`` of one QP at ``guess`` = ``z0`` and the Gauss-Newton model's cost
         there (the cost at ``z0`` plus the QP's value), or ``None`` when the QP solver fails. With
         ``iterations`` > 1, up to that many Gauss-Newton steps, each from the last one's plan (for a
-        guess that is not a previous plan), stopping once a step moves no variable by ``STEP_TOLERANCE``."""
+        guess that is not a previous plan), stopping once a step moves no variable by ``STEP_TOLERANCE``;
+        the cost is then the model's at the last linearisation point."""
         plan = guess
         for _ in range(iterations):
             hessian, gradient, linear, lower, upper, cost = self._matrices(plan, parameters)

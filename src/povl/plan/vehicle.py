@@ -131,10 +131,9 @@ class Linearisation:
         a, b, c = self.along(np.asarray(x0, np.float64)[None], np.asarray(u0, np.float64)[None], np.array([kappa]))
         return a[0], b[0], c[0]
 
-    def along(self, xs: np.ndarray, us: np.ndarray, kappas: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The linearisation at ``K`` operating points at once: ``xs`` ``(K, 6)``, ``us`` ``(K, 2)``,
-        ``kappas`` ``(K,)`` -> ``A_d`` ``(K, 6, 6)``, ``B_d`` ``(K, 6, 2)``, ``c_d`` ``(K, 6)``."""
+    def continuous(self, xs: np.ndarray, us: np.ndarray, kappas: np.ndarray) -> np.ndarray:
+        """``(K, 9, 9)`` the affine model's augmented matrices ``[[A, B, c], [0, 0, 0]]`` at ``K`` operating
+        points ``xs`` ``(K, 6)``, ``us`` ``(K, 2)``, ``kappas`` ``(K,)`` (continuous time, per second)."""
         k = len(xs)
         if k not in self._many:
             self._many[k] = self._jacobians.map(k)
@@ -143,7 +142,13 @@ class Linearisation:
         augmented[:, :6, :6] = a.reshape(6, k, 6).transpose(1, 0, 2)
         augmented[:, :6, 6:8] = b.reshape(6, k, 2).transpose(1, 0, 2)
         augmented[:, :6, 8] = c.T
-        phi = expm_batch(augmented * self.dt)
+        return augmented
+
+    def along(self, xs: np.ndarray, us: np.ndarray, kappas: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The linearisation at ``K`` operating points at once: ``xs`` ``(K, 6)``, ``us`` ``(K, 2)``,
+        ``kappas`` ``(K,)`` -> ``A_d`` ``(K, 6, 6)``, ``B_d`` ``(K, 6, 2)``, ``c_d`` ``(K, 6)``."""
+        phi = expm_batch(self.continuous(xs, us, kappas) * self.dt)
         return phi[:, :6, :6], phi[:, :6, 6:8], phi[:, :6, 8]
 
 
@@ -157,7 +162,7 @@ def expm_batch(m: np.ndarray) -> np.ndarray:
     time).
     """
     norm = float(np.abs(m).sum(axis=-2).max()) if m.size else 0.0
-    squarings = max(0, int(np.ceil(np.log2(norm / 0.5)))) if norm > 0.5 else 0
+    squarings = int(np.ceil(np.log2(norm / 0.5))) if norm > 0.5 else 0
     x = m / 2.0**squarings
     identity = np.eye(m.shape[-1])
     out = identity + x / TAYLOR_ORDER
