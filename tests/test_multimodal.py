@@ -264,6 +264,13 @@ def test_povl_plan_with_a_k_mode_model_plans_it_with_one_plan_and_with_contingen
     assert m > 0 and forecast.modes is not None
     assert forecast.modes.positions.shape == (m, 2, 25, 2) and np.isfinite(forecast.modes.positions).all()
     np.testing.assert_allclose(forecast.modes.probability.sum(axis=1), 1.0, atol=1e-6)
+    from povl.study.config import StudyConfig
+    from povl.study.runner import _WORKER, ForecastCalibration, _init_worker
+
+    _init_worker(StudyConfig(short_prepared, None, modes_checkpoint=checkpoint), ForecastCalibration(None), None)
+    assert _WORKER["loop"].merge_planner.contingency_ready, \
+        "a worker planning with modes builds the two-branch problem before its first step (and its forks)"
+    _WORKER.clear()
     out = tmp_path / "study"
     result = run_povl("plan", "--data", str(short_prepared), "--no-model", "--modes-model", str(checkpoint),
                       "--max-scenarios", "2", "--workers", "1", "--out", str(out))

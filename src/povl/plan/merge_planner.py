@@ -291,6 +291,16 @@ class MergePlanner:
                              bool(changing and ev_slot <= MERGE_SLOT), gap_checked, float(commit_in_s), way_out,
                              plan)
 
+    @property
+    def contingency_ready(self) -> bool:
+        """Whether the two-branch problem is built (:meth:`prepare_contingency`)."""
+        return self._branching is not None
+
+    def prepare_contingency(self) -> None:
+        """Build the two-branch problem now (about a second), not at the first contingency step, so
+        that no planning step pays for it and a forked copy of this process inherits it."""
+        self._require_branching()
+
     def _require_branching(self) -> MPCPlanner:
         if self._branching is None:
             self._branching = MPCPlanner(self.params.mpc, branches=2, shared_steps=SHARED_STEPS)

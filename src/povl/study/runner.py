@@ -113,6 +113,11 @@ def _init_worker(config: StudyConfig, calibration: ForecastCalibration, log_dir:
     configure_threads(1)  # one worker per core: one PyTorch and one OpenBLAS thread
     manifest, recordings = open_prepared(config.prepared_dir)
     features = FeatureConfig.from_json(manifest["config"])
+    loop = ClosedLoop(config.params, features)
+    if config.modes_checkpoint is not None:
+        # built here, once: the SUMO world runs each scenario in a fork of this process, which would
+        # otherwise build it again in the first contingency step of every scenario
+        loop.merge_planner.prepare_contingency()
     _WORKER.update(
         records={r["recording_id"]: r for r in manifest["recordings"]},
         prepared={r.recording_id: r for r in recordings},
@@ -121,7 +126,7 @@ def _init_worker(config: StudyConfig, calibration: ForecastCalibration, log_dir:
                                      config.noise_levels, ground_truth=config.world == "replay",
                                      margins=calibration.margins, matched=calibration.profiles,
                                      modes_checkpoint=config.modes_checkpoint),
-        loop=ClosedLoop(config.params, features),
+        loop=loop,
         log_dir=Path(log_dir) if log_dir else None,
         scenes={},
         world=config.world,
