@@ -21,7 +21,7 @@ from povl.closed_loop.perception import Perceived
 from povl.closed_loop.scenarios import RecordingScene, Scenario
 from povl.closed_loop.world import NO_ROW
 from povl.errors import PovlInputError
-from povl.features.config import FeatureConfig
+from povl.features.config import N_FEATURES, FeatureConfig
 from povl.features.samples import Batch
 from povl.models import KinematicPredictor, Prediction, Predictor
 from povl.plan.contingency import ModeForecast
@@ -143,6 +143,15 @@ class ModelForecaster:
 
     def begin(self, scenario: Scenario) -> None:
         pass
+
+    def warm_up(self) -> None:
+        """Run the predictor once on a placeholder sample. A network's first forward sets up PyTorch's
+        kernels (about half a second); done once in a process that then forks, no forked run's first
+        step pays for it."""
+        window, size = self.config.max_observation, N_FEATURES
+        self.predictor.predict(Batch(np.zeros((1, window, size), np.float32), np.zeros((1, window), np.bool_),
+                                     np.array([window]), np.zeros((1, self.config.horizon, 2), np.float32),
+                                     np.zeros((1, 2)), np.zeros(1, np.int8)))
 
     def forecast(self, scene: RecordingScene, perceived: Perceived) -> Forecast:
         out = np.empty((len(perceived.rows), self.config.horizon, 2))

@@ -10,8 +10,9 @@ back, so the runs give what they gave one after the other in one process. Everyt
 replay world, a platform without ``fork``) runs the forecasters one after the other.
 
 The pipe carries a NumPy archive (:mod:`povl.closed_loop.trace_transport`, read without pickle). A
-parent that has run PyTorch or OpenMP work in threads must not fork; the study's
-parent only steps SUMO, the forecasts are made in the children.
+parent that has run PyTorch or OpenMP work in threads must not fork; the study's parent runs
+PyTorch on one thread only (which starts no thread pool: its forecasters' warm-up, so that no
+child's first step sets up the kernels) and steps SUMO; the forecasts are made in the children.
 """
 
 from __future__ import annotations

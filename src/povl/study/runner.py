@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from povl.atomic import atomic_path, write_json_atomic, write_text_atomic
 from povl.closed_loop.forecaster_set import cv_error_scale, forecast_predictors, make_forecasters
+from povl.closed_loop.forecasters import ModelForecaster
 from povl.closed_loop.forked_runs import run_forecasters
 from povl.closed_loop.idm_world import IdmWorld, TrackTable
 from povl.closed_loop.margins import MarginTable, fit_margin_tables
@@ -118,14 +119,18 @@ def _init_worker(config: StudyConfig, calibration: ForecastCalibration, log_dir:
         # built here, once: the SUMO world runs each scenario in a fork of this process, which would
         # otherwise build it again in the first contingency step of every scenario
         loop.merge_planner.prepare_contingency()
+    forecasters = make_forecasters(config.checkpoint, features, calibration.cv_sigma, config.fixed_checkpoint,
+                                   config.noise_levels, ground_truth=config.world == "replay",
+                                   margins=calibration.margins, matched=calibration.profiles,
+                                   modes_checkpoint=config.modes_checkpoint)
+    for forecaster in forecasters:  # here, once, and not in every forked run's first step
+        if isinstance(forecaster, ModelForecaster):
+            forecaster.warm_up()
     _WORKER.update(
         records={r["recording_id"]: r for r in manifest["recordings"]},
         prepared={r.recording_id: r for r in recordings},
         dt=1.0 / features.sample_rate_hz,
-        forecasters=make_forecasters(config.checkpoint, features, calibration.cv_sigma, config.fixed_checkpoint,
-                                     config.noise_levels, ground_truth=config.world == "replay",
-                                     margins=calibration.margins, matched=calibration.profiles,
-                                     modes_checkpoint=config.modes_checkpoint),
+        forecasters=forecasters,
         loop=loop,
         log_dir=Path(log_dir) if log_dir else None,
         scenes={},
