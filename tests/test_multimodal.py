@@ -264,6 +264,10 @@ def test_povl_plan_with_a_k_mode_model_plans_it_with_one_plan_and_with_contingen
     assert m > 0 and forecast.modes is not None
     assert forecast.modes.positions.shape == (m, 2, 25, 2) and np.isfinite(forecast.modes.positions).all()
     np.testing.assert_allclose(forecast.modes.probability.sum(axis=1), 1.0, atol=1e-6)
+    forecaster.warm_up()  # what a study worker does before it forks: the forecasts stay as they were
+    again = forecaster.forecast(scene, seen)
+    np.testing.assert_array_equal(again.positions, forecast.positions)
+    np.testing.assert_array_equal(again.modes.positions, forecast.modes.positions)
     from povl.study.config import StudyConfig
     from povl.study.runner import _WORKER, ForecastCalibration, _init_worker
 
