@@ -148,10 +148,12 @@ class ModelForecaster:
         """Run the predictor once on a placeholder sample. A network's first forward sets up PyTorch's
         kernels (about half a second); done once in a process that then forks, no forked run's first
         step pays for it."""
-        window, size = self.config.max_observation, N_FEATURES
-        self.predictor.predict(Batch(np.zeros((1, window, size), np.float32), np.zeros((1, window), np.bool_),
-                                     np.array([window]), np.zeros((1, self.config.horizon, 2), np.float32),
-                                     np.zeros((1, 2)), np.zeros(1, np.int8)))
+        window = self.config.max_observation
+        self.predictor.predict(Batch(observation=np.zeros((1, window, N_FEATURES), np.float32),
+                                     padding_mask=np.zeros((1, window), np.bool_),
+                                     observation_length=np.array([window]),
+                                     future=np.zeros((1, self.config.horizon, 2), np.float32),
+                                     origin=np.zeros((1, 2)), path=np.zeros(1, np.int8)))
 
     def forecast(self, scene: RecordingScene, perceived: Perceived) -> Forecast:
         out = np.empty((len(perceived.rows), self.config.horizon, 2))
